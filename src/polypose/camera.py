@@ -15,6 +15,9 @@ from numpy.typing import ArrayLike, NDArray
 from .conventions import FloatArray, check_rotation_matrix, check_shape
 
 _UNDISTORT_ITERATIONS = 20
+#: Calibration files store rotations to 6-8 digits (Shelf's are orthonormal to ~1e-6); a matrix within this
+#: of orthonormal is kept exactly as stored, so projections match the file; anything worse is rejected.
+ROTATION_TOLERANCE = 1e-4
 
 
 def _frozen(a: FloatArray) -> FloatArray:
@@ -143,7 +146,7 @@ class Camera:
         if dist.size < 5:  # k1 k2 p1 p2 given without k3, or k1 k2 only
             dist = np.concatenate([dist, np.zeros(5 - dist.size)])
         check_shape("dist", dist, (5,))
-        R = check_rotation_matrix(f"camera {self.name!r} R_cam_from_world", self.R_cam_from_world)
+        R = check_rotation_matrix("R_cam_from_world", self.R_cam_from_world, atol=ROTATION_TOLERANCE)
         t = check_shape("t_cam_from_world", np.ravel(self.t_cam_from_world), (3,))
         w, h = (int(v) for v in self.image_size)
         if w <= 0 or h <= 0 or not np.all(np.isfinite(t)) or not np.all(np.isfinite(dist)):

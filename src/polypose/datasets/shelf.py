@@ -1,0 +1,74 @@
+"""Shelf (Belagiannis et al.): calibration, OpenPose BODY25 detections of frames 300-600, ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Rig
+from ..conventions import FloatArray
+from ..errors import FileFormatError
+from ..io.calibration import read_shelf_calibration
+from ..io.detections import JointCandidates, read_shelf_candidates
+
+#: Shelf frames covered by the detection files.
+DETECTION_FRAMES = range(300, 601)
+IMAGE_SIZE = (1032, 776)
+N_ACTORS = 4
+
+
+@dataclass(frozen=True)
+class ShelfGroundTruth:
+    """3D ground truth.
+
+    Attributes
+    ----------
+    frames : (T,) int
+        Shelf frame numbers.
+    points_3d : (T, 4, 14, 3) m
+        Actors 1-4 (index 0-3), SHELF14 joints, world z up; NaN where the actor is absent.
+    """
+
+    frames: np.ndarray
+    points_3d: FloatArray
+
+    @property
+    def present(self) -> np.ndarray:
+        """(T, 4) bool: actor annotated in the frame."""
+        return np.isfinite(self.points_3d).all(axis=(-1, -2))
+
+
+def read_shelf_ground_truth(path: str | Path, first_frame: int = 300) -> ShelfGroundTruth:
+    """Read ``gt_frames_*.txt``: header ``J T``, per frame the number of people, then per person an
+    actor-id line and 4 rows of J values (x, y, z in m, valid flag). Only the 14 official joints are kept.
+    """
+    path = Path(path)
+    tokens = path.read_text().split()
+    try:
+        n_joints, n_frames = int(tokens[0]), int(tokens[1])
+        pts = np.full((n_frames, N_ACTORS, 14, 3), np.nan)
+        i = 2
+        for t in range(n_frames):
+            n_people = int(tokens[i])
+            i += 1
+            for _ in range(n_people):
+                actor = int(tokens[i])
+                block = np.asarray(tokens[i + 1 : i + 1 + 4 * n_joints], float).reshape(4, n_joints)
+                i += 1 + 4 * n_joints
+                xyz = block[:3, :14].T.copy()
+                xyz[block[3, :14] <= 0] = np.nan
+                pts[t, actor] = xyz
+    except (IndexError, ValueError) as exc:
+        raise FileFormatError(f"not a Shelf ground-truth file ({exc})", path, "expected the 4D Association layout") from exc
+    return ShelfGroundTruth(np.arange(first_frame, first_frame + n_frames), pts)
+
+
+def load_shelf(data_dir: str | Path) -> tuple[Rig, ShelfGroundTruth, list[JointCandidates]]:
+    """Calibration (metres file), ground truth of frames 300-449 and the 5 cameras' detections."""
+    root = Path(data_dir) / "shelf"
+    rig = read_shelf_calibration(root / "calibration_metres.json")
+    gt = read_shelf_ground_truth(root / "gt_frames_300_449.txt")
+    dets = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+    return rig, gt, dets

@@ -1,0 +1,315 @@
+"""2D detections: the ``Detections2D`` value type, OpenPose JSON (read/write), the Shelf BODY25 text files.
+
+OpenPose JSON: one file per frame, ``{"people": [{"pose_keypoints_2d": [x0, y0, c0, x1, ...],
+"person_id": [id]}]}``; a joint OpenPose did not find is (0, 0, 0). The layout (BODY25, COCO17,
+BLAZEPOSE33) is told by the number of keypoints unless given.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..conventions import FloatArray, check_shape
+from ..errors import FileFormatError, MissingInputError
+from ..skeleton import BLAZEPOSE33, BODY25, BODY25_PAF_PAIRS, COCO17, Skeleton
+
+_BY_COUNT = {len(s): s for s in (BODY25, COCO17, BLAZEPOSE33)}
+
+
+@dataclass(frozen=True, eq=False)
+class Detections2D:
+    """Per camera, per frame, per person 2D keypoints, padded to the most people seen in one image.
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+    camera_names : tuple of str
+        C names, matching the rig's.
+    frames : (T,) int
+        Frame numbers.
+    keypoints : (C, T, P, J, 2) px
+        NaN where missing or where slot p is padding.
+    confidence : (C, T, P, J)
+        In [0, 1]; 0 where missing.
+    track_id : (C, T, P) int
+        Per-camera track or person id, -1 when unknown or padding.
+    """
+
+    skeleton: Skeleton
+    camera_names: tuple[str, ...]
+    frames: NDArray[np.int64]
+    keypoints: FloatArray
+    confidence: FloatArray
+    track_id: NDArray[np.int64]
+
+    def __post_init__(self) -> None:
+        C, T = len(self.camera_names), len(self.frames)
+        kp = check_shape("keypoints", self.keypoints, (C, T, None, len(self.skeleton), 2))
+        check_shape("confidence", self.confidence, kp.shape[:-1])
+        if np.shape(self.track_id) != kp.shape[:3]:
+            raise ValueError(f"track_id: expected shape {kp.shape[:3]}, got {np.shape(self.track_id)}")
+
+    @property
+    def n_people(self) -> NDArray[np.int64]:
+        """(C, T) number of non-empty person slots."""
+        return np.asarray((self.confidence > 0).any(axis=-1).sum(axis=-1), dtype=np.int64)
+
+    def camera_index(self, name: str) -> int:
+        """Position of a camera by name."""
+        if name not in self.camera_names:
+            raise KeyError(f"no camera {name!r} in the detections; they have {list(self.camera_names)}")
+        return self.camera_names.index(name)
+
+
+def stack_people(per_image: Sequence[Sequence[tuple[FloatArray, FloatArray, int]]], n_joints: int
+                 ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """Pad a list (over images) of lists of (keypoints (J, 2), confidence (J,), id) to arrays (N, P, ...)."""
+    P = max((len(people) for people in per_image), default=0)
+    kp = np.full((len(per_image), P, n_joints, 2), np.nan)
+    conf = np.zeros((len(per_image), P, n_joints))
+    ids = np.full((len(per_image), P), -1, dtype=np.int64)
+    for i, people in enumerate(per_image):
+        for p, (k, c, pid) in enumerate(people):
+            kp[i, p], conf[i, p], ids[i, p] = k, c, pid
+    return kp, conf, ids
+
+
+# --- OpenPose JSON --------------------------------------------------------------------------------------
+def _frame_number(path: Path, fallback: int) -> int:
+    digits = re.findall(r"\d+", path.stem)
+    return int(digits[-1]) if digits else fallback
+
+
+def read_openpose_folder(folder: str | Path, skeleton: Skeleton | None = None
+                         ) -> tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int64], Skeleton]:
+    """Read one camera's folder of OpenPose JSON files (sorted by the last number in the file name).
+
+    Returns
+    -------
+    frames (T,), keypoints (T, P, J, 2) px, confidence (T, P, J), person ids (T, P), skeleton
+    """
+    folder = Path(folder)
+    files = sorted(folder.glob("*.json"), key=lambda f: (_frame_number(f, 0), f.name))
+    if not files:
+        raise MissingInputError("no OpenPose .json files", folder, "point to a folder of per-frame JSON files")
+    per_frame, frames = [], []
+    for i, f in enumerate(files):
+        try:
+            people = json.loads(f.read_text())["people"]
+            flat = [np.asarray(p["pose_keypoints_2d"], float).reshape(-1, 3) for p in people]
+            ids = [int((p.get("person_id") or [-1])[0]) for p in people]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise FileFormatError(f"not an OpenPose JSON file ({exc})", f, "expected people[].pose_keypoints_2d") from exc
+        for arr in flat:
+            if skeleton is None:
+                if len(arr) not in _BY_COUNT:
+                    raise FileFormatError(f"{len(arr)} keypoints per person: unknown layout", f,
+                                          "pass the skeleton (BODY25, COCO17, BLAZEPOSE33) explicitly")
+                skeleton = _BY_COUNT[len(arr)]
+            if len(arr) != len(skeleton):
+                raise FileFormatError(f"{len(arr)} keypoints per person, expected {len(skeleton)} ({skeleton.name})", f,
+                                      "all files of a camera must use one layout")
+        per_frame.append([(_xy(a), np.where(a[:, 2] > 0, a[:, 2], 0.0), pid) for a, pid in zip(flat, ids, strict=True)])
+        frames.append(_frame_number(f, i))
+    skel = skeleton or BODY25
+    kp, conf, ids_arr = stack_people(per_frame, len(skel))
+    return np.asarray(frames, dtype=np.int64), kp, conf, ids_arr, skel
+
+
+def _xy(a: FloatArray) -> FloatArray:
+    xy = a[:, :2].copy()
+    xy[a[:, 2] <= 0] = np.nan
+    return xy
+
+
+def read_openpose_cameras(folders: Sequence[str | Path], camera_names: Sequence[str],
+                          skeleton: Skeleton | None = None) -> Detections2D:
+    """Read one OpenPose JSON folder per camera into a Detections2D (frames must agree across cameras)."""
+    if len(folders) != len(camera_names):
+        raise ValueError(f"{len(folders)} folders for {len(camera_names)} camera names")
+    results = [read_openpose_folder(f, skeleton) for f in folders]
+    skel = results[0][4]
+    frames = results[0][0]
+    for folder, r in zip(folders, results, strict=True):
+        if r[4] is not skel:
+            raise FileFormatError(f"uses {r[4].name}, the first camera {skel.name}", folder, "use one layout for all cameras")
+        if not np.array_equal(r[0], frames):
+            raise FileFormatError(f"has {len(r[0])} frames, the first camera {len(frames)}", folder,
+                                  "every camera needs the same frames (synchronised videos)")
+    P = max(r[1].shape[1] for r in results)
+    kp = np.full((len(results), len(frames), P, len(skel), 2), np.nan)
+    conf = np.zeros(kp.shape[:-1])
+    ids = np.full(kp.shape[:3], -1, dtype=np.int64)
+    for c, r in enumerate(results):
+        p = r[1].shape[1]
+        kp[c, :, :p], conf[c, :, :p], ids[c, :, :p] = r[1], r[2], r[3]
+    return Detections2D(skel, tuple(camera_names), frames, kp, conf, ids)
+
+
+def write_openpose_folder(folder: str | Path, frames: ArrayLike, keypoints: ArrayLike, confidence: ArrayLike,
+                          person_ids: ArrayLike | None = None, prefix: str = "") -> list[Path]:
+    """Write (T, P, J, 2) keypoints and (T, P, J) confidences as one OpenPose JSON per frame.
+
+    Missing joints are written as (0, 0, 0); empty person slots are skipped. Files are named
+    ``{prefix}{frame:012d}_keypoints.json``, OpenPose's own pattern.
+    """
+    kp = check_shape("keypoints", keypoints, (None, None, None, 2))
+    conf = check_shape("confidence", confidence, kp.shape[:-1])
+    frames_arr = np.asarray(frames, dtype=np.int64)
+    ids = np.full(kp.shape[:2], -1) if person_ids is None else np.asarray(person_ids)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for t, frame in enumerate(frames_arr):
+        people = []
+        for p in range(kp.shape[1]):
+            ok = (conf[t, p] > 0) & np.isfinite(kp[t, p]).all(-1)
+            if not ok.any():
+                continue
+            flat = np.where(ok[:, None], np.column_stack([kp[t, p], conf[t, p]]), 0.0)
+            people.append({"person_id": [int(ids[t, p])], "pose_keypoints_2d": np.round(flat, 4).ravel().tolist()})
+        path = folder / f"{prefix}{int(frame):012d}_keypoints.json"
+        path.write_text(json.dumps({"version": 1.3, "people": people}))
+        written.append(path)
+    return written
+
+
+# --- Shelf BODY25 text: joint candidates and part-affinity scores ---------------------------------------
+@dataclass(frozen=True)
+class JointCandidates:
+    """Ungrouped per-joint detections of one camera with OpenPose part-affinity scores.
+
+    Attributes
+    ----------
+    skeleton : Skeleton (BODY25)
+    frames : (T,) int
+    joints : list over T of list over J of (n_j, 3) arrays: x px, y px, score
+    paf : list over T of list over the 26 BODY25_PAF_PAIRS of (n_a, n_b) score matrices
+    """
+
+    skeleton: Skeleton
+    frames: NDArray[np.int64]
+    joints: list[list[FloatArray]]
+    paf: list[list[FloatArray]]
+
+
+def read_shelf_candidates(path: str | Path, image_size: tuple[int, int], first_frame: int = 0) -> JointCandidates:
+    """Read a 4D-Association detection text file (header ``4 T`` = BODY25, T frames).
+
+    Per frame: for each of the 25 joints a count n and 3 rows of n values (x, y normalised to [0, 1],
+    score), then the 26 PAF matrices n_a x n_b in OpenPose's BODY25 limb order. x, y are scaled by
+    (w - 1, h - 1) to pixels.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MissingInputError("file not found", path, "check the path")
+    tokens = path.read_text().split()
+    scale = np.array([image_size[0] - 1, image_size[1] - 1, 1.0])
+    try:
+        if int(tokens[0]) != 4:
+            raise ValueError(f"skeleton type {tokens[0]}, only 4 (BODY25) is supported")
+        n_frames = int(tokens[1])
+        values = np.asarray(tokens[2:], float)
+        i = 0
+        joints_all, paf_all = [], []
+        for _ in range(n_frames):
+            joints = []
+            for _j in range(25):
+                n = int(values[i])
+                joints.append(values[i + 1 : i + 1 + 3 * n].reshape(3, n).T * scale)
+                i += 1 + 3 * n
+            pafs = []
+            for a, b in BODY25_PAF_PAIRS:
+                na, nb = len(joints[a]), len(joints[b])
+                pafs.append(values[i : i + na * nb].reshape(na, nb))
+                i += na * nb
+            joints_all.append(joints)
+            paf_all.append(pafs)
+        if i != len(values):
+            raise ValueError(f"{len(values) - i} values left after {n_frames} frames")
+    except (IndexError, ValueError) as exc:
+        raise FileFormatError(f"not a BODY25 detection text file ({exc})", path,
+                              "expected the 4D Association format: '4 T' then per-frame joints and PAFs") from exc
+    frames = np.arange(first_frame, first_frame + n_frames, dtype=np.int64)
+    return JointCandidates(BODY25, frames, joints_all, paf_all)
+
+
+def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float = 0.2, min_joints: int = 5
+                 ) -> tuple[FloatArray, FloatArray]:
+    """Group one image's joint candidates into people with the part-affinity scores (OpenPose-style).
+
+    Limbs are taken in BODY25_PAF_PAIRS order; within a limb, candidate connections are accepted greedily
+    by decreasing score, each candidate used once; a connection extends the person that already holds one
+    of its ends, or starts a new person. Connections that would join two different people are skipped.
+
+    Returns
+    -------
+    keypoints (P, 25, 2) px, confidence (P, 25): the candidate scores; people with fewer than
+    ``min_joints`` joints are dropped.
+    """
+    people: list[NDArray[np.int64]] = []  # per person: candidate index per joint, -1 = none
+    owner: dict[tuple[int, int], int] = {}
+    for (a, b), scores in zip(BODY25_PAF_PAIRS, paf, strict=True):
+        if scores.size == 0:
+            continue
+        ia, ib = np.nonzero(scores > min_paf)
+        order = np.argsort(-scores[ia, ib], kind="stable")
+        used_a: set[int] = set()
+        used_b: set[int] = set()
+        for ca, cb in zip(ia[order], ib[order], strict=True):
+            if ca in used_a or cb in used_b:
+                continue
+            pa, pb = owner.get((a, int(ca))), owner.get((b, int(cb)))
+            if pa is not None and pb is not None:
+                continue
+            if pa is not None:
+                person = pa
+            elif pb is not None:
+                person = pb
+            else:
+                people.append(np.full(25, -1, dtype=np.int64))
+                person = len(people) - 1
+            for joint, cand in ((a, int(ca)), (b, int(cb))):
+                if people[person][joint] == -1:
+                    people[person][joint] = cand
+                    owner[(joint, cand)] = person
+            used_a.add(int(ca))
+            used_b.add(int(cb))
+    kept = [p for p in people if (p >= 0).sum() >= min_joints]
+    kp = np.full((len(kept), 25, 2), np.nan)
+    conf = np.zeros((len(kept), 25))
+    for p, idx in enumerate(kept):
+        for j in np.nonzero(idx >= 0)[0]:
+            kp[p, j] = joints[j][idx[j], :2]
+            conf[p, j] = joints[j][idx[j], 2]
+    return kp, conf
+
+
+def candidates_to_detections(cands: Sequence[JointCandidates], camera_names: Sequence[str],
+                             min_paf: float = 0.2, min_joints: int = 5) -> Detections2D:
+    """Group every camera's joint candidates into people (:func:`group_people`) → Detections2D."""
+    frames = cands[0].frames
+    per_cam = []
+    for jc in cands:
+        if not np.array_equal(jc.frames, frames):
+            raise ValueError("all cameras need the same frames")
+        per_image = []
+        for joints, paf in zip(jc.joints, jc.paf, strict=True):
+            kp, conf = group_people(joints, paf, min_paf, min_joints)
+            per_image.append([(kp[p], conf[p], -1) for p in range(len(kp))])
+        per_cam.append(stack_people(per_image, 25))
+    P = max(k.shape[1] for k, _, _ in per_cam)
+    C, T = len(cands), len(frames)
+    kp_all = np.full((C, T, P, 25, 2), np.nan)
+    conf_all = np.zeros((C, T, P, 25))
+    for c, (k, cf, _) in enumerate(per_cam):
+        kp_all[c, :, : k.shape[1]] = k
+        conf_all[c, :, : k.shape[1]] = cf
+    return Detections2D(BODY25, tuple(camera_names), frames, kp_all, conf_all, np.full((C, T, P), -1, dtype=np.int64))

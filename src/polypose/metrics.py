@@ -1,0 +1,157 @@
+"""Accuracy metrics: MPJPE, PA-MPJPE, ACTOR's hip-aligned error, Shelf/Campus PCP, reprojection and
+camera pose errors. Inputs in metres / pixels; NaN marks missing joints and is left out of every mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .camera import Rig
+from .conventions import FloatArray, check_shape
+from .geometry.similarity import align_similarity
+from .skeleton import Skeleton
+
+
+def joint_errors(pred: ArrayLike, gt: ArrayLike) -> FloatArray:
+    """Euclidean error per joint, (..., J), NaN where either is missing."""
+    p = check_shape("pred", pred, ("...", 3))
+    g = check_shape("gt", gt, p.shape)
+    return np.linalg.norm(p - g, axis=-1)
+
+
+def mpjpe(pred: ArrayLike, gt: ArrayLike) -> float:
+    """Mean per-joint position error over the joints present in both (..., J, 3) → m."""
+    e = joint_errors(pred, gt)
+    return float(np.nanmean(e)) if np.isfinite(e).any() else float("nan")
+
+
+def pa_mpjpe(pred: ArrayLike, gt: ArrayLike) -> float:
+    """MPJPE after aligning each predicted pose (..., J, 3) to its ground truth by a similarity."""
+    p = check_shape("pred", pred, ("...", None, 3))
+    g = check_shape("gt", gt, p.shape)
+    p2, g2 = p.reshape(-1, *p.shape[-2:]), g.reshape(-1, *g.shape[-2:])
+    aligned = np.stack([align_similarity(a, b).apply(a) for a, b in zip(p2, g2, strict=True)])
+    return mpjpe(aligned, g2)
+
+
+def hip_aligned_error(pred: ArrayLike, gt: ArrayLike, skeleton: Skeleton, root: str = "pelvis") -> float:
+    """ACTOR Table 1 (bottom): MPJPE after subtracting each pose's root joint (pelvis) from both."""
+    p = check_shape("pred", pred, ("...", len(skeleton), 3))
+    g = check_shape("gt", gt, p.shape)
+    r = skeleton.index(root)
+    return mpjpe(p - p[..., r : r + 1, :], g - g[..., r : r + 1, :])
+
+
+# --- PCP, Shelf / Campus protocol ----------------------------------------------------------------------
+#: The 9 limbs of the Shelf-14 order; the 10th part is the torso (hip midpoint → bottom-head, joint 12).
+PCP_LIMBS = ((0, 1), (1, 2), (3, 4), (4, 5), (6, 7), (7, 8), (9, 10), (10, 11), (12, 13))
+PCP_PARTS = ("r-lower-leg", "r-upper-leg", "l-upper-leg", "l-lower-leg", "r-lower-arm", "r-upper-arm",
+             "l-upper-arm", "l-lower-arm", "head", "torso")
+
+
+@dataclass(frozen=True)
+class PCPResult:
+    """Percentage of correct parts.
+
+    Attributes
+    ----------
+    per_actor : (A,) percent, NaN for actors never present
+    per_part : (A, 10) percent per actor and part (PCP_PARTS order)
+    mean : float
+        Mean over the actors present (the headline).
+    """
+
+    per_actor: FloatArray
+    per_part: FloatArray
+    mean: float
+
+
+def _parts(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Endpoints (..., 10, 3) x 2 of the 10 PCP parts of SHELF14 poses (..., 14, 3)."""
+    a = np.stack([x[..., i, :] for i, _ in PCP_LIMBS] + [0.5 * (x[..., 2, :] + x[..., 3, :])], axis=-2)
+    b = np.stack([x[..., j, :] for _, j in PCP_LIMBS] + [x[..., 12, :]], axis=-2)
+    return a, b
+
+
+def pcp(pred: ArrayLike, gt: ArrayLike, actors: tuple[int, ...] = (0, 1, 2)) -> PCPResult:
+    """PCP as VoxelPose's Shelf/Campus evaluation computes it.
+
+    Parameters
+    ----------
+    pred : (T, P, 14, 3) m
+        Predicted SHELF14 people per frame; NaN rows are absent slots.
+    gt : (T, A, 14, 3) m
+        Ground truth per actor; an actor is present in a frame when all its joints are finite.
+    actors : indices of the actors scored (actors 1-3 by default)
+
+    For each present actor, the predicted person with the smallest mean joint error is matched (no
+    prediction: every part wrong); a part is correct when the mean of its two endpoint errors is
+    <= 0.5 x its ground-truth length.
+    """
+    P = check_shape("pred", pred, (None, None, 14, 3))
+    G = check_shape("gt", gt, (P.shape[0], None, 14, 3))
+    gt_a, gt_b = _parts(G)  # (T, A, 10, 3)
+    pr_a, pr_b = _parts(P)  # (T, P, 10, 3)
+    correct = np.zeros((G.shape[1], 10))
+    total = np.zeros(G.shape[1])
+    for t in range(G.shape[0]):
+        for a in actors:
+            if not np.isfinite(G[t, a]).all():
+                continue
+            total[a] += 1
+            err = np.linalg.norm(P[t] - G[t, a][None], axis=-1).mean(-1)  # (P,)
+            if not np.isfinite(err).any():
+                continue
+            p = int(np.nanargmin(err))
+            length = np.linalg.norm(gt_a[t, a] - gt_b[t, a], axis=-1)
+            e = 0.5 * (np.linalg.norm(pr_a[t, p] - gt_a[t, a], axis=-1) + np.linalg.norm(pr_b[t, p] - gt_b[t, a], axis=-1))
+            correct[a] += e <= 0.5 * length
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_part = 100.0 * correct / total[:, None]
+    per_actor = per_part.mean(-1)
+    scored = [a for a in actors if total[a] > 0]
+    mean = float(np.mean(per_actor[scored])) if scored else float("nan")
+    return PCPResult(per_actor, per_part, mean)
+
+
+# --- image and camera errors ---------------------------------------------------------------------------
+def reprojection_errors(rig: Rig, points_3d: ArrayLike, points_2d: ArrayLike) -> FloatArray:
+    """Pixel distance (C, ...) between observations (C, ..., 2) and the projections of points (..., 3)."""
+    proj = rig.project(check_shape("points_3d", points_3d, ("...", 3)))
+    obs = check_shape("points_2d", points_2d, proj.shape)
+    return np.linalg.norm(proj - obs, axis=-1)
+
+
+@dataclass(frozen=True)
+class CameraPoseErrors:
+    """Per-camera errors of an estimated rig against a reference, after a similarity alignment.
+
+    Attributes
+    ----------
+    rotation_deg : (C,)
+    center_m : (C,)
+    scale : float
+        Scale of the aligning similarity (estimated → reference).
+    """
+
+    rotation_deg: FloatArray
+    center_m: FloatArray
+    scale: float
+
+
+def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -> CameraPoseErrors:
+    """Rotation (degrees) and centre (m) errors per camera, matched by position, after aligning the
+    estimated camera centres to the reference ones by a similarity (needs >= 3 cameras)."""
+    if len(estimate) != len(reference):
+        raise ValueError(f"rigs differ in size: {len(estimate)} vs {len(reference)}")
+    sim = align_similarity(estimate.centers_world, reference.centers_world, with_scale)
+    centers = sim.apply(estimate.centers_world)
+    rot = []
+    for est, ref in zip(estimate, reference, strict=True):
+        R_aligned = est.R_cam_from_world @ sim.R.T
+        cos = (np.trace(ref.R_cam_from_world.T @ R_aligned) - 1.0) / 2.0
+        rot.append(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return CameraPoseErrors(np.asarray(rot), np.linalg.norm(centers - reference.centers_world, axis=-1), sim.scale)
