@@ -87,9 +87,9 @@ def pcp(pred: ArrayLike, gt: ArrayLike, actors: tuple[int, ...] = (0, 1, 2)) -> 
         Ground truth per actor; an actor is present in a frame when all its joints are finite.
     actors : indices of the actors scored (actors 1-3 by default)
 
-    For each present actor, the predicted person with the smallest mean joint error is matched (no
-    prediction: every part wrong); a part is correct when the mean of its two endpoint errors is
-    <= 0.5 x its ground-truth length.
+    For each present actor, the predicted person with the smallest mean joint error (over its
+    non-missing joints) is matched (no prediction: every part wrong); a part is correct when the mean of
+    its two endpoint errors is <= 0.5 x its ground-truth length; a part with a missing endpoint is wrong.
     """
     P = check_shape("pred", pred, (None, None, 14, 3))
     G = check_shape("gt", gt, (P.shape[0], None, 14, 3))
@@ -102,10 +102,12 @@ def pcp(pred: ArrayLike, gt: ArrayLike, actors: tuple[int, ...] = (0, 1, 2)) -> 
             if not np.isfinite(G[t, a]).all():
                 continue
             total[a] += 1
-            err = np.linalg.norm(P[t] - G[t, a][None], axis=-1).mean(-1)  # (P,)
-            if not np.isfinite(err).any():
+            d = np.linalg.norm(P[t] - G[t, a][None], axis=-1)  # (P, 14)
+            n_seen = np.isfinite(d).sum(-1)
+            if not n_seen.any():
                 continue
-            p = int(np.nanargmin(err))
+            mean_err = np.where(n_seen > 0, np.where(np.isfinite(d), d, 0.0).sum(-1) / np.maximum(n_seen, 1), np.inf)
+            p = int(np.argmin(mean_err))
             length = np.linalg.norm(gt_a[t, a] - gt_b[t, a], axis=-1)
             e = 0.5 * (np.linalg.norm(pr_a[t, p] - gt_a[t, a], axis=-1) + np.linalg.norm(pr_b[t, p] - gt_b[t, a], axis=-1))
             correct[a] += e <= 0.5 * length

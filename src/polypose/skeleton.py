@@ -127,11 +127,12 @@ BODY25 = Skeleton(
     ),
 )
 
-#: OpenPose BODY25 part-affinity-field order (limb k joins joints BODY25_PAF_PAIRS[k]), as in OpenPose's
-#: poseParameters; the Shelf detection files store one PAF score matrix per pair in this order.
+#: OpenPose BODY25 part-affinity-field order as the network outputs it (limb k joins joints
+#: BODY25_PAF_PAIRS[k]); the Shelf detection files (4D Association's format, its ``skel.h`` pafDict) store
+#: one PAF score matrix per pair in this order.
 BODY25_PAF_PAIRS: tuple[tuple[int, int], ...] = (
-    (1, 8), (1, 2), (1, 5), (2, 3), (3, 4), (5, 6), (6, 7), (8, 9), (9, 10), (10, 11), (8, 12), (12, 13),
-    (13, 14), (1, 0), (0, 15), (15, 17), (0, 16), (16, 18), (2, 17), (5, 18), (14, 19), (19, 20), (14, 21),
+    (1, 8), (9, 10), (10, 11), (8, 9), (8, 12), (12, 13), (13, 14), (1, 2), (2, 3), (3, 4), (2, 17), (1, 5),
+    (5, 6), (6, 7), (5, 18), (1, 0), (0, 15), (0, 16), (15, 17), (16, 18), (14, 19), (19, 20), (14, 21),
     (11, 22), (22, 23), (11, 24),
 )
 

@@ -11,7 +11,7 @@ from ..camera import Rig
 from ..conventions import FloatArray
 from ..errors import FileFormatError
 from ..io.calibration import read_shelf_calibration
-from ..io.detections import JointCandidates, read_shelf_candidates
+from ..io.detections import Detections2D, JointCandidates, read_shelf_candidates
 
 #: Shelf frames covered by the detection files.
 DETECTION_FRAMES = range(300, 601)
@@ -72,3 +72,46 @@ def load_shelf(data_dir: str | Path) -> tuple[Rig, ShelfGroundTruth, list[JointC
     gt = read_shelf_ground_truth(root / "gt_frames_300_449.txt")
     dets = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
     return rig, gt, dets
+
+
+def select_actor_detections(
+    dets: Detections2D, rig: Rig, gt: ShelfGroundTruth, max_median_px: float = 40.0, ambiguity_ratio: float = 1.5
+) -> tuple[FloatArray, FloatArray]:
+    """Pick, per camera, frame and ground-truth actor, the detected person that is unambiguously that actor.
+
+    This uses the ground truth, so it is an evaluation aid (what a perfect cross-view association would
+    give), not an association method. A detection is taken when the median distance of its joints to the
+    actor's projected ground truth (the joints SHELF14 shares with BODY25) is <= ``max_median_px`` and
+    the next-nearest detection is at least ``ambiguity_ratio`` times farther.
+
+    Returns
+    -------
+    keypoints (C, T, A, 25, 2) px and confidence (C, T, A, 25), NaN / 0 where nothing was taken.
+    """
+    from ..skeleton import BODY25, SHELF14
+
+    shared = [n for n in SHELF14.joints if n in BODY25]
+    i_gt = [SHELF14.index(n) for n in shared]
+    i_det = [BODY25.index(n) for n in shared]
+    frames = list(dets.frames)
+    C, A = len(rig), gt.points_3d.shape[1]
+    kp = np.full((C, len(gt.frames), A, 25, 2), np.nan)
+    conf = np.zeros((C, len(gt.frames), A, 25))
+    for c in range(C):
+        proj = rig[c].project(gt.points_3d[:, :, i_gt])  # (T, A, S, 2)
+        for t, frame in enumerate(gt.frames):
+            td = frames.index(frame)
+            people = dets.keypoints[c, td][:, i_det]  # (P, S, 2)
+            for a in np.nonzero(gt.present[t])[0]:
+                d = np.linalg.norm(people - proj[t, a][None], axis=-1)  # (P, S)
+                enough = np.isfinite(d).sum(-1) >= 4
+                if not enough.any():
+                    continue
+                med = np.where(enough, np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=-1), np.inf)
+                order = np.argsort(med)
+                best = med[order[0]]
+                second = med[order[1]] if len(order) > 1 else np.inf
+                if best <= max_median_px and second >= ambiguity_ratio * best:
+                    kp[c, t, a] = dets.keypoints[c, td, order[0]]
+                    conf[c, t, a] = dets.confidence[c, td, order[0]]
+    return kp, conf

@@ -247,7 +247,8 @@ def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float
 
     Limbs are taken in BODY25_PAF_PAIRS order; within a limb, candidate connections are accepted greedily
     by decreasing score, each candidate used once; a connection extends the person that already holds one
-    of its ends, or starts a new person. Connections that would join two different people are skipped.
+    of its ends, or starts a new person; when its ends belong to two fragments with no joint in common
+    the fragments are merged (limbs are not taken root-first), otherwise it is skipped.
 
     Returns
     -------
@@ -268,6 +269,10 @@ def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float
                 continue
             pa, pb = owner.get((a, int(ca))), owner.get((b, int(cb)))
             if pa is not None and pb is not None:
+                if pa != pb and not ((people[pa] >= 0) & (people[pb] >= 0)).any():
+                    _merge(people, owner, pa, pb)  # two fragments of one person joined by this limb
+                    used_a.add(int(ca))
+                    used_b.add(int(cb))
                 continue
             if pa is not None:
                 person = pa
@@ -282,7 +287,7 @@ def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float
                     owner[(joint, cand)] = person
             used_a.add(int(ca))
             used_b.add(int(cb))
-    kept = [p for p in people if (p >= 0).sum() >= min_joints]
+    kept = [p for p in people if (p >= 0).sum() >= min_joints]  # merged-away fragments are all -1
     kp = np.full((len(kept), 25, 2), np.nan)
     conf = np.zeros((len(kept), 25))
     for p, idx in enumerate(kept):
@@ -290,6 +295,14 @@ def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float
             kp[p, j] = joints[j][idx[j], :2]
             conf[p, j] = joints[j][idx[j], 2]
     return kp, conf
+
+
+def _merge(people: list[NDArray[np.int64]], owner: dict[tuple[int, int], int], keep: int, gone: int) -> None:
+    for joint in np.nonzero(people[gone] >= 0)[0]:
+        cand = int(people[gone][joint])
+        people[keep][joint] = cand
+        owner[(int(joint), cand)] = keep
+    people[gone][:] = -1
 
 
 def candidates_to_detections(cands: Sequence[JointCandidates], camera_names: Sequence[str],
