@@ -1,7 +1,17 @@
 import numpy as np
 import pytest
 
-from polypose.skeleton import BLAZEPOSE33, BODY25, COCO17, PANOPTIC15, PANOPTIC19, SHELF14, SKELETONS, convert_joints, get_skeleton
+from polypose.skeleton import (
+    BLAZEPOSE33,
+    BODY25,
+    COCO17,
+    PANOPTIC15,
+    PANOPTIC19,
+    SHELF14,
+    SKELETONS,
+    convert_joints,
+    get_skeleton,
+)
 
 
 @pytest.mark.parametrize("skel", list(SKELETONS.values()), ids=list(SKELETONS))

@@ -34,8 +34,8 @@ def version() -> None:
 
 @app.command()
 def info(
-    calibration: Annotated[Path, typer.Argument(help="calibration file (.toml, .qca.txt, Panoptic/Shelf/VoxelPose .json)")],
-    fmt: Annotated[str | None, typer.Option("--format", help=f"one of {', '.join(FORMATS)}; detected if omitted")] = None,
+    calibration: Annotated[Path, typer.Argument(help="calibration (.toml, .qca.txt, Panoptic/Shelf/VoxelPose .json)")],
+    fmt: Annotated[str | None, typer.Option("--format", help=f"one of {', '.join(FORMATS)}; default: detect")] = None,
     plot: Annotated[Path | None, typer.Option(help="save a top-down plot of the rig to this PNG")] = None,
 ) -> None:
     """Print the cameras of a calibration: resolution, focal length, centre, viewing direction."""

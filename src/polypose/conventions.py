@@ -53,7 +53,8 @@ def check_shape(name: str, array: ArrayLike, expected: Sequence[int | str | None
         The value to check.
     expected : sequence of int, str or None
         Trailing shape. An int must match exactly; a str names a dimension that must agree wherever the
-        same name appears; None matches anything. A leading ``"..."`` allows any number of batch dims.
+        same name appears; None matches anything. A leading ``"..."`` allows any number of
+        batch dims.
 
     Raises
     ------
@@ -70,9 +71,9 @@ def check_shape(name: str, array: ArrayLike, expected: Sequence[int | str | None
     if shape_ok:
         tail = arr.shape[arr.ndim - len(spec):]
         for want, got in zip(spec, tail, strict=True):
-            if isinstance(want, int) and want != got:
-                shape_ok = False
-            elif isinstance(want, str) and named.setdefault(want, got) != got:
+            fixed_bad = isinstance(want, int) and want != got
+            named_bad = isinstance(want, str) and named.setdefault(want, got) != got
+            if fixed_bad or named_bad:
                 shape_ok = False
     if not shape_ok:
         want_txt = "(" + ", ".join("*" if w is None else str(w) for w in expected) + ")"

@@ -1,5 +1,7 @@
-"""Accuracy metrics: MPJPE, PA-MPJPE, ACTOR's hip-aligned error, Shelf/Campus PCP, reprojection and
-camera pose errors. Inputs in metres / pixels; NaN marks missing joints and is left out of every mean.
+"""Accuracy metrics: 3D joint, PCP, reprojection and camera pose errors.
+
+MPJPE, PA-MPJPE, ACTOR's hip-aligned error, Shelf/Campus PCP, reprojection and camera pose errors.
+Inputs in metres / pixels; NaN marks missing joints and is left out of every mean.
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ def pcp(pred: ArrayLike, gt: ArrayLike, actors: tuple[int, ...] = (0, 1, 2)) -> 
             mean_err = np.where(n_seen > 0, np.where(np.isfinite(d), d, 0.0).sum(-1) / np.maximum(n_seen, 1), np.inf)
             p = int(np.argmin(mean_err))
             length = np.linalg.norm(gt_a[t, a] - gt_b[t, a], axis=-1)
-            e = 0.5 * (np.linalg.norm(pr_a[t, p] - gt_a[t, a], axis=-1) + np.linalg.norm(pr_b[t, p] - gt_b[t, a], axis=-1))
+            e_a = np.linalg.norm(pr_a[t, p] - gt_a[t, a], axis=-1)
+            e = 0.5 * (e_a + np.linalg.norm(pr_b[t, p] - gt_b[t, a], axis=-1))
             correct[a] += e <= 0.5 * length
     with np.errstate(invalid="ignore", divide="ignore"):
         per_part = 100.0 * correct / total[:, None]
@@ -145,8 +148,10 @@ class CameraPoseErrors:
 
 
 def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -> CameraPoseErrors:
-    """Rotation (degrees) and centre (m) errors per camera, matched by position, after aligning the
-    estimated camera centres to the reference ones by a similarity (needs >= 3 cameras)."""
+    """Rotation (degrees) and centre (m) errors per camera, matched by position.
+
+    Computed after aligning the estimated camera centres to the reference ones by a similarity (needs >= 3 cameras).
+    """
     if len(estimate) != len(reference):
         raise ValueError(f"rigs differ in size: {len(estimate)} vs {len(reference)}")
     sim = align_similarity(estimate.centers_world, reference.centers_world, with_scale)

@@ -40,7 +40,8 @@ def random_rig(
         target = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.1, 3)
         f = focal_px * rng.uniform(0.9, 1.1)
         w, h = image_size
-        K = np.array([[f, 0, w / 2 - 0.5 + rng.normal(0, 10)], [0, f * rng.uniform(0.99, 1.01), h / 2 - 0.5], [0, 0, 1]])
+        cx = w / 2 - 0.5 + rng.normal(0, 10)
+        K = np.array([[f, 0, cx], [0, f * rng.uniform(0.99, 1.01), h / 2 - 0.5], [0, 0, 1]])
         dist = np.zeros(5)
         if distortion:
             dist = np.array([rng.uniform(-0.25, 0.05), rng.uniform(-0.05, 0.1), rng.normal(0, 1e-3),

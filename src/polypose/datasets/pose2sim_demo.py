@@ -1,5 +1,6 @@
-"""The Pose2Sim demo (4 calibrated cameras, single- and two-person videos, Qualisys calibration), taken
-from the PyPI wheel ``pose2sim==0.10.49`` (BSD-3) into the user cache on first use; never committed.
+"""The Pose2Sim demo: 4 calibrated cameras, single- and two-person videos, Qualisys calibration.
+
+Taken from the PyPI wheel ``pose2sim==0.10.49`` (BSD-3) into the user cache on first use; never committed.
 """
 
 from __future__ import annotations

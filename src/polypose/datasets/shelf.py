@@ -37,12 +37,14 @@ class ShelfGroundTruth:
     @property
     def present(self) -> np.ndarray:
         """(T, 4) bool: actor annotated in the frame."""
-        return np.isfinite(self.points_3d).all(axis=(-1, -2))
+        return np.asarray(np.isfinite(self.points_3d).all(axis=(-1, -2)))
 
 
 def read_shelf_ground_truth(path: str | Path, first_frame: int = 300) -> ShelfGroundTruth:
-    """Read ``gt_frames_*.txt``: header ``J T``, per frame the number of people, then per person an
-    actor-id line and 4 rows of J values (x, y, z in m, valid flag). Only the 14 official joints are kept.
+    """Read ``gt_frames_*.txt`` (4D Association layout).
+
+    Header ``J T``, per frame the number of people, then per person an actor-id line and 4 rows of J
+    values (x, y, z in m, valid flag). Only the 14 official joints are kept.
     """
     path = Path(path)
     tokens = path.read_text().split()
@@ -61,7 +63,8 @@ def read_shelf_ground_truth(path: str | Path, first_frame: int = 300) -> ShelfGr
                 xyz[block[3, :14] <= 0] = np.nan
                 pts[t, actor] = xyz
     except (IndexError, ValueError) as exc:
-        raise FileFormatError(f"not a Shelf ground-truth file ({exc})", path, "expected the 4D Association layout") from exc
+        raise FileFormatError(f"not a Shelf ground-truth file ({exc})", path,
+                              "expected the 4D Association layout") from exc
     return ShelfGroundTruth(np.arange(first_frame, first_frame + n_frames), pts)
 
 

@@ -452,10 +452,8 @@ def triangulate(
     batch = x.shape[1:-1]
     C = P.shape[0]
     x = np.ascontiguousarray(x.reshape(C, -1, 2))
-    if confidence is None:
-        w_in = np.ones(x.shape[:2])
-    else:
-        w_in = check_shape("confidence", confidence, (C, *batch)).reshape(C, -1)
+    w_in = np.ones(x.shape[:2]) if confidence is None else check_shape("confidence", confidence, (C, *batch))
+    w_in = w_in.reshape(C, -1)
     use = np.empty(x.shape[:2], dtype=np.bool_)
     N = x.shape[1]
     X = np.empty((N, 3))

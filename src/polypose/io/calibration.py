@@ -1,5 +1,7 @@
-"""Calibration files: CMU Panoptic JSON, Shelf ``calibration_metres.json``, VoxelPose JSON (Shelf, Campus,
-Panoptic demos), Qualisys ``.qca.txt`` (Pose2Sim demo) and the Pose2Sim/aniposelib TOML (read and write).
+"""Calibration files: read and write every rig format polypose meets.
+
+CMU Panoptic JSON, Shelf ``calibration_metres.json``, VoxelPose JSON (Shelf, Campus, Panoptic demos),
+Qualisys ``.qca.txt`` (Pose2Sim demo) and the Pose2Sim/aniposelib TOML (read and write).
 
 Every reader returns a :class:`~polypose.camera.Rig` in polypose's conventions (metres, OpenCV camera
 frame, ``x_cam = R X_world + t``) and raises :class:`~polypose.errors.FileFormatError` naming the file
@@ -174,8 +176,10 @@ def read_qualisys_calibration(path: str | Path) -> Rig:
 
 # --- Pose2Sim / aniposelib TOML ------------------------------------------------------------------------
 def read_toml_calibration(path: str | Path) -> Rig:
-    """Read a Pose2Sim/aniposelib TOML: one table per camera with ``name``, ``size`` [w, h], ``matrix``,
-    ``distortions`` (k1 k2 p1 p2), ``rotation`` (Rodrigues vector) and ``translation`` (m), cam_from_world.
+    """Read a Pose2Sim/aniposelib TOML calibration.
+
+    One table per camera with ``name``, ``size`` [w, h], ``matrix``, ``distortions`` (k1 k2 p1 p2),
+    ``rotation`` (Rodrigues vector) and ``translation`` (m), both cam_from_world.
     """
     path = Path(path)
     _existing(path)

@@ -106,7 +106,8 @@ def read_openpose_folder(folder: str | Path, skeleton: Skeleton | None = None
             flat = [np.asarray(p["pose_keypoints_2d"], float).reshape(-1, 3) for p in people]
             ids = [int((p.get("person_id") or [-1])[0]) for p in people]
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(f"not an OpenPose JSON file ({exc})", f, "expected people[].pose_keypoints_2d") from exc
+            raise FileFormatError(f"not an OpenPose JSON file ({exc})", f,
+                                  "expected people[].pose_keypoints_2d") from exc
         for arr in flat:
             if skeleton is None:
                 if len(arr) not in _BY_COUNT:
@@ -139,7 +140,8 @@ def read_openpose_cameras(folders: Sequence[str | Path], camera_names: Sequence[
     frames = results[0][0]
     for folder, r in zip(folders, results, strict=True):
         if r[4] is not skel:
-            raise FileFormatError(f"uses {r[4].name}, the first camera {skel.name}", folder, "use one layout for all cameras")
+            raise FileFormatError(f"uses {r[4].name}, the first camera {skel.name}", folder,
+                                  "use one layout for all cameras")
         if not np.array_equal(r[0], frames):
             raise FileFormatError(f"has {len(r[0])} frames, the first camera {len(frames)}", folder,
                                   "every camera needs the same frames (synchronised videos)")

@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import ArrayLike  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import ArrayLike
 
-from ..camera import Rig  # noqa: E402
+from ..camera import Rig
 
 
 def plot_rig_top_down(rig: Rig, path: str | Path, title: str = "", points_3d: ArrayLike | None = None) -> Path:

@@ -1,0 +1,43 @@
+# polypose: every target sets itself up from scratch on a fresh machine (Python 3.11 + the package registry).
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BENCH_VENV := .venv-bench
+STAMP := $(VENV)/.installed
+BENCH_STAMP := $(BENCH_VENV)/.installed
+
+.PHONY: all venv test lint demo bench clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install -q --upgrade "pip==26.0.1" "setuptools==80.9.0"
+	$(VENV)/bin/python -m pip install -q --no-build-isolation -e ".[dev]"
+	touch $@
+
+venv: $(STAMP)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check src tests bench examples
+	$(VENV)/bin/mypy
+
+test: lint
+	$(VENV)/bin/python -m pytest -q
+
+demo: $(STAMP)
+	$(VENV)/bin/python examples/01_shelf_triangulation.py --out out/demo
+
+# Peers (aniposelib, Pose2Sim) live in a separate environment: their pins must not touch polypose's.
+$(BENCH_STAMP): pyproject.toml bench/requirements.txt
+	$(PYTHON) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/python -m pip install -q --upgrade "pip==26.0.1" "setuptools==80.9.0"
+	$(BENCH_VENV)/bin/python -m pip install -q --no-build-isolation -e .
+	$(BENCH_VENV)/bin/python -m pip install -q -r bench/requirements.txt
+	$(BENCH_VENV)/bin/python -m pip install -q --no-deps "pose2sim==0.10.49"
+	touch $@
+
+bench: $(BENCH_STAMP)
+	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
+
+clean:
+	rm -rf $(VENV) $(BENCH_VENV) out
