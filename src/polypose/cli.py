@@ -23,7 +23,7 @@ from .io.results import write_points
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="3D poses of every person in a scene, from cameras.")
-console = Console()
+console = Console(width=130)
 
 
 @app.command()

@@ -110,7 +110,8 @@ def select_actor_detections(
                 enough = np.isfinite(d).sum(-1) >= 4
                 if not enough.any():
                     continue
-                med = np.where(enough, np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=-1), np.inf)
+                med = np.full(len(d), np.inf)
+                med[enough] = np.nanmedian(d[enough], axis=-1)
                 order = np.argsort(med)
                 best = med[order[0]]
                 second = med[order[1]] if len(order) > 1 else np.inf

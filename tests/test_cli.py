@@ -1,0 +1,70 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from polypose.io.calibration import write_toml_calibration
+from polypose.io.detections import write_openpose_folder
+from polypose.io.results import read_points
+from polypose.skeleton import BODY25
+from polypose.testing import observe, random_rig
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "polypose.cli", *args], capture_output=True, text=True, check=False)
+
+
+def test_help_and_version():
+    assert "triangulate" in run("--help").stdout
+    out = run("version")
+    assert out.returncode == 0 and out.stdout.strip()
+
+
+def test_info_prints_rig_and_plot(tmp_path, rng):
+    rig = random_rig(rng, n_cameras=3)
+    write_toml_calibration(rig, tmp_path / "c.toml")
+    out = run("info", str(tmp_path / "c.toml"), "--plot", str(tmp_path / "rig.png"))
+    assert out.returncode == 0, out.stderr
+    assert "cam02" in out.stdout and (tmp_path / "rig.png").stat().st_size > 1000
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    (tmp_path / "bad.toml").write_text("not = [toml")
+    out = run("info", str(tmp_path / "bad.toml"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bad.toml" in lines[0] and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_triangulate_a_synthetic_person(tmp_path, rng, suffix):
+    rig = random_rig(rng, n_cameras=4)
+    write_toml_calibration(rig, tmp_path / "calib.toml")
+    T = 5
+    X = rng.normal(0, 0.3, (T, 25, 3)) + [0, 0, 1]
+    x, w = observe(rig, X, rng, noise_px=0.5)
+    for c, cam in enumerate(rig):
+        # a second, fainter person in every image: the command must pick the confident one
+        decoy = x[c] + 200.0
+        kp = np.stack([x[c], decoy], axis=1)
+        conf = np.stack([w[c], 0.1 * w[c]], axis=1)
+        write_openpose_folder(tmp_path / "pose" / f"{cam.name}_json", range(T), kp, conf)
+    out_file = tmp_path / f"points{suffix}"
+    out = run("triangulate", str(tmp_path / "pose"), "--calibration", str(tmp_path / "calib.toml"), "--out", str(out_file))
+    assert out.returncode == 0, out.stderr
+    frames, joints, pts = read_points(out_file)
+    assert joints == list(BODY25.joints) and frames.tolist() == list(range(T))
+    err = np.linalg.norm(pts - X, axis=-1)
+    assert np.nanmedian(err) < 0.005
+    if suffix == ".json":
+        assert json.loads(out_file.read_text())["units"].startswith("m")
+
+
+def test_triangulate_missing_camera_folder(tmp_path, rng):
+    rig = random_rig(rng, n_cameras=2)
+    write_toml_calibration(rig, tmp_path / "calib.toml")
+    (tmp_path / "pose" / "cam00_json").mkdir(parents=True)
+    out = run("triangulate", str(tmp_path / "pose"), "--calibration", str(tmp_path / "calib.toml"), "--out", "x.json")
+    assert out.returncode == 2 and "cam01" in out.stderr
