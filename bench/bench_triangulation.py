@@ -23,10 +23,10 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from polypose import TriangulationOptions, triangulate  # noqa: E402
-from polypose.testing import dome_rig, observe, random_points  # noqa: E402
+from polypose import TriangulationOptions, triangulate
+from polypose.testing import dome_rig, observe, random_points
 
 VIEWS = (5, 10, 31)
 SIZES = (1_000, 10_000, 100_000)
@@ -82,9 +82,11 @@ def aniposelib_runner(rig, x: np.ndarray) -> Callable[[], np.ndarray] | None:  #
         print(f"aniposelib unavailable: {exc}", file=sys.stderr)
         return None
     cams = [ACamera(name=c.name, size=c.image_size, matrix=c.K, dist=c.dist[:4],
-                    rvec=cv2.Rodrigues(np.asarray(c.R_cam_from_world))[0].ravel(), tvec=c.t_cam_from_world) for c in rig]
+                    rvec=cv2.Rodrigues(np.asarray(c.R_cam_from_world))[0].ravel(), tvec=c.t_cam_from_world)
+            for c in rig]
     group = CameraGroup(cams)
-    return lambda: np.asarray(group.triangulate(x, undistort=False, progress=False))
+    # aniposelib works in normalized coordinates: undistort=True applies K^-1 (and the zero distortion)
+    return lambda: np.asarray(group.triangulate(x, undistort=True, progress=False))
 
 
 def error_mm(est: np.ndarray, X: np.ndarray) -> float:
@@ -123,7 +125,8 @@ def main() -> None:
             for method in ("dlt", "robust", "pairwise"):
                 m = n if method != "pairwise" or views < 31 else min(n, 10_000)
                 opts = TriangulationOptions(method=method, max_reproj_error_px=4 * NOISE_PX)  # type: ignore[arg-type]
-                dt, res = best_time(lambda o=opts, m=m: triangulate(x[:, :m], P, w[:, :m], o).points_3d, reps)
+                dt, res = best_time(lambda o=opts, m=m, x=x, w=w, P=P: triangulate(x[:, :m], P, w[:, :m], o).points_3d,
+                                    reps)
                 rates[method] = m / dt
                 cells.append(f"{m / dt / 1e6:.2f} M ({error_mm(res, X[:m]):.1f})")
             n_ani = min(n, 10_000)
