@@ -1,0 +1,62 @@
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from polypose import Camera, Rig
+from polypose.geometry.similarity import align_similarity
+from polypose.metrics import camera_pose_errors, hip_aligned_error, mpjpe, pa_mpjpe, pcp, reprojection_errors
+from polypose.skeleton import PANOPTIC15
+from polypose.testing import random_points, random_rig
+
+
+def test_similarity_recovers_a_known_transform(rng):
+    X = random_points(rng, 50)
+    R = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
+    Y = 1.7 * X @ R.T + [1.0, 2.0, -0.5]
+    sim = align_similarity(X, Y)
+    assert abs(sim.scale - 1.7) < 1e-12
+    np.testing.assert_allclose(sim.apply(X), Y, atol=1e-12)
+    assert np.isnan(align_similarity(X[:2], Y[:2]).scale)  # too few points: a value, not an exception
+
+
+def test_mpjpe_pa_and_hip_aligned(rng):
+    gt = rng.normal(size=(4, 15, 3))
+    shifted = gt + [0.1, 0.0, 0.0]
+    assert abs(mpjpe(shifted, gt) - 0.1) < 1e-12
+    assert hip_aligned_error(shifted, gt, PANOPTIC15) < 1e-12  # a pure translation vanishes after hip alignment
+    R = Rotation.from_rotvec([0.0, 0.0, 0.5]).as_matrix()
+    assert pa_mpjpe(2.0 * gt @ R.T, gt) < 1e-9
+    gt_nan = gt.copy()
+    gt_nan[0, 0] = np.nan
+    assert np.isfinite(mpjpe(shifted, gt_nan))
+
+
+def test_pcp_counts_parts_and_missing_predictions(rng):
+    gt = np.full((2, 4, 14, 3), np.nan)
+    gt[:, 0] = rng.normal(size=(14, 3))
+    pred = gt[:, :1].copy()
+    assert pcp(pred, gt).per_actor[0] == 100.0
+    far = pred + 10.0
+    assert pcp(far, gt).per_actor[0] == 0.0
+    half = pred.copy()
+    half[1] = np.nan  # no prediction in the second frame: all its parts wrong
+    assert pcp(half, gt).per_actor[0] == 50.0
+    assert np.isnan(pcp(pred, gt).per_actor[1])  # actor never present
+
+
+def test_camera_pose_errors_after_similarity(rng):
+    rig = random_rig(rng, n_cameras=5)
+    R_w = Rotation.from_rotvec([0.1, 0.4, -0.2]).as_matrix()
+    s, t = 2.5, np.array([1.0, -3.0, 0.5])
+    # the same rig expressed in another world frame X' = s R_w X + t: x_cam (times s) = R R_w^T X' + s t_c - R R_w^T t
+    moved = Rig(tuple(Camera(c.name, c.K, c.dist, c.R_cam_from_world @ R_w.T,
+                             s * c.t_cam_from_world - c.R_cam_from_world @ R_w.T @ t, c.image_size) for c in rig))
+    err = camera_pose_errors(moved, rig)
+    assert err.rotation_deg.max() < 1e-6 and err.center_m.max() < 1e-9
+    assert abs(err.scale - 1 / s) < 1e-9
+
+
+def test_reprojection_errors(rng):
+    rig = random_rig(rng, n_cameras=3)
+    X = random_points(rng, 10)
+    obs = rig.project(X) + [3.0, 4.0]
+    np.testing.assert_allclose(reprojection_errors(rig, X, obs), 5.0)
