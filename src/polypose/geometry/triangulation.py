@@ -164,9 +164,9 @@ def _pack(x, conf, min_conf, weighted, start, m, obs, use, count):  # pragma: no
 
 @numba.njit(cache=True, fastmath=_FLAGS, boundscheck=False)
 def _solve_block(G, obs, m, acc, X):  # pragma: no cover - compiled
-    """Weighted DLT of the m packed points at once (SIMD over points); X (m, 3); returns nothing.
+    """Weighted DLT of the m packed points at once (SIMD over points) into X (m, 3).
 
-    Degenerate systems give non-finite or flagged values; the caller checks with _degenerate_block.
+    Degenerate systems give NaN; the caller sends those points through the scalar path, which reports why.
     """
     acc[:, :m] = 0.0
     for c in range(G.shape[0]):
