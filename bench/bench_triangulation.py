@@ -111,9 +111,10 @@ def main() -> None:
         " (x, y, confidence as float64 per view).",
         "",
     ]
-    header = "| views | points | polypose dlt | polypose robust | polypose pairwise | aniposelib triangulate | " \
+    header = "| views | points | polypose dlt | polypose dlt unweighted | polypose robust | polypose pairwise | " \
+             "aniposelib triangulate | " \
              "Pose2Sim weighted_triangulation | dlt / aniposelib | dlt / Pose2Sim | dlt % of memory limit |"
-    lines += [header, "|" + "---|" * 10]
+    lines += [header, "|" + "---|" * 11]
     for views in VIEWS:
         rig = dome if views == 31 else dome.subset(list(range(0, 31, 31 // views))[:views])
         P = rig.projection_matrices
@@ -122,12 +123,13 @@ def main() -> None:
             x, w = observe(rig, X, rng, NOISE_PX, MISSING)
             reps = 5 if n <= 10_000 else 3
             cells, rates = [], {}
-            for method in ("dlt", "robust", "pairwise"):
+            for method, weighted in (("dlt", True), ("dlt", False), ("robust", True), ("pairwise", True)):
                 m = n if method != "pairwise" or views < 31 else min(n, 10_000)
-                opts = TriangulationOptions(method=method, max_reproj_error_px=4 * NOISE_PX)  # type: ignore[arg-type]
+                opts = TriangulationOptions(method=method, max_reproj_error_px=4 * NOISE_PX,  # type: ignore[arg-type]
+                                            weighted=weighted)
                 dt, res = best_time(lambda o=opts, m=m, x=x, w=w, P=P: triangulate(x[:, :m], P, w[:, :m], o).points_3d,
                                     reps)
-                rates[method] = m / dt
+                rates[method if weighted else "unweighted"] = m / dt
                 cells.append(f"{m / dt / 1e6:.2f} M ({error_mm(res, X[:m]):.1f})")
             n_ani = min(n, 10_000)
             ani = aniposelib_runner(rig, x[:, :n_ani])
