@@ -131,22 +131,16 @@ def main() -> None:
                                     reps)
                 rates[method if weighted else "unweighted"] = m / dt
                 cells.append(f"{m / dt / 1e6:.2f} M ({error_mm(res, X[:m]):.1f})")
-            n_ani = min(n, 10_000)
-            ani = aniposelib_runner(rig, x[:, :n_ani])
-            if ani is not None:
-                dt, res = best_time(ani, 1)
-                rates["ani"] = n_ani / dt
-                cells.append(f"{n_ani / dt / 1e3:.0f} k ({error_mm(res, X[:n_ani]):.1f})")
-            else:
-                cells.append("n/a")
-            n_p2s = min(n, 2_000)
-            p2s = pose2sim_runner(P, x[:, :n_p2s], w[:, :n_p2s])
-            if p2s is not None:
-                dt, res = best_time(p2s, 1)
-                rates["p2s"] = n_p2s / dt
-                cells.append(f"{n_p2s / dt / 1e3:.1f} k ({error_mm(res, X[:n_p2s]):.1f})")
-            else:
-                cells.append("n/a")
+            n_ani, n_p2s = min(n, 10_000), min(n, 2_000)
+            peers = (("ani", n_ani, aniposelib_runner(rig, x[:, :n_ani])),
+                     ("p2s", n_p2s, pose2sim_runner(P, x[:, :n_p2s], w[:, :n_p2s])))
+            for key, m, runner in peers:
+                if runner is None:
+                    cells.append("n/a")
+                    continue
+                dt, res = best_time(runner, 1)
+                rates[key] = m / dt
+                cells.append(f"{m / dt / 1e3:.1f} k ({error_mm(res, X[:m]):.1f})")
             ratio = [f"{rates['dlt'] / rates[k]:.0f}x" if k in rates else "n/a" for k in ("ani", "p2s")]
             limit = bw / (24 * views)
             lines.append(f"| {views} | {n:,} | " + " | ".join(cells) + f" | {ratio[0]} | {ratio[1]} | "

@@ -9,7 +9,8 @@ One implementation with three methods (``TriangulationOptions.method``):
     a of each view, solved in closed form per point in a compiled kernel (no Python loop per point).
 ``"robust"``
     DLT, then while the worst used view reprojects farther than ``max_reproj_error_px`` and more than
-    ``min_views`` views remain, drop that view and solve again. Costs one extra pass on outlier-free data.
+    ``min_views`` views remain, drop that view and solve again. On outlier-free data it costs what DLT
+    costs: the worst view is found in the same reprojection pass.
 ``"pairwise"``
     ACTOR (§2): triangulate every pair of views, drop pairs whose mean reprojection error is
     >= ``pairwise_max_reproj_error_px`` (100 px in the paper), fuse the rest by per-coordinate median.

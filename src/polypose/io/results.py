@@ -19,7 +19,8 @@ from ..skeleton import Skeleton
 
 
 def _nullable(a: np.ndarray) -> list:
-    return np.where(np.isfinite(a), np.round(a, 6), np.nan).astype(object).tolist() if a.size else []
+    """Nested lists with NaN as None (JSON null)."""
+    return np.where(np.isfinite(a), np.round(a, 6), None).tolist()
 
 
 def write_points(path: str | Path, frames: ArrayLike, skeleton: Skeleton, result: TriangulationResult) -> Path:
@@ -42,7 +43,7 @@ def write_points(path: str | Path, frames: ArrayLike, skeleton: Skeleton, result
                 "points_3d": _nullable(result.points_3d), "reproj_error_px": _nullable(result.reproj_error_px),
                 "n_views": result.n_views.tolist(), "units": "m, world z up",
             }
-            tmp.write_text(json.dumps(doc).replace("NaN", "null"))
+            tmp.write_text(json.dumps(doc, allow_nan=False))
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)
