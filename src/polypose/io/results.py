@@ -20,7 +20,9 @@ from ..skeleton import Skeleton
 
 def _nullable(a: np.ndarray) -> list:
     """Nested lists with NaN as None (JSON null)."""
-    return np.where(np.isfinite(a), np.round(a, 6), None).tolist()
+    out = np.round(a, 6).astype(object)
+    out[~np.isfinite(a)] = None
+    return out.tolist()
 
 
 def write_points(path: str | Path, frames: ArrayLike, skeleton: Skeleton, result: TriangulationResult) -> Path:
