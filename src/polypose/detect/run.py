@@ -1,0 +1,261 @@
+"""Detect everyone in every camera of a session, through the detection cache, optionally one process per camera.
+
+:func:`detect_session` is the entry point: it returns :class:`SessionDetections` (per camera arrays, and
+``to_detections2d()`` for the rest of polypose). Finished chunks of frames are stored as they complete, so an
+interrupted run resumes where it stopped. Tracking restarts at a resumed chunk (the detector runs on its first
+frame), which is the only difference from an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..conventions import FloatArray
+from ..io.detection_cache import CacheKey
+from ..io.detections import Detections2D
+from ..io.video import FrameRange, FrameSource, Session, open_source
+from ..skeleton import BLAZEPOSE33
+from .blazepose import LANDMARK_SIZE, N_BODY, BlazePoseOptions, BlazePoseTracker, FramePeople
+
+ProgressFn = Callable[[str, int, int], None]
+"""progress(camera, frames done, frames total)"""
+
+
+@dataclass(frozen=True, eq=False)
+class CameraDetections:
+    """One camera's BlazePose output over its frames (shapes: T frames, P person slots).
+
+    Attributes
+    ----------
+    name : str
+    image_size : (w, h)
+    frames : (T,) int64
+    keypoints : (T, P, 33, 2) px, NaN padding
+    visibility : (T, P, 33) in [0, 1]
+    presence : (T, P)
+    track_id : (T, P) int64, -1 padding
+    world_m : (T, P, 33, 3) m, hip-centred, the model's own 3D estimate
+    roi : (T, P, 4) crop centre x, y (continuous px), side px, angle rad
+    masks : (T, P, 256, 256) uint8 or None
+    timings_s : dict
+        Seconds spent in decode / detector / landmarks in this run (cached frames cost nothing).
+    """
+
+    name: str
+    image_size: tuple[int, int]
+    frames: NDArray[np.int64]
+    keypoints: FloatArray
+    visibility: FloatArray
+    presence: FloatArray
+    track_id: NDArray[np.int64]
+    world_m: FloatArray
+    roi: FloatArray
+    masks: NDArray[np.uint8] | None
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_people(self) -> NDArray[np.int64]:
+        """(T,) people found per frame."""
+        return np.asarray((self.track_id >= 0).sum(axis=1), dtype=np.int64)
+
+
+def _frame_arrays(frames: list[int], found: list[FramePeople], masks: bool) -> dict[str, NDArray[np.generic]]:
+    n, P = len(frames), max([len(f.people) for f in found] + [1])
+    a: dict[str, NDArray[np.generic]] = {
+        "frames": np.asarray(frames, np.int64),
+        "keypoints": np.full((n, P, N_BODY, 2), np.nan, np.float32),
+        "visibility": np.zeros((n, P, N_BODY), np.float32),
+        "presence": np.zeros((n, P), np.float32),
+        "track_id": np.full((n, P), -1, np.int64),
+        "world_m": np.full((n, P, N_BODY, 3), np.nan, np.float32),
+        "roi": np.full((n, P, 4), np.nan, np.float32),
+    }
+    if masks:
+        a["masks"] = np.zeros((n, P, LANDMARK_SIZE, LANDMARK_SIZE), np.uint8)
+    for i, fp in enumerate(found):
+        for p, (tid, person) in enumerate(zip(fp.track_ids, fp.people, strict=True)):
+            a["keypoints"][i, p], a["visibility"][i, p] = person.keypoints, person.visibility
+            a["presence"][i, p], a["track_id"][i, p], a["world_m"][i, p] = person.presence, tid, person.world
+            r = person.roi
+            a["roi"][i, p] = (r.cx, r.cy, r.size, r.angle)
+            if masks:
+                a["masks"][i, p] = person.mask
+    return a
+
+
+def detect_camera(source: FrameSource, frames: FrameRange | None = None, options: BlazePoseOptions | None = None,
+                  cache_dir: Path | None = None, masks: bool = False, progress: ProgressFn | None = None,
+                  chunk_frames: int = 50) -> CameraDetections:
+    """BlazePose on the chosen frames of one camera; stored per chunk under ``cache_dir`` (None = no cache).
+
+    Parameters
+    ----------
+    source : VideoSource or ImageFolderSource
+    frames : FrameRange
+        Which frames (default all).
+    cache_dir : Path or None
+        The session's ``detections/`` folder.
+    masks : bool
+        Also keep each person's 256x256 segmentation crop (64 KiB per person and frame).
+    chunk_frames : int
+        Frames per stored chunk (what an interruption can lose at most).
+    """
+    options = options or BlazePoseOptions()
+    frames = frames or FrameRange()
+    wanted = frames.indices(source.n_frames)
+    key = None
+    if cache_dir is not None:
+        opt_key = f"{options.key()}_m{int(masks)}_stride{frames.step}"
+        key = CacheKey.for_source(cache_dir, source.name, source.path, opt_key)
+    done = key.done_frames() if key is not None else set()
+    todo = np.array([f for f in wanted if int(f) not in done], dtype=np.int64)
+    timings = {"decode": 0.0, "detector": 0.0, "landmarks": 0.0}
+    chunks: list[dict[str, NDArray[np.generic]]] = []
+    if len(todo):
+        tracker = BlazePoseTracker(options)
+        chunks = _run_frames(source, todo, tracker, key, masks, chunk_frames, timings, progress, len(wanted),
+                             len(wanted) - len(todo), frames.step)
+        timings.update(tracker.timings_s)
+    elif progress is not None:
+        progress(source.name, len(wanted), len(wanted))
+    from ..io.detection_cache import merge_chunks
+
+    arrays = key.load() if key is not None else merge_chunks(chunks)
+    if arrays:
+        sel = np.isin(arrays["frames"], wanted)
+        arrays = {k: v[sel] for k, v in arrays.items()}
+    else:
+        arrays = _frame_arrays([], [], masks)
+    return CameraDetections(source.name, source.image_size, arrays["frames"].astype(np.int64),
+                            arrays["keypoints"].astype(float), arrays["visibility"].astype(float),
+                            arrays["presence"].astype(float), arrays["track_id"].astype(np.int64),
+                            arrays["world_m"].astype(float), arrays["roi"].astype(float),
+                            arrays.get("masks") if masks else None, timings)  # type: ignore[arg-type]
+
+
+def _run_frames(source: FrameSource, todo: NDArray[np.int64], tracker: BlazePoseTracker, key: CacheKey | None,
+                masks: bool, chunk_frames: int, timings: dict[str, float], progress: ProgressFn | None,
+                total: int, already: int, step: int) -> list[dict[str, NDArray[np.generic]]]:
+    chunks, frames, found = [], [], []
+    prev = None
+    t0 = time.perf_counter()
+    for idx, rgb in source.frames(todo):
+        timings["decode"] += time.perf_counter() - t0
+        if prev is not None and idx != prev + step:
+            tracker.reset()  # a gap (cached frames in between): start tracking afresh
+        prev = idx
+        found.append(tracker.process(rgb))
+        frames.append(idx)
+        if len(frames) == chunk_frames:
+            chunks.append(_flush(frames, found, masks, key))
+            frames, found = [], []
+        if progress is not None:
+            progress(source.name, already + sum(len(c["frames"]) for c in chunks) + len(frames), total)
+        t0 = time.perf_counter()
+    if frames:
+        chunks.append(_flush(frames, found, masks, key))
+    return chunks
+
+
+def _flush(frames: list[int], found: list[FramePeople], masks: bool, key: CacheKey | None
+           ) -> dict[str, NDArray[np.generic]]:
+    arrays = _frame_arrays(frames, found, masks)
+    if key is not None:
+        key.write_chunk(arrays)
+    return arrays
+
+
+@dataclass(frozen=True, eq=False)
+class SessionDetections:
+    """Every camera's detections of a session, in camera order."""
+
+    cameras: tuple[CameraDetections, ...]
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        """Camera names."""
+        return tuple(c.name for c in self.cameras)
+
+    def to_detections2d(self) -> Detections2D:
+        """BLAZEPOSE33 ``Detections2D`` over the union of frames, visibility as confidence, per-camera track ids."""
+        frames = np.unique(np.concatenate([c.frames for c in self.cameras])) if self.cameras else np.zeros(0, int)
+        P = max([c.track_id.shape[1] for c in self.cameras] + [1])
+        C, T = len(self.cameras), len(frames)
+        kp = np.full((C, T, P, N_BODY, 2), np.nan)
+        conf = np.zeros((C, T, P, N_BODY))
+        ids = np.full((C, T, P), -1, np.int64)
+        for ci, cam in enumerate(self.cameras):
+            ti = np.searchsorted(frames, cam.frames)
+            p = cam.track_id.shape[1]
+            kp[ci, ti, :p], conf[ci, ti, :p], ids[ci, ti, :p] = cam.keypoints, cam.visibility, cam.track_id
+        conf[~np.isfinite(kp).all(-1)] = 0.0
+        return Detections2D(BLAZEPOSE33, self.camera_names, frames.astype(np.int64), kp, conf, ids)
+
+    def summary(self) -> dict[str, dict[str, object]]:
+        """What was found per camera, as plain JSON-ready values.
+
+        Per camera: ``frames``, ``people_per_frame`` (count per frame), ``people_histogram`` (frames with 0, 1,
+        2, ... people), ``mean_confidence`` (mean visibility over found people's joints).
+        """
+        out: dict[str, dict[str, object]] = {}
+        for cam in self.cameras:
+            n = cam.n_people
+            vis = cam.visibility[cam.track_id >= 0]
+            out[cam.name] = {"frames": len(cam.frames), "people_per_frame": [int(v) for v in n],
+                             "people_histogram": [int(v) for v in np.bincount(n)] if len(n) else [],
+                             "mean_confidence": round(float(vis.mean()), 4) if vis.size else 0.0}
+        return out
+
+
+def _worker(args: tuple[Path, FrameRange, BlazePoseOptions, Path | None, bool, object]) -> CameraDetections:
+    path, frames, options, cache_dir, masks, q = args
+
+    def report(name: str, done: int, total: int) -> None:
+        q.put((name, done, total))  # type: ignore[attr-defined]
+
+    return detect_camera(open_source(path), frames, options, cache_dir, masks, report)
+
+
+def detect_session(session: Session, frames: FrameRange | None = None, options: BlazePoseOptions | None = None,
+                   masks: bool = False, workers: int = 1, progress: ProgressFn | None = None,
+                   use_cache: bool = True) -> SessionDetections:
+    """Detect everyone in every camera of ``session``; ``workers`` > 1 runs cameras in parallel processes.
+
+    Each worker process loads its own models with ``options.num_threads`` LiteRT threads; on 2 cores, 2 workers
+    with 1 thread each is the fastest layout measured (see bench/bench_detect.py).
+    """
+    cache = session.detections_dir if use_cache else None
+    if workers <= 1 or len(session.sources) == 1:
+        return SessionDetections(tuple(detect_camera(s, frames, options, cache, masks, progress)
+                                       for s in session.sources))
+    options = options or BlazePoseOptions()
+    ctx = mp.get_context("spawn")  # LiteRT and OpenCV threads do not survive fork
+    with ctx.Manager() as manager:
+        q = manager.Queue()
+        jobs = [(s.path, frames or FrameRange(), options, cache, masks, q) for s in session.sources]
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+            futures = [pool.submit(_worker, job) for job in jobs]
+            while not all(f.done() for f in futures):
+                _drain(q, progress, timeout=0.2)
+            _drain(q, progress, timeout=0.0)
+            return SessionDetections(tuple(f.result() for f in futures))
+
+
+def _drain(q: object, progress: ProgressFn | None, timeout: float) -> None:
+    while True:
+        try:
+            item = q.get(timeout=timeout) if timeout else q.get_nowait()  # type: ignore[attr-defined]
+        except queue.Empty:
+            return
+        if progress is not None:
+            progress(*item)
+        timeout = 0.0
