@@ -8,7 +8,8 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
-from ..fetch import cache_dir, fetch_wheel
+from ..fetch import cache_dir, fetch_wheel, sha256_bytes, sha256_file
+from ..io.calibration import read_calibration, write_toml_calibration
 
 WHEEL_NAME = "pose2sim-0.10.49-py3-none-any.whl"
 WHEEL_SHA256 = "403e0dc4065898ba6a595e72a8970950310979253d60e24c2e00b16b36bf21e1"
@@ -21,22 +22,44 @@ def fetch_demo_wheel() -> Path:
 
 
 def demo_dir(demo: str = "Demo_SinglePerson") -> Path:
-    """Folder of an extracted demo (calibration/, videos/, Config.toml), extracting it on first use."""
+    """The demo as a polypose session, extracting it on first use.
+
+    Layout: ``videos/cam01.mp4 ... cam04.mp4``, ``calibration/Calib.qca.txt`` (Qualisys, as shipped),
+    ``calibration.toml`` (the same cameras converted), ``Config.toml`` (Pose2Sim's), ``manifest.sha256``.
+    """
     if demo not in DEMOS:
         raise ValueError(f"demo must be one of {DEMOS}, got {demo!r}")
-    out = cache_dir() / "pose2sim_demo"
-    target = out / demo
-    marker = target / ".complete"
-    if not marker.is_file():
-        prefix = f"Pose2Sim/{demo}/"
-        with zipfile.ZipFile(fetch_demo_wheel()) as zf:
-            members = [m for m in zf.namelist() if m.startswith(prefix) and not m.endswith("/")]
-            for m in members:
-                path = target / m[len(prefix):]
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(zf.read(m))
-        marker.write_text("ok\n")
+    target = cache_dir() / "pose2sim_demo" / demo
+    if not (target / "manifest.sha256").is_file():
+        _extract(demo, target)
     return target
+
+
+def _extract(demo: str, target: Path) -> None:
+    prefix = f"Pose2Sim/{demo}/"
+    lines = []
+    with zipfile.ZipFile(fetch_demo_wheel()) as zf:
+        for m in sorted(n for n in zf.namelist() if n.startswith(prefix) and not n.endswith("/")):
+            data = zf.read(m)  # zipfile checks each member's CRC
+            path = target / m[len(prefix):]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+            lines.append(f"{sha256_bytes(data)}  {m[len(prefix):]}")
+    rig = read_calibration(target / "calibration" / "Calib.qca.txt")
+    write_toml_calibration(rig, target / "calibration.toml")
+    (target / "manifest.sha256").write_text("\n".join(lines) + "\n")  # written last: marks a complete extraction
+
+
+def verify_demo(demo: str = "Demo_SinglePerson") -> list[str]:
+    """Files of the extracted demo whose sha256 no longer matches the manifest (empty list = intact)."""
+    target = demo_dir(demo)
+    bad = []
+    for line in (target / "manifest.sha256").read_text().splitlines():
+        digest, name = line.split("  ", 1)
+        path = target / name
+        if not path.is_file() or sha256_file(path) != digest:
+            bad.append(name)
+    return bad
 
 
 def demo_calibration(demo: str = "Demo_SinglePerson") -> Path:
