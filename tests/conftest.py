@@ -30,3 +30,26 @@ def pose2sim_demo() -> Path:
         return demo_dir("Demo_SinglePerson")
     except PolyposeError as exc:
         pytest.skip(f"Pose2Sim demo unavailable: {exc}")
+
+
+@pytest.fixture(scope="session")
+def pose2sim_multi() -> Path:
+    from polypose.datasets.pose2sim_demo import demo_dir
+    from polypose.errors import PolyposeError
+
+    try:
+        return demo_dir("Demo_MultiPerson")
+    except PolyposeError as exc:
+        pytest.skip(f"Pose2Sim demo unavailable: {exc}")
+
+
+@pytest.fixture(scope="session")
+def blazepose_models():
+    """The two BlazePose models, fetched from the mediapipe wheel on PyPI on first use."""
+    from polypose.detect.blazepose import BlazePoseModels
+    from polypose.errors import PolyposeError
+
+    try:
+        return BlazePoseModels()
+    except PolyposeError as exc:
+        pytest.skip(f"BlazePose models unavailable: {exc}")

@@ -134,7 +134,7 @@ def detect(
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step, e.g. 0:100:2")] = None,
     max_people: Annotated[int, typer.Option(help="most people kept per image")] = 4,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
-    tiles: Annotated[bool, typer.Option(help="also detect on square tiles along the long side")] = True,
+    tiles: Annotated[int, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, 2 + half")] = 1,
     workers: Annotated[int, typer.Option(help="cameras processed in parallel processes")] = 1,
     masks: Annotated[bool, typer.Option(help="keep per-person segmentation masks in the cache")] = False,
     overlay: Annotated[Path | None, typer.Option(help="write <camera>.mp4 and a PNG with skeletons here")] = None,

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
+from dataclasses import dataclass
+
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from .camera import Camera, Rig, look_at
 from .conventions import FloatArray
@@ -103,3 +106,72 @@ def assert_rotation_close(R_a: ArrayLike, R_b: ArrayLike, atol_deg: float = 1e-6
     angle = np.rad2deg(np.max(np.arccos(cos)))
     if angle > atol_deg:
         raise AssertionError(f"rotations differ by {angle:.3g}° (> {atol_deg}°)")
+
+
+@dataclass(frozen=True)
+class CrossViewMatch:
+    """One person matched across views by :func:`match_people_exhaustive`.
+
+    Attributes
+    ----------
+    people : (C,) int
+        The person slot used in each view, -1 where the person is not matched in that view.
+    points_3d : (J, 3) m
+        DLT over the matched views (NaN where fewer than 2 confident views).
+    reproj_error_px : (C, J)
+        Distance between each matched, confident observation and the projection of its 3D point; NaN elsewhere.
+    """
+
+    people: NDArray[np.int64]
+    points_3d: FloatArray
+    reproj_error_px: FloatArray
+
+    @property
+    def median_error_px(self) -> float:
+        """Median over the matched observations."""
+        return float(np.nanmedian(self.reproj_error_px))
+
+
+def match_people_exhaustive(rig: Rig, keypoints: ArrayLike, confidence: ArrayLike, min_confidence: float = 0.5,
+                            max_median_error_px: float = 50.0, min_joints: int = 8) -> list[CrossViewMatch]:
+    """Match the people of one frame across calibrated views by trying every combination (a checking tool).
+
+    Every tuple (one person or nobody per view, at least two views) is triangulated with plain DLT; tuples are
+    accepted greedily, most views first and then lowest median reprojection error, while that error stays under
+    ``max_median_error_px``. Exhaustive, so only for a few people and views (``(P + 1) ** C`` tuples); the
+    reconstruction pipeline has its own association.
+
+    Parameters
+    ----------
+    keypoints : (C, P, J, 2) px, distorted, NaN = missing
+    confidence : (C, P, J)
+    """
+    from .geometry import TriangulationOptions, triangulate_rig
+
+    kp = np.asarray(keypoints, float)
+    conf = np.where(np.isfinite(kp).all(-1), np.asarray(confidence, float), 0.0)
+    C, P = kp.shape[:2]
+    present = [[p for p in range(P) if (conf[c, p] >= min_confidence).sum() >= min_joints] for c in range(C)]
+    tuples = [t for t in itertools.product(*[[-1, *ps] for ps in present]) if sum(v >= 0 for v in t) >= 2]
+    if not tuples:
+        return []
+    T = np.array(tuples)  # (K, C)
+    idx = np.where(T >= 0, T, 0).T  # (C, K)
+    obs = kp[np.arange(C)[:, None], idx]  # (C, K, J, 2)
+    w = np.where((T.T >= 0)[..., None], conf[np.arange(C)[:, None], idx], 0.0)
+    w = np.where(w >= min_confidence, w, 0.0)
+    res = triangulate_rig(rig, obs, w, TriangulationOptions(method="dlt", min_confidence=min_confidence))
+    err = np.linalg.norm(rig.project(np.nan_to_num(res.points_3d)) - obs, axis=-1)
+    err = np.where((w > 0) & res.ok[None], err, np.nan)  # (C, K, J)
+    n_obs = np.isfinite(err).sum(axis=(0, 2))
+    with np.errstate(all="ignore"):
+        med = np.array([np.nanmedian(err[:, k]) if n_obs[k] >= min_joints else np.inf for k in range(len(T))])
+    n_views = (T >= 0).sum(1)
+    used: set[tuple[int, int]] = set()
+    out = []
+    for k in np.lexsort((med, -n_views)):
+        if med[k] > max_median_error_px or any((c, p) in used for c, p in enumerate(T[k]) if p >= 0):
+            continue
+        used.update((c, int(p)) for c, p in enumerate(T[k]) if p >= 0)
+        out.append(CrossViewMatch(T[k].astype(np.int64), res.points_3d[k], err[:, k]))
+    return out

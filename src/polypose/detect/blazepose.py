@@ -20,7 +20,7 @@ returns is in polypose's convention, pixel centres at integers (subtract 0.5).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -49,9 +49,10 @@ class BlazePoseOptions:
         Run the person detector every n-th frame (and on any frame where nobody is tracked); in between people
         are followed through their landmark ROIs. 1 = every frame; 5 costs ~40% less and finds new people at
         most 4 frames late.
-    tiles : bool
-        Also run the detector on square tiles along the long side of the frame (people far away or partly
-        hidden are found far more often; each tile costs one detector call, ~11 ms).
+    tiles : int
+        Detector windows besides the whole frame: 0 none; 1 square tiles of the short side along the long side
+        (people partly hidden or far away are found far more often; 3 tiles on a 1088x1920 frame, ~11 ms each);
+        2 also a grid of tiles half that size (for small people in low-resolution stills; 15 more calls).
     min_detection_score : float
         Person-detector score threshold (MediaPipe's 0.5).
     nms_iou : float
@@ -71,7 +72,7 @@ class BlazePoseOptions:
 
     max_people: int = 4
     detect_interval: int = 1
-    tiles: bool = True
+    tiles: int = 1
     min_detection_score: float = 0.5
     nms_iou: float = 0.3
     min_presence: float = 0.5
@@ -82,6 +83,8 @@ class BlazePoseOptions:
     def __post_init__(self) -> None:
         if self.max_people < 1 or self.detect_interval < 1 or self.num_threads < 1:
             raise ValueError("max_people, detect_interval and num_threads must be ≥ 1")
+        if self.tiles not in (0, 1, 2):
+            raise ValueError(f"tiles must be 0, 1 or 2, got {self.tiles}")
         for name in ("min_detection_score", "nms_iou", "min_presence"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
@@ -209,20 +212,28 @@ def warp_crop(image: NDArray[np.uint8], crop_to_image: FloatArray, out_size: int
     return np.asarray(out, np.uint8)
 
 
-def detector_windows(width: int, height: int, tiles: bool) -> list[Roi]:
-    """Square windows the detector looks through: the whole (letterboxed) frame, then tiles along the long side.
+def detector_windows(width: int, height: int, tiles: int) -> list[Roi]:
+    """Square windows the detector looks through: the whole (letterboxed) frame, then ``tiles`` levels of tiles.
 
-    Tiles have the short side's size and overlap; their number is ⌈long / short⌉ + 1 when the frame is at least
-    10% longer than wide (so a person at a tile border is whole in the next tile), else none.
+    Level 1: squares of the short side along the long side, ⌈long / short⌉ + 1 of them so that they overlap
+    (a person at a tile border is whole in the next one); none when the frame is within 10% of square.
+    Level 2: a grid of squares of half the short side, overlapping the same way along both axes.
     """
     out = [Roi(width / 2, height / 2, float(max(width, height)), 0.0)]
-    short, long_ = min(width, height), max(width, height)
-    if tiles and long_ > 1.1 * short:
-        n = int(np.ceil(long_ / short)) + 1
-        for c in np.linspace(short / 2, long_ - short / 2, n):
-            out.append(Roi(float(c), height / 2, float(short), 0.0) if width > height
-                       else Roi(width / 2, float(c), float(short), 0.0))
+    short = min(width, height)
+    if tiles >= 1 and max(width, height) > 1.1 * short:
+        out += _grid(width, height, float(short))
+    if tiles >= 2:
+        out += _grid(width, height, short / 2)
     return out
+
+
+def _grid(width: int, height: int, side: float) -> list[Roi]:
+    def centres(extent: int) -> NDArray[np.float64]:
+        n = int(np.ceil(extent / side)) + 1 if extent > 1.1 * side else 1
+        return np.linspace(side / 2, extent - side / 2, n) if n > 1 else np.array([extent / 2])
+
+    return [Roi(float(cx), float(cy), side, 0.0) for cy in centres(height) for cx in centres(width)]
 
 
 @dataclass
@@ -491,3 +502,17 @@ def mask_to_image(person: PersonLandmarks, image_size: tuple[int, int], downsamp
     size = (image_size[0] // downsample, image_size[1] // downsample)
     return np.asarray(cv2.warpAffine(person.mask, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
                       np.uint8)
+
+
+def detect_image(rgb: NDArray[np.uint8], options: BlazePoseOptions | None = None, passes: int = 2,
+                 models: BlazePoseModels | None = None) -> FramePeople:
+    """Everyone in one still image: the detector once, then ``passes`` landmark passes.
+
+    Each pass crops the ROI the previous one found (what tracking does on a static video); the detector's ROI
+    alone is coarse, and a second pass visibly straightens limbs on crowded images.
+    """
+    tracker = BlazePoseTracker(replace(options or BlazePoseOptions(), detect_interval=passes + 1), models)
+    result = FramePeople()
+    for _ in range(passes):
+        result = tracker.process(rgb)
+    return result

@@ -223,7 +223,7 @@ def open_session(inputs: Sequence[str | Path]) -> Session:
 
 
 def _common_parent(paths: Sequence[Path]) -> Path:
-    parents = [p.resolve().parent for p in paths]
+    parents = [p.absolute().parent for p in paths]  # not resolve(): a symlinked video belongs where it is linked
     common = parents[0]
     while not all(common in (q, *q.parents) for q in parents):
         common = common.parent
