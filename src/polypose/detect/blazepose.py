@@ -91,7 +91,7 @@ class BlazePoseOptions:
 
     def key(self) -> str:
         """The options that change the output, as a short string for cache keys (num_threads excluded)."""
-        return (f"blazepose-full-v1_p{self.max_people}_i{self.detect_interval}_t{int(self.tiles)}"
+        return (f"blazepose-full-v2_p{self.max_people}_i{self.detect_interval}_t{int(self.tiles)}"
                 f"_s{self.min_detection_score:g}_n{self.nms_iou:g}_pr{self.min_presence:g}"
                 f"_d{self.duplicate_mask_overlap:g}_h{int(self.refine_heatmap)}")
 
@@ -200,14 +200,14 @@ def weighted_nms(boxes: FloatArray, keypoints: FloatArray, scores: FloatArray, i
 
 
 def warp_crop(image: NDArray[np.uint8], crop_to_image: FloatArray, out_size: int, border: int) -> NDArray[np.uint8]:
-    """(out_size, out_size, 3) crop sampled through a continuous-coordinate affine (see :meth:`Roi.crop_to_image`).
+    """(out_size, out_size, 3) crop of the ROI described by ``crop_to_image`` (see :meth:`Roi.crop_to_image`).
 
+    Sampled the way MediaPipe crops (the ROI's corners land on the outer pixel indices 0 and ``out_size``, i.e. the
+    affine is applied to OpenCV pixel indices as they are): the models were trained on such crops, and sampling
+    them half a pixel differently moves the landmarks by ~4 px on the demo videos (0.5 px median this way).
     ``border`` is an OpenCV border mode (zeros for the detector's letterbox, replicate for the landmark crop).
     """
-    L, b = crop_to_image[:, :2], crop_to_image[:, 2]
-    # OpenCV samples at pixel centres: image_px = L (crop_px + 0.5) + b - 0.5
-    M = np.hstack([L, (L @ np.array([0.5, 0.5]) + b - 0.5)[:, None]])
-    out = cv2.warpAffine(image, M, (out_size, out_size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    out = cv2.warpAffine(image, crop_to_image, (out_size, out_size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                          borderMode=border, borderValue=(0, 0, 0))
     return np.asarray(out, np.uint8)
 
@@ -476,14 +476,17 @@ class BlazePoseTracker:
         explained = np.array([[i != j and (masks[i] & masks[j]).sum() / area[i] >= self.options.duplicate_mask_overlap
                                for j in range(n)] for i in range(n)])
         dropped: set[int] = set()
+        tracks = [tr for tr, _ in found]
         for i in sorted(range(n), key=lambda i: size[i]):
             for j in range(n):
                 if j == i or j in dropped or not explained[i, j]:
                     continue
                 if size[i] < 0.9 * size[j] or (explained[j, i] and rank[j] < rank[i]):
                     dropped.add(i)
+                    if tracks[i].age > tracks[j].age:  # the survivor is the same person: it keeps the older id
+                        tracks[j] = tracks[i]
                     break
-        return [f for i, f in enumerate(found) if i not in dropped]
+        return [(tracks[i], p) for i, (_, p) in enumerate(found) if i not in dropped]
 
 
 def _coarse_mask(person: PersonLandmarks, image_size: tuple[int, int], factor: int = 8) -> NDArray[np.bool_]:
@@ -496,9 +499,7 @@ def mask_to_image(person: PersonLandmarks, image_size: tuple[int, int], downsamp
 
     ``downsample`` > 1 gives the frame at that fraction of its size (⌊w / downsample⌋ x ⌊h / downsample⌋).
     """
-    A = person.roi.crop_to_image(LANDMARK_SIZE) / downsample
-    L, b = A[:, :2], A[:, 2]
-    M = np.hstack([L, (L @ np.array([0.5, 0.5]) + b - 0.5)[:, None]])  # crop px → image px
+    M = person.roi.crop_to_image(LANDMARK_SIZE) / downsample  # crop pixel index → image pixel index, as cropped
     size = (image_size[0] // downsample, image_size[1] // downsample)
     return np.asarray(cv2.warpAffine(person.mask, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
                       np.uint8)
