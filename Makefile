@@ -4,8 +4,10 @@ VENV := .venv
 BENCH_VENV := .venv-bench
 STAMP := $(VENV)/.installed
 BENCH_STAMP := $(BENCH_VENV)/.installed
+MP_VENV := .venv-mediapipe
+MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect clean
 
 all: test
 
@@ -36,8 +38,20 @@ $(BENCH_STAMP): pyproject.toml bench/requirements.txt
 	$(BENCH_VENV)/bin/python -m pip install -q --no-deps "pose2sim==0.10.49"
 	touch $@
 
-bench: $(BENCH_STAMP)
+# The official MediaPipe Pose (the detector's peer) needs protobuf 4 and a GUI OpenCV: a third environment.
+$(MP_STAMP): bench/requirements-mediapipe.txt
+	$(PYTHON) -m venv $(MP_VENV)
+	$(MP_VENV)/bin/python -m pip install -q --upgrade "pip==26.0.1"
+	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
+	touch $@
+
+bench: bench-triangulation bench-detect
+
+bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
 
+bench-detect: $(STAMP) $(MP_STAMP)
+	$(VENV)/bin/python bench/bench_detect.py --out bench/RESULTS_detect.md --peer-python $(MP_VENV)/bin/python
+
 clean:
-	rm -rf $(VENV) $(BENCH_VENV) out
+	rm -rf $(VENV) $(BENCH_VENV) $(MP_VENV) out
