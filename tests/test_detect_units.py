@@ -152,3 +152,20 @@ def test_models_missing_without_network_says_how_to_provide_them(tmp_path, monke
     with pytest.raises(MissingInputError, match="POLYPOSE_MODEL_DIR") as err:
         fetch_models()
     assert "pose_landmark_full.tflite" in str(err.value)
+
+
+def test_image_folder_source_and_session_errors(data_dir, tmp_path):
+    from polypose.io.video import ImageFolderSource, open_session, open_source
+
+    src = open_source(data_dir / "panoptic" / "160906_pizza1_demo" / "images")
+    assert isinstance(src, ImageFolderSource) and src.n_frames == 5 and src.image_size == (960, 512)
+    got = [(i, rgb.shape) for i, rgb in src.frames(FrameRange(1, None, 2).indices(src.n_frames))]
+    assert got == [(1, (512, 960, 3)), (3, (512, 960, 3))]
+    (tmp_path / "videos").mkdir()
+    with pytest.raises(MissingInputError, match="no videos or image folders"):
+        open_session([tmp_path])
+    with pytest.raises(MissingInputError, match="no images"):
+        open_source(tmp_path / "videos")
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(Exception, match="not a video"):
+        open_source(tmp_path / "notes.txt")

@@ -144,9 +144,12 @@ def detect(
 ) -> None:
     """Detect everyone in every camera (BlazePose, 33 keypoints) with a progress bar; results go to the cache."""
     from .detect import BlazePoseOptions, detect_session
+    from .detect.models import model_status
     from .io.video import FrameRange, open_session
 
     session = open_session(inputs)
+    if any(st.state != "ok" for st in model_status()):
+        err_console.print("fetching the BlazePose models (first use): pip download mediapipe==0.10.14 ...")
     if cameras:
         session = session.subset([c.strip() for c in cameras.split(",") if c.strip()])
     options = BlazePoseOptions(max_people=max_people, detect_interval=detect_interval, tiles=tiles)

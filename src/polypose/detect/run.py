@@ -25,6 +25,7 @@ from ..io.detections import Detections2D
 from ..io.video import FrameRange, FrameSource, Session, open_source
 from ..skeleton import BLAZEPOSE33
 from .blazepose import LANDMARK_SIZE, N_BODY, BlazePoseOptions, BlazePoseTracker, FramePeople
+from .models import fetch_models
 
 ProgressFn = Callable[[str, int, int], None]
 """progress(camera, frames done, frames total)"""
@@ -238,6 +239,7 @@ def detect_session(session: Session, frames: FrameRange | None = None, options: 
         return SessionDetections(tuple(detect_camera(s, frames, options, cache, masks, progress)
                                        for s in session.sources))
     options = options or BlazePoseOptions()
+    fetch_models()  # once, here, rather than racing in every worker
     ctx = mp.get_context("spawn")  # LiteRT and OpenCV threads do not survive fork
     with ctx.Manager() as manager:
         q = manager.Queue()
