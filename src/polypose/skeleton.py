@@ -215,9 +215,23 @@ def _mid(a: str, b: str) -> Callable[[_Getter], FloatArray]:
     return lambda g: 0.5 * (g(a) + g(b))
 
 
+def _centre(g: _Getter, *pairs: tuple[str, str]) -> FloatArray:
+    """Midpoint of the first pair with a finite joint: both when both are there, else the one that is."""
+    out: FloatArray | None = None
+    for a, b in pairs:
+        pa, pb = g(a), g(b)
+        with np.errstate(invalid="ignore"):
+            mid = np.where(np.isfinite(pa) & np.isfinite(pb), 0.5 * (pa + pb), np.where(np.isfinite(pa), pa, pb))
+        out = mid if out is None else np.where(np.isfinite(out), out, mid)
+    assert out is not None
+    return out
+
+
 def _head_terms(g: _Getter) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Mid-shoulders (or the one shoulder seen), nose, mid-ears (one ear, else the eyes) — a person seen from the
+    side or behind often has one ear or eye triangulated only."""
     m = 0.5 * (g("left_shoulder") + g("right_shoulder"))
-    c = 0.5 * (g("left_ear") + g("right_ear"))
+    c = _centre(g, ("left_ear", "right_ear"), ("left_eye", "right_eye"))
     return m, g("nose"), c
 
 
@@ -236,8 +250,10 @@ def _head_top(g: _Getter) -> FloatArray:
 _DERIVED: dict[str, tuple[tuple[str, ...], Callable[[_Getter], FloatArray]]] = {
     "neck": (("left_shoulder", "right_shoulder"), _mid("left_shoulder", "right_shoulder")),
     "pelvis": (("left_hip", "right_hip"), _mid("left_hip", "right_hip")),
-    "head_bottom": (("left_shoulder", "right_shoulder", "nose", "left_ear", "right_ear"), _head_bottom),
-    "head_top": (("left_shoulder", "right_shoulder", "nose", "left_ear", "right_ear"), _head_top),
+    "head_bottom": (("left_shoulder", "right_shoulder", "nose", "left_ear", "right_ear", "left_eye", "right_eye"),
+                    _head_bottom),
+    "head_top": (("left_shoulder", "right_shoulder", "nose", "left_ear", "right_ear", "left_eye", "right_eye"),
+                 _head_top),
 }
 
 
@@ -279,7 +295,9 @@ def convert_joints(
         elif name in _DERIVED and all(n in source for n in _DERIVED[name][0]):
             needed, formula = _DERIVED[name]
             out[..., j, :] = formula(get)
-            out_conf[..., j] = np.min(np.stack([conf[..., source.index(n)] for n in needed]), axis=0)
+            used = np.stack([conf[..., source.index(n)] for n in needed])
+            least = np.min(np.where(used > 0, used, np.inf), axis=0)  # over the joints present (fallbacks)
+            out_conf[..., j] = np.where(np.isfinite(least), least, 0.0)
     missing = ~np.all(np.isfinite(out), axis=-1)
     out_conf[missing] = 0.0
     return out, out_conf
