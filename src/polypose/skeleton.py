@@ -228,8 +228,10 @@ def _centre(g: _Getter, *pairs: tuple[str, str]) -> FloatArray:
 
 
 def _head_terms(g: _Getter) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Mid-shoulders (or the one shoulder seen), nose, mid-ears (one ear, else the eyes) — a person seen from the
-    side or behind often has one ear or eye triangulated only."""
+    """Mid-shoulders, nose, and mid-ears (one ear, else the eyes).
+
+    A person seen from the side or from behind often has one ear or eye triangulated only.
+    """
     m = 0.5 * (g("left_shoulder") + g("right_shoulder"))
     c = _centre(g, ("left_ear", "right_ear"), ("left_eye", "right_eye"))
     return m, g("nose"), c

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..camera import Rig
 from ..conventions import FloatArray
-from ..errors import FileFormatError
+from ..errors import FileFormatError, MissingInputError
 from ..io.calibration import read_shelf_calibration
-from ..io.detections import Detections2D, JointCandidates, read_shelf_candidates
+from ..io.detections import Detections2D, JointCandidates, candidates_to_detections, read_shelf_candidates
+
+if TYPE_CHECKING:
+    from ..reconstruct import ReconstructOptions
 
 #: Shelf frames covered by the detection files.
 DETECTION_FRAMES = range(300, 601)
@@ -119,3 +123,70 @@ def select_actor_detections(
                     kp[c, t, a] = dets.keypoints[c, td, order[0]]
                     conf[c, t, a] = dets.confidence[c, td, order[0]]
     return kp, conf
+
+
+def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, frames: tuple[int, int] = (300, 450),
+                   calibration: str | Path | None = None, options: ReconstructOptions | None = None,
+                   fps: float = 25.0) -> dict[str, Any]:
+    """Run the calibrated pipeline on the Shelf OpenPose detections and score it (PCP protocol of RESEARCH §4).
+
+    Parameters
+    ----------
+    data_dir : the folder holding ``shelf/`` (``calibration_metres.json``, ``detections/{0..4}.txt``)
+    gt_file : ground truth whose first entry is frame ``frames[0]`` (default ``shelf/gt_frames_300_449.txt``)
+    frames : half-open range of Shelf frame numbers; the ground truth must hold exactly that many frames
+    calibration : another calibration of the same 5 cameras (default ``shelf/calibration_metres.json``)
+
+    Returns
+    -------
+    dict with ``pcp`` (``actor1``, ``actor2``, ``actor3``, ``average`` in percent; an actor never present is
+    None, the average is over the actors present), ``mpjpe_mm``, ``identity_switches``, ``frames``, ``fps``
+    (association + triangulation + tracking + filtering, detection excluded), ``people_per_frame``.
+    """
+    import time
+
+    from ..io.calibration import read_calibration
+    from ..match.tracking import identity_switches
+    from ..metrics import mpjpe, pcp
+    from ..reconstruct import reconstruct_detections
+    from ..skeleton import BODY25, SHELF14, convert_joints
+
+    root = Path(data_dir) / "shelf"
+    gt_path = Path(gt_file) if gt_file is not None else root / "gt_frames_300_449.txt"
+    first, stop = frames
+    gt = read_shelf_ground_truth(gt_path, first_frame=first)
+    if len(gt.frames) != stop - first:
+        raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks for "
+                              f"{stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
+    rig = read_calibration(calibration) if calibration is not None else read_shelf_calibration(
+        root / "calibration_metres.json")
+    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+    dets = candidates_to_detections(cands, rig.names)
+    sel = np.isin(dets.frames, gt.frames)
+    if sel.sum() != len(gt.frames):
+        raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
+                                f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
+    dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames[sel], dets.keypoints[:, sel],
+                        dets.confidence[:, sel], dets.track_id[:, sel])
+    t0 = time.perf_counter()
+    recon = reconstruct_detections(dets, rig, fps, options)
+    elapsed = time.perf_counter() - t0
+    pred, _ = convert_joints(recon.points_3d, BODY25, SHELF14)
+    score = pcp(pred, gt.points_3d)
+    switches = 0
+    nearest = np.full_like(gt.points_3d, np.nan)  # (T, A, 14, 3): the prediction PCP matched to each actor
+    for a in range(3):
+        matched = np.full(len(gt.frames), -1, np.int64)
+        for t in np.nonzero(gt.present[:, a])[0]:
+            with np.errstate(all="ignore"):
+                d = np.nanmean(np.linalg.norm(pred[t] - gt.points_3d[t, a][None], axis=-1), axis=-1)
+            if np.isfinite(d).any():
+                k = int(np.nanargmin(d))
+                matched[t], nearest[t, a] = recon.person_ids[k], pred[t, k]
+        switches += identity_switches(matched)
+    present = [a for a in range(3) if gt.present[:, a].any()]
+    pcp_doc = {f"actor{a + 1}": (round(float(score.per_actor[a]), 2) if a in present else None) for a in range(3)}
+    pcp_doc["average"] = round(float(score.mean), 2)
+    return {"pcp": pcp_doc, "mpjpe_mm": round(mpjpe(nearest, gt.points_3d) * 1000, 1),
+            "identity_switches": int(switches), "frames": len(gt.frames),
+            "fps": round(len(gt.frames) / elapsed, 1), "people_per_frame": round(float(recon.present.sum(1).mean()), 2)}

@@ -18,7 +18,7 @@ One frame, in order:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,8 +71,8 @@ class AssociationOptions:
     min_views: int = 2
     fix_swaps: bool = True
     max_iterations: int = 6
-    triangulation: TriangulationOptions = TriangulationOptions(method="robust", max_reproj_error_px=20.0,
-                                                               min_confidence=0.3)
+    triangulation: TriangulationOptions = field(default_factory=lambda: TriangulationOptions(
+        method="robust", max_reproj_error_px=20.0, min_confidence=0.3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +89,8 @@ class FrameAssociation:
         Each person triangulated from its detections; NaN where a joint had too few views.
     reproj_error_px : (K, J)
     n_views : (K, J) int
+    confidence : (K, J)
+        Mean 2D confidence of the observations each joint was triangulated from (0 where not triangulated).
     """
 
     labels: NDArray[np.int64]
@@ -96,6 +98,7 @@ class FrameAssociation:
     points_3d: FloatArray
     reproj_error_px: FloatArray
     n_views: NDArray[np.int32]
+    confidence: FloatArray
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,7 +208,7 @@ def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, ske
 
 def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, priors: FloatArray | None,
                opts: AssociationOptions) -> FrameAssociation:
-    C, P, J = conf.shape
+    C, P = conf.shape[:2]
     r = _rays(rig, kp, conf, skeleton, opts)
     pairs, _ = _pair_candidates(r, opts)
     cands = pairs if priors is None or not len(priors) else np.concatenate([priors, pairs])
@@ -293,7 +296,9 @@ def _result(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, r: _
     res = triangulate_rig(rig, obs, w, opts.triangulation)
     lab, sw = np.full(shape, -1, np.int64), np.zeros(shape, bool)
     lab[r.view, r.slot], sw[r.view, r.slot] = labels, swapped
-    return FrameAssociation(lab, sw, res.points_3d, res.reproj_error_px, res.n_views)
+    used = res.views_used
+    conf = np.where(res.ok, (w * used).sum(0) / np.maximum(used.sum(0), 1), 0.0)
+    return FrameAssociation(lab, sw, res.points_3d, res.reproj_error_px, res.n_views, conf)
 
 
 def _join_fragments(a: FrameAssociation, kp: FloatArray, conf: FloatArray, skeleton: Skeleton,
@@ -306,7 +311,7 @@ def _join_fragments(a: FrameAssociation, kp: FloatArray, conf: FloatArray, skele
     """
     X = a.points_3d
     K = len(X)
-    have = np.isfinite(X).all(-1)  # (K, J)
+    have: NDArray[np.bool_] = np.asarray(np.isfinite(X).all(-1))  # (K, J)
     bones = skeleton.bone_indices
     for k in range(K):
         for m in range(k + 1, K):

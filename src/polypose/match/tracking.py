@@ -1,0 +1,121 @@
+"""Identities over time: 3D people of consecutive frames linked by an optimal assignment on predicted positions.
+
+Each track predicts where its person is (last position plus its velocity, damped); the cost of a person in a
+track is their mean joint distance. The assignment is solved exactly (Hungarian) under a gate that grows with the
+time since the track was last seen (``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views
+and comes back near where they were is re-identified; a person further away starts a new track. Tracks unseen
+for more than ``max_gap_s`` are closed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from ..conventions import FloatArray
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """Tracking settings.
+
+    Attributes
+    ----------
+    max_distance_m : float
+        Gate for a track seen in the previous frame (mean joint distance to its prediction).
+    max_speed_m_s : float
+        How far a person may have moved per second while unseen (widens the gate).
+    max_gap_s : float
+        A track unseen for longer is closed.
+    velocity_damping : float
+        Fraction of the last velocity kept per frame of prediction.
+    """
+
+    max_distance_m: float = 0.4
+    max_speed_m_s: float = 2.0
+    max_gap_s: float = 2.0
+    velocity_damping: float = 0.8
+
+
+@dataclass
+class _Track:
+    track_id: int
+    last: FloatArray  # (J, 3)
+    velocity: FloatArray  # (J, 3) per frame
+    last_frame: int
+
+
+@dataclass
+class PersonTracker:
+    """Assigns stable ids to the people of consecutive frames; call :meth:`update` once per frame, in order."""
+
+    fps: float
+    options: TrackingOptions = field(default_factory=TrackingOptions)
+    _tracks: list[_Track] = field(default_factory=list)
+    _next_id: int = 0
+
+    def predict(self, frame: int) -> tuple[NDArray[np.int64], FloatArray]:
+        """Ids (K,) and predicted skeletons (K, J, 3) of the open tracks at ``frame``."""
+        if not self._tracks:
+            return np.zeros(0, np.int64), np.zeros((0, 0, 3))
+        preds = []
+        for tr in self._tracks:
+            gap = frame - tr.last_frame
+            d = self.options.velocity_damping
+            steps = d * (1 - d**gap) / (1 - d) if d < 1 else gap  # damped velocity summed over the gap
+            preds.append(tr.last + np.nan_to_num(tr.velocity) * steps)
+        return np.array([t.track_id for t in self._tracks]), np.array(preds)
+
+    def recent(self, frame: int, max_age_s: float) -> FloatArray:
+        """Predicted skeletons (K, J, 3) of the tracks seen within ``max_age_s`` before ``frame``."""
+        ids, pred = self.predict(frame)
+        keep = np.array([(frame - t.last_frame) / self.fps <= max_age_s for t in self._tracks], bool)
+        return pred[keep] if len(ids) else pred
+
+    def update(self, frame: int, people: FloatArray) -> NDArray[np.int64]:
+        """Ids (K,) of this frame's people (K, J, 3) m; new people get new ids."""
+        people = np.asarray(people, float)
+        self._tracks = [t for t in self._tracks if (frame - t.last_frame) / self.fps <= self.options.max_gap_s]
+        ids = np.full(len(people), -1, np.int64)
+        if self._tracks and len(people):
+            _, pred = self.predict(frame)
+            cost = _mean_distance(pred, people)  # (tracks, people)
+            gaps = np.array([(frame - t.last_frame) / self.fps for t in self._tracks])
+            gate = self.options.max_distance_m + self.options.max_speed_m_s * np.maximum(gaps - 1 / self.fps, 0)
+            big = 1e6
+            c = np.where(cost <= gate[:, None], cost, big)
+            rows, cols = linear_sum_assignment(c)
+            for r, k in zip(rows, cols, strict=True):
+                if c[r, k] < big:
+                    ids[k] = self._tracks[r].track_id
+                    self._advance(self._tracks[r], people[k], frame)
+        for k in np.nonzero(ids < 0)[0]:
+            if not np.isfinite(people[k]).any():
+                continue
+            self._tracks.append(_Track(self._next_id, people[k].copy(), np.zeros_like(people[k]), frame))
+            ids[k] = self._next_id
+            self._next_id += 1
+        return ids
+
+    def _advance(self, tr: _Track, person: FloatArray, frame: int) -> None:
+        gap = max(frame - tr.last_frame, 1)
+        seen: NDArray[np.bool_] = np.asarray(np.isfinite(person).all(-1))
+        vel = np.where(seen[:, None] & np.isfinite(tr.last).all(-1)[:, None], (person - tr.last) / gap, tr.velocity)
+        tr.velocity = np.where(np.isfinite(vel), vel, 0.0)
+        tr.last = np.where(seen[:, None], person, tr.last)
+        tr.last_frame = frame
+
+
+def _mean_distance(A: FloatArray, B: FloatArray) -> FloatArray:
+    d = np.linalg.norm(A[:, None] - B[None], axis=-1)
+    n = np.isfinite(d).sum(-1)
+    return np.where(n > 0, np.nansum(d, -1) / np.maximum(n, 1), np.inf)
+
+
+def identity_switches(track_ids: NDArray[np.int64]) -> int:
+    """Changes of id along (T,) matched track ids of one true person (-1 = unmatched frames are skipped)."""
+    seen = track_ids[track_ids >= 0]
+    return int((seen[1:] != seen[:-1]).sum())

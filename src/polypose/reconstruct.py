@@ -1,0 +1,150 @@
+"""The calibrated pipeline: detections of synchronised views → people per frame → tracks → filtered 3D.
+
+``reconstruct(session)`` detects (through the cache), then ``reconstruct_detections`` does, per frame, the
+cross-view association (``polypose.match.calibrated``, with the tracker's predictions as candidates), the robust
+triangulation of each person, the tracking (``polypose.match.tracking``); then over the sequence, per person:
+bone-length outliers dropped, short gaps filled (marked ``INTERPOLATED``), a zero-phase low-pass.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .camera import Rig
+from .conventions import FloatArray
+from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass
+from .io.detections import Detections2D
+from .match.calibrated import AssociationOptions, associate_frame
+from .match.tracking import PersonTracker, TrackingOptions
+from .reconstruction import JointStatus, Reconstruction
+
+StepFn = Callable[[str, int, int], None]
+"""progress(stage, done, total)"""
+
+
+@dataclass(frozen=True)
+class ReconstructOptions:
+    """Everything the calibrated pipeline does after detection.
+
+    Attributes
+    ----------
+    association, tracking, smoothing : the stages' options
+    min_track_frames : int
+        Tracks seen in fewer frames are dropped as spurious (a false match that lived for a moment).
+    prior_max_age_s : float
+        Tracks seen within this time seed the next frame's association with their predicted skeletons.
+    """
+
+    association: AssociationOptions = field(default_factory=AssociationOptions)
+    tracking: TrackingOptions = field(default_factory=TrackingOptions)
+    smoothing: SmoothingOptions = field(default_factory=SmoothingOptions)
+    min_track_frames: int = 5
+    prior_max_age_s: float = 0.5
+
+
+@dataclass
+class _Frames:
+    """Per-track accumulation: frame index → (points (J, 3), reproj (J,), n_views (J,), confidence (J,))."""
+
+    rows: dict[int, dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]]] = field(default_factory=dict)
+
+
+def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, options: ReconstructOptions | None = None,
+                           progress: StepFn | None = None) -> Reconstruction:
+    """3D people over time from per-view 2D detections of calibrated, synchronised cameras.
+
+    Parameters
+    ----------
+    detections : Detections2D
+        Its camera names must be in ``rig`` (the rig is reordered to match).
+    rig : Rig
+    fps : float
+        Frame rate of the detections' frames (for the tracker's gates and the filter's cutoff).
+    """
+    opts = options or ReconstructOptions()
+    rig = rig.subset(list(detections.camera_names))
+    tracker = PersonTracker(fps, opts.tracking)
+    acc = _Frames()
+    t0 = time.perf_counter()
+    T = len(detections.frames)
+    for t in range(T):
+        priors = tracker.recent(t, opts.prior_max_age_s)
+        a = associate_frame(rig, detections.keypoints[:, t], detections.confidence[:, t], detections.skeleton,
+                            priors, opts.association)
+        ids = tracker.update(t, a.points_3d)
+        for k, tid in enumerate(ids):
+            if tid >= 0:
+                acc.rows.setdefault(int(tid), {})[t] = (a.points_3d[k], a.reproj_error_px[k], a.n_views[k],
+                                                        a.confidence[k])
+        if progress is not None:
+            progress("associate + triangulate + track", t + 1, T)
+    elapsed = time.perf_counter() - t0
+    recon = _assemble(detections, rig, fps, acc, opts)
+    provenance = {"polypose": __version__, "cameras": list(detections.camera_names),
+                  "options": _jsonable(asdict(opts)), "association_fps": T / elapsed if elapsed > 0 else None}
+    return Reconstruction(recon.skeleton, recon.frames, fps, recon.person_ids, recon.points_3d, recon.confidence,
+                          recon.status, recon.reproj_error_px, recon.n_views, rig, provenance)
+
+
+def _assemble(dets: Detections2D, rig: Rig, fps: float, acc: _Frames, opts: ReconstructOptions) -> Reconstruction:
+    T, J = len(dets.frames), len(dets.skeleton)
+    ids = [tid for tid, rows in sorted(acc.rows.items()) if len(rows) >= opts.min_track_frames]
+    P = len(ids)
+    X = np.full((T, P, J, 3), np.nan)
+    err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
+    nv = np.zeros((T, P, J), np.int32)
+    for p, tid in enumerate(ids):
+        for t, (x, e, n, c) in acc.rows[tid].items():
+            X[t, p], err[t, p], nv[t, p], conf[t, p] = x, e, n, c
+    status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
+    X, status, conf = _temporal(X, status, conf, dets, fps, opts.smoothing)
+    err = np.where(status == JointStatus.TRIANGULATED, err, np.nan)
+    nv = np.where(status == JointStatus.TRIANGULATED, nv, 0).astype(np.int32)
+    return Reconstruction(dets.skeleton, dets.frames.astype(np.int64), fps, np.asarray(ids, np.int64), X, conf,
+                          status, err, nv, rig)
+
+
+def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, dets: Detections2D, fps: float,
+              opts: SmoothingOptions) -> tuple[FloatArray, np.ndarray, FloatArray]:
+    """Per person: bone-length outliers out, short gaps filled and marked, zero-phase low-pass."""
+    X, status, conf = X.copy(), status.copy(), conf.copy()
+    bones = dets.skeleton.bone_indices
+    for p in range(X.shape[1]):
+        if opts.bone_tolerance is not None and len(bones):
+            bad = bone_length_outliers(X[:, p], bones, opts.bone_tolerance)
+            X[:, p][bad], status[:, p][bad], conf[:, p][bad] = np.nan, JointStatus.MISSING, 0.0
+        filled, mask = fill_gaps(X[:, p], max(round(opts.max_gap_s * fps), 0))
+        X[:, p] = filled
+        status[:, p][mask] = JointStatus.INTERPOLATED
+        conf[:, p] = np.where(mask, _neighbour_min(conf[:, p], mask), conf[:, p])
+        if opts.cutoff_hz is not None and opts.cutoff_hz < fps / 2:
+            X[:, p] = lowpass(X[:, p], fps, opts.cutoff_hz, opts.order)
+    return X, status, conf
+
+
+def _neighbour_min(conf: FloatArray, filled: np.ndarray) -> FloatArray:
+    """(T, J) for filled samples: the lower confidence of the measured samples either side of the gap."""
+    out = conf.copy()
+    T = conf.shape[0]
+    for j in range(conf.shape[1]):
+        for t in np.nonzero(filled[:, j])[0]:
+            before = conf[:t, j][~filled[:t, j]]
+            after = conf[t + 1:, j][~filled[t + 1:, j]]
+            out[t, j] = min(before[-1] if len(before) else 0.0, after[0] if len(after) else 0.0) if T else 0.0
+    return out
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
