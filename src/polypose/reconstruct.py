@@ -18,8 +18,11 @@ import numpy as np
 from . import __version__
 from .camera import Rig
 from .conventions import FloatArray
+from .detect.blazepose import BlazePoseOptions
+from .errors import CalibrationError, MissingInputError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass
 from .io.detections import Detections2D
+from .io.video import FrameRange, Session
 from .match.calibrated import AssociationOptions, associate_frame
 from .match.tracking import PersonTracker, TrackingOptions
 from .reconstruction import JointStatus, Reconstruction
@@ -148,3 +151,31 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, float) and not np.isfinite(x):
         return None
     return x
+
+
+def reconstruct(session: Session, options: ReconstructOptions | None = None,
+                detect_options: BlazePoseOptions | None = None, rig: Rig | None = None,
+                frames: FrameRange | None = None, workers: int = 1, progress: StepFn | None = None) -> Reconstruction:
+    """The whole calibrated pipeline on a session: detect (cached) → associate → triangulate → track → filter.
+
+    ``rig`` defaults to the session's calibration file; ``progress`` receives per-camera detection progress
+    (stage = camera name) and then the association stage.
+    """
+    from .detect import detect_session
+    from .io.calibration import read_calibration
+
+    if rig is None:
+        if session.calibration is None:
+            raise MissingInputError("the session has no calibration", session.root,
+                                    "put calibration.toml (or any format polypose reads) there, or pass --calibration")
+        rig = read_calibration(session.calibration)
+    missing = [c for c in session.camera_names if c not in rig.names]
+    if missing:
+        raise CalibrationError(f"cameras {missing} are not in the calibration (it has {rig.names})",
+                               session.calibration or session.root, "name the videos after the calibrated cameras")
+    result = detect_session(session, frames, detect_options, workers=workers, progress=progress)
+    fps = session.sources[0].fps / ((frames or FrameRange()).step)
+    recon = reconstruct_detections(result.to_detections2d(), rig, fps, options, progress)
+    recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
+                             "detector": (detect_options or BlazePoseOptions()).key()})
+    return recon

@@ -63,7 +63,7 @@ class AssociationOptions:
 
     min_confidence: float = 0.3
     min_joints: int = 5
-    max_cost_m: float = 0.15
+    max_cost_m: float = 0.2
     pair_max_cost_m: float = 0.10
     joint_cap_m: float = 0.5
     unexplained_joint_m: float = 0.1
@@ -214,18 +214,19 @@ def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, p
     cands = pairs if priors is None or not len(priors) else np.concatenate([priors, pairs])
     centres = _suppress(cands, opts.merge_distance_m)
     labels, swapped = np.full(len(r.view), -1, np.int64), np.zeros(len(r.view), bool)
-    for merge_round in range(2):
+    for _ in range(3):  # E-M, then merge coinciding people / dissolve ghosts and run E-M again
         for _ in range(opts.max_iterations):
             new, swapped = _assign(r, centres, opts)
             centres, new = _triangulate(rig, kp, conf, skeleton, r, new, swapped, len(centres), opts)
             if np.array_equal(new, labels):
                 break
             labels = new
-        if merge_round == 0:
-            merged = _merge_people(centres, labels, r.view, opts.merge_distance_m)
-            if merged is None:
-                break
-            centres = merged
+        fixed = _merge_people(centres, labels, r.view, opts.merge_distance_m)
+        if fixed is None:
+            fixed = _dissolve_ghosts(r, centres, labels, opts)
+        if fixed is None:
+            break
+        centres = fixed
     return _result(rig, kp, conf, skeleton, r, labels, swapped, (C, P), opts)
 
 
@@ -267,6 +268,34 @@ def _triangulate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton,
     obs, w = _observations(kp, conf, skeleton, r, labels, swapped, len(used))
     res = triangulate_rig(rig, obs, w, opts.triangulation)
     return res.points_3d, labels
+
+
+def _dissolve_ghosts(r: _Rays, centres: FloatArray, labels: NDArray[np.int64], opts: AssociationOptions
+                     ) -> FloatArray | None:
+    """Centres without the two-view people that a bigger person could take a member of; None when there are none.
+
+    Two wrong detections in two views can meet in space by chance (a "ghost"). A real person seen in two views
+    only has detections no one else explains; a ghost steals a detection that a person seen in more views
+    explains within the gate. Dissolving it gives the detection back (Rule 1 then removes the rest).
+    """
+    sizes = np.bincount(labels[labels >= 0], minlength=len(centres))
+    cost = _point_ray_cost(centres, r.origin, r.direction, r.weight, opts)  # (D, K)
+    ghosts = []
+    for k in np.nonzero(sizes == opts.min_views)[0]:
+        members = np.nonzero(labels == k)[0]
+        bigger = np.nonzero(sizes > sizes[k])[0]
+        for d in members:
+            for m in bigger:
+                taken = (labels == m) & (r.view == r.view[d])
+                if cost[d, m] <= opts.max_cost_m and not taken.any():
+                    ghosts.append(k)
+                    break
+            else:
+                continue
+            break
+    if not ghosts:
+        return None
+    return np.delete(centres, ghosts, axis=0)
 
 
 def _merge_people(centres: FloatArray, labels: NDArray[np.int64], view: NDArray[np.int64], merge_m: float

@@ -2,7 +2,7 @@
 
 Each track predicts where its person is (last position plus its velocity, damped); the cost of a person in a
 track is their mean joint distance. The assignment is solved exactly (Hungarian) under a gate that grows with the
-time since the track was last seen (``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views
+time since the track was last seen (median joint distance; ``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views
 and comes back near where they were is re-identified; a person further away starts a new track. Tracks unseen
 for more than ``max_gap_s`` are closed.
 """
@@ -37,7 +37,7 @@ class TrackingOptions:
     max_distance_m: float = 0.4
     max_speed_m_s: float = 2.0
     max_gap_s: float = 2.0
-    velocity_damping: float = 0.8
+    velocity_damping: float = 0.5
 
 
 @dataclass
@@ -82,7 +82,7 @@ class PersonTracker:
         ids = np.full(len(people), -1, np.int64)
         if self._tracks and len(people):
             _, pred = self.predict(frame)
-            cost = _mean_distance(pred, people)  # (tracks, people)
+            cost = _median_distance(pred, people)  # (tracks, people)
             gaps = np.array([(frame - t.last_frame) / self.fps for t in self._tracks])
             gate = self.options.max_distance_m + self.options.max_speed_m_s * np.maximum(gaps - 1 / self.fps, 0)
             big = 1e6
@@ -103,16 +103,19 @@ class PersonTracker:
     def _advance(self, tr: _Track, person: FloatArray, frame: int) -> None:
         gap = max(frame - tr.last_frame, 1)
         seen: NDArray[np.bool_] = np.asarray(np.isfinite(person).all(-1))
-        vel = np.where(seen[:, None] & np.isfinite(tr.last).all(-1)[:, None], (person - tr.last) / gap, tr.velocity)
+        known = np.asarray(np.isfinite(tr.last).all(-1))
+        vel = np.where((seen & known)[:, None], (person - tr.last) / gap, tr.velocity)
         tr.velocity = np.where(np.isfinite(vel), vel, 0.0)
         tr.last = np.where(seen[:, None], person, tr.last)
         tr.last_frame = frame
 
 
-def _mean_distance(A: FloatArray, B: FloatArray) -> FloatArray:
+def _median_distance(A: FloatArray, B: FloatArray) -> FloatArray:
+    """(K, M) median joint distance (robust to a few wrongly triangulated joints); inf when nothing is shared."""
     d = np.linalg.norm(A[:, None] - B[None], axis=-1)
-    n = np.isfinite(d).sum(-1)
-    return np.where(n > 0, np.nansum(d, -1) / np.maximum(n, 1), np.inf)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=-1) if d.size else np.zeros(d.shape[:2])
+    return np.where(np.isfinite(med), med, np.inf)
 
 
 def identity_switches(track_ids: NDArray[np.int64]) -> int:
