@@ -27,7 +27,7 @@ test: lint
 	$(VENV)/bin/python -m pytest -q
 
 demo: $(STAMP)
-	$(VENV)/bin/python examples/01_shelf_triangulation.py --out out/demo
+	$(VENV)/bin/polypose demo --out out/demo
 
 # Peers (aniposelib, Pose2Sim) live in a separate environment: their pins must not touch polypose's.
 $(BENCH_STAMP): pyproject.toml bench/requirements.txt

@@ -23,6 +23,7 @@ from .geometry import TriangulationOptions, triangulate_rig
 from .io.calibration import FORMATS, read_calibration
 from .io.detections import read_openpose_cameras
 from .io.results import write_points
+from .io.video import FrameRange
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="3D poses of every person in a scene, from cameras.")
@@ -32,6 +33,7 @@ err_console = Console(stderr=True, width=130)
 if TYPE_CHECKING:
     from .detect.run import SessionDetections
     from .io.video import Session
+    from .reconstruction import Reconstruction
 
 
 @app.command()
@@ -172,7 +174,7 @@ def detect(
 
 
 def _camera_progress(session: Session, quiet: bool) -> ContextManager[Callable[[str, int, int], None]]:
-    """A rich progress display with one bar per camera (on stderr); yields the progress callback."""
+    """A rich progress display with one bar per camera, then per stage (on stderr); yields the callback."""
     from contextlib import contextmanager
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -185,6 +187,8 @@ def _camera_progress(session: Session, quiet: bool) -> ContextManager[Callable[[
             tasks = {c: bar.add_task(c, total=None, rate="") for c in session.camera_names}
 
             def report(camera: str, done: int, total: int) -> None:
+                if camera not in tasks:  # a later stage (e.g. association) gets its own bar
+                    tasks[camera] = bar.add_task(camera, total=total, rate="")
                 bar.update(tasks[camera], completed=done, total=total)
                 speed = bar.tasks[tasks[camera]].speed
                 bar.update(tasks[camera], rate=f"{speed:5.1f} frames/s" if speed else "")
@@ -211,6 +215,123 @@ def _export_openpose(result: SessionDetections, folder: Path) -> None:
 
     for cam in result.cameras:
         write_openpose_folder(folder / cam.name, cam.frames, cam.keypoints, cam.visibility, cam.track_id)
+
+
+@app.command()
+def reconstruct(
+    session_dir: Annotated[Path, typer.Argument(help="session folder (videos/, calibration.*)")],
+    calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's)")] = None,
+    out: Annotated[Path | None, typer.Option(help="output folder (default: <session>/reconstruction)")] = None,
+    frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
+    workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
+    detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
+    report: Annotated[bool, typer.Option(help="also write report.html")] = True,
+) -> None:
+    """Detect (cached) → associate → triangulate → track → smooth; writes reconstruction.json/.npz (+ report)."""
+    from .detect import BlazePoseOptions
+    from .io.calibration import read_calibration
+    from .io.reconstruction import write_reconstruction
+    from .io.video import FrameRange, open_session
+    from .reconstruct import reconstruct as run
+
+    session = open_session([session_dir])
+    rig = read_calibration(calibration) if calibration is not None else None
+    with _camera_progress(session, quiet=False) as progress:
+        recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
+                    frames=FrameRange.parse(frames), workers=workers, progress=progress)
+    out = out or session.root / "reconstruction"
+    path = write_reconstruction(recon, out / "reconstruction.json")
+    console.print(_reconstruction_summary(recon) + f" → {path}")
+    if report:
+        from .viz.report import write_report
+
+        console.print(f"report: {write_report(recon, out / 'report.html', session)}")
+
+
+def _reconstruction_summary(recon: Reconstruction) -> str:
+    from .reconstruction import JointStatus
+
+    tri = recon.status == JointStatus.TRIANGULATED
+    frames_each = ", ".join(f"#{tid}: {int(recon.present[:, p].sum())}" for p, tid in enumerate(recon.person_ids))
+    med = float(np.nanmedian(recon.reproj_error_px[tri])) if tri.any() else float("nan")
+    return (f"{len(recon.person_ids)} people over {len(recon.frames)} frames (frames per person {frames_each}); "
+            f"median reprojection {med:.1f} px")
+
+
+@app.command()
+def report(
+    reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose reconstruct")],
+    session_dir: Annotated[Path | None, typer.Option("--session", help="its session (for images)")] = None,
+    out: Annotated[Path | None, typer.Option(help="HTML file (default: report.html beside the input)")] = None,
+) -> None:
+    """Write the self-contained HTML report of a reconstruction."""
+    from .io.reconstruction import read_reconstruction
+    from .io.video import open_session
+    from .viz.report import write_report
+
+    recon = read_reconstruction(reconstruction)
+    folder = session_dir or (Path(recon.provenance["session"]) if recon.provenance.get("session") else None)
+    session = open_session([folder]) if folder is not None and folder.is_dir() else None
+    path = write_report(recon, out or reconstruction.with_name("report.html"), session)
+    console.print(f"report: {path}")
+
+
+eval_app = typer.Typer(no_args_is_help=True, help="Benchmarks with ground truth.")
+app.add_typer(eval_app, name="eval")
+
+
+@eval_app.command("shelf")
+def eval_shelf(
+    data: Annotated[Path | None, typer.Option(help="folder holding shelf/ (default: ../shared/data)")] = None,
+    gt: Annotated[Path | None, typer.Option(help="ground truth file (default: shelf/gt_frames_300_449.txt)")] = None,
+    frames: Annotated[str, typer.Option(help="Shelf frames a:b, half-open; the ground truth starts at a")] = "300:450",
+    calibration: Annotated[Path | None, typer.Option(help="calibration (default: shelf/calibration_metres.json)")
+                           ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
+) -> None:
+    """The calibrated pipeline on the Shelf OpenPose detections: PCP per actor, MPJPE, identity switches, fps."""
+    from .datasets import find_data_dir
+    from .datasets.shelf import evaluate_shelf
+
+    rng = FrameRange.parse(frames)
+    if rng.stop is None or rng.step != 1:
+        raise ValueError(f"--frames must be a:b (half-open, step 1), got {frames!r}")
+    root = data if data is not None else find_data_dir(required=True)
+    assert root is not None
+    result = evaluate_shelf(root, gt, (rng.start, rng.stop), calibration)
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table(title=f"Shelf frames {rng.start}-{rng.stop - 1}: PCP (%)")
+    for col in ("actor 1", "actor 2", "actor 3", "average", "MPJPE mm", "identity switches", "fps"):
+        table.add_column(col, justify="right")
+    p = result["pcp"]
+    table.add_row(*(f"{p[k]:.1f}" if p[k] is not None else "absent" for k in ("actor1", "actor2", "actor3", "average")),
+                  f"{result['mpjpe_mm']:.1f}", str(result["identity_switches"]), f"{result['fps']:.0f}")
+    console.print(table)
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="output folder")] = Path("out/demo"),
+    workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 2,
+) -> None:
+    """Fetch the Pose2Sim two-person demo, detect, reconstruct with its calibration, write the report into OUT."""
+    from .datasets.pose2sim_demo import demo_dir
+    from .io.reconstruction import write_reconstruction
+    from .io.video import open_session
+    from .reconstruct import reconstruct as run
+    from .viz.report import write_report
+
+    session = open_session([demo_dir("Demo_MultiPerson")])
+    console.print(f"Pose2Sim Demo_MultiPerson: {len(session.sources)} cameras, {session.sources[0].n_frames} frames, "
+                  f"calibration {session.calibration}")
+    with _camera_progress(session, quiet=False) as progress:
+        recon = run(session, workers=workers, progress=progress)
+    path = write_reconstruction(recon, out / "reconstruction.json")
+    html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")
+    console.print(_reconstruction_summary(recon))
+    console.print(f"reconstruction: {path}\nreport: {html_path}")
 
 
 def _camera_folders(root: Path, names: list[str]) -> list[Path]:

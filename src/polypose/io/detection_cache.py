@@ -85,6 +85,7 @@ class CacheKey:
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
+            os.chmod(tmp, 0o644)  # mkstemp makes it private
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

@@ -1,9 +1,10 @@
 """Identities over time: 3D people of consecutive frames linked by an optimal assignment on predicted positions.
 
 Each track predicts where its person is (last position plus its velocity, damped); the cost of a person in a
-track is their mean joint distance. The assignment is solved exactly (Hungarian) under a gate that grows with the
-time since the track was last seen (median joint distance; ``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views
-and comes back near where they were is re-identified; a person further away starts a new track. Tracks unseen
+track is their median joint distance (robust to a few badly triangulated joints). The assignment is solved
+exactly (Hungarian) under a gate that grows with the time since the track was last seen
+(``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views and comes back near where they
+were is re-identified; a person further away starts a new track. Tracks unseen
 for more than ``max_gap_s`` are closed.
 """
 

@@ -1,0 +1,191 @@
+"""One self-contained HTML report of a reconstruction.
+
+Summary, interactive 3D (plotly), reprojections over the images, per-joint reprojection errors, per-person track
+timelines. plotly.js is inlined once: the file opens offline, with nothing fetched.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path
+
+import cv2
+import numpy as np
+import plotly.graph_objects as go
+
+from ..io.video import Session
+from ..reconstruction import JointStatus, Reconstruction
+from .overlay import draw_people, track_colour
+
+_MAX_3D_FRAMES = 120
+
+
+def _colour(tid: int) -> str:
+    r, g, b = track_colour(tid)
+    return f"rgb({r},{g},{b})"
+
+
+def _bones_xyz(X: np.ndarray, bones: np.ndarray) -> tuple[list[float | None], ...]:
+    xs: list[float | None] = []
+    ys: list[float | None] = []
+    zs: list[float | None] = []
+    for i, j in bones:
+        if np.isfinite(X[i]).all() and np.isfinite(X[j]).all():
+            xs += [X[i, 0], X[j, 0], None]
+            ys += [X[i, 1], X[j, 1], None]
+            zs += [X[i, 2], X[j, 2], None]
+    return xs, ys, zs
+
+
+def figure_3d(recon: Reconstruction) -> go.Figure:
+    """People as skeletons over time (a slider and play button), cameras as markers; world z up, metres."""
+    T = len(recon.frames)
+    steps = np.unique(np.linspace(0, T - 1, min(T, _MAX_3D_FRAMES)).round().astype(int)) if T else np.zeros(0, int)
+    bones = recon.skeleton.bone_indices
+
+    def traces(t: int) -> list[go.Scatter3d]:
+        out = []
+        for p, tid in enumerate(recon.person_ids):
+            xs, ys, zs = _bones_xyz(recon.points_3d[t, p], bones)
+            out.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", line={"color": _colour(int(tid)), "width": 5},
+                                    name=f"person {tid}", showlegend=False))
+        return out
+
+    fig = go.Figure(data=traces(int(steps[0])) if len(steps) else [])
+    if recon.rig is not None:
+        c = recon.rig.centers_world
+        fig.add_trace(go.Scatter3d(x=c[:, 0], y=c[:, 1], z=c[:, 2], mode="markers+text", text=recon.rig.names,
+                                   marker={"size": 4, "color": "black"}, name="cameras"))
+    people = list(range(len(recon.person_ids)))
+    fig.frames = [go.Frame(data=traces(int(t)), name=str(int(recon.frames[t])), traces=people) for t in steps]
+    pts = recon.points_3d[np.isfinite(recon.points_3d).all(-1)]
+    lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.zeros(3) - 1, np.zeros(3) + 1)
+    pad = 0.3
+    fig.update_layout(
+        height=600, margin={"l": 0, "r": 0, "t": 30, "b": 0}, title="3D people (m, z up)",
+        scene={"aspectmode": "data", "xaxis": {"range": [lo[0] - pad, hi[0] + pad]},
+               "yaxis": {"range": [lo[1] - pad, hi[1] + pad]}, "zaxis": {"range": [min(lo[2], 0) - 0.05, hi[2] + pad]}},
+        updatemenus=[{"type": "buttons", "buttons": [
+            {"label": "play", "method": "animate",
+             "args": [None, {"frame": {"duration": 1000 / max(recon.fps, 1) * max(T / max(len(steps), 1), 1)},
+                             "fromcurrent": True}]},
+            {"label": "pause", "method": "animate", "args": [[None], {"mode": "immediate"}]}]}],
+        sliders=[{"steps": [{"label": f.name, "method": "animate", "args": [[f.name], {"mode": "immediate"}]}
+                            for f in fig.frames], "currentvalue": {"prefix": "frame "}}],
+    )
+    return fig
+
+
+def figure_reprojection(recon: Reconstruction) -> go.Figure:
+    """Median reprojection error per joint and person (triangulated joints only)."""
+    fig = go.Figure()
+    for p, tid in enumerate(recon.person_ids):
+        e = np.where(recon.status[:, p] == JointStatus.TRIANGULATED, recon.reproj_error_px[:, p], np.nan)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(e, axis=0)
+        fig.add_trace(go.Bar(x=list(recon.skeleton.joints), y=med, name=f"person {tid}",
+                             marker_color=_colour(int(tid))))
+    fig.update_layout(barmode="group", height=380, title="median reprojection error per joint (px)",
+                      margin={"l": 40, "r": 10, "t": 40, "b": 120}, yaxis_title="px")
+    return fig
+
+
+def figure_timelines(recon: Reconstruction) -> go.Figure:
+    """Per person, per frame: share of joints triangulated (solid) and interpolated (faint)."""
+    fig = go.Figure()
+    for p, tid in enumerate(recon.person_ids):
+        tri = (recon.status[:, p] == JointStatus.TRIANGULATED).mean(-1)
+        interp = (recon.status[:, p] == JointStatus.INTERPOLATED).mean(-1)
+        fig.add_trace(go.Scatter(x=recon.frames, y=tri, mode="lines", name=f"person {tid} triangulated",
+                                 line={"color": _colour(int(tid))}))
+        fig.add_trace(go.Scatter(x=recon.frames, y=interp, mode="lines", name=f"person {tid} interpolated",
+                                 line={"color": _colour(int(tid)), "dash": "dot"}))
+    fig.update_layout(height=300, title="track timelines: share of joints per frame", yaxis_range=[0, 1.05],
+                      margin={"l": 40, "r": 10, "t": 40, "b": 30}, xaxis_title="frame")
+    return fig
+
+
+def summary_rows(recon: Reconstruction) -> list[dict[str, str]]:
+    """One row per person: frames present, joint shares, reprojection error, views."""
+    rows = []
+    for p, tid in enumerate(recon.person_ids):
+        st = recon.status[:, p]
+        tri = st == JointStatus.TRIANGULATED
+        present = tri.any(-1)
+        rows.append({"person": str(tid), "frames present": f"{present.sum()} / {len(recon.frames)}",
+                     "joints triangulated": f"{tri[present].mean() * 100:.1f}%" if present.any() else "-",
+                     "joints interpolated": f"{(st == JointStatus.INTERPOLATED)[present].mean() * 100:.1f}%"
+                     if present.any() else "-",
+                     "median reprojection px": f"{np.nanmedian(recon.reproj_error_px[:, p][tri]):.1f}"
+                     if tri.any() else "-",
+                     "mean views": f"{recon.n_views[:, p][tri].mean():.2f}" if tri.any() else "-"})
+    return rows
+
+
+def reprojection_images(recon: Reconstruction, session: Session, per_camera: int = 3, max_side: int = 480
+                        ) -> dict[str, list[tuple[int, bytes]]]:
+    """Per camera, ``per_camera`` evenly spaced frames with the 3D people projected onto them, as PNG bytes."""
+    if recon.rig is None:
+        return {}
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    T = len(recon.frames)
+    picks: list[int] = np.unique(((np.arange(per_camera) + 0.5) / per_camera * T).astype(int)).tolist() if T else []
+    for src in session.sources:
+        if src.name not in recon.rig.names:
+            continue
+        cam = recon.rig[src.name]
+        frames = [int(recon.frames[t]) for t in picks]
+        pngs = []
+        for (idx, rgb), t in zip(src.frames(frames), picks, strict=False):
+            kp = cam.project(recon.points_3d[t])  # (P, J, 2)
+            conf = np.where(recon.status[t] == JointStatus.TRIANGULATED, 1.0,
+                            np.where(recon.status[t] == JointStatus.INTERPOLATED, 0.3, 0.0))
+            img = draw_people(rgb, recon.skeleton, kp, conf, recon.person_ids.tolist(),
+                              label=f"{src.name}  frame {idx}")
+            s = min(1.0, max_side / max(img.shape[:2]))
+            small = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+            ok, buf = cv2.imencode(".png", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+            if ok:
+                pngs.append((idx, buf.tobytes()))
+        out[src.name] = pngs
+    return out
+
+
+def write_report(recon: Reconstruction, path: str | Path, session: Session | None = None,
+                 title: str = "polypose reconstruction", per_camera: int = 3) -> Path:
+    """Write the self-contained HTML report; ``session`` (its videos) is needed for the reprojection images."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figs = [figure_3d(recon), figure_reprojection(recon), figure_timelines(recon)]
+    parts = [f.to_html(full_html=False, include_plotlyjs="inline" if i == 0 else False) for i, f in enumerate(figs)]
+    rows = summary_rows(recon)
+    table = "<table><tr>" + "".join(f"<th>{html.escape(k)}</th>" for k in (rows[0] if rows else {})) + "</tr>"
+    table += "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in r.values()) + "</tr>" for r in rows)
+    table += "</table>"
+    tri = recon.status == JointStatus.TRIANGULATED
+    head = (f"{len(recon.person_ids)} people, {len(recon.frames)} frames at {recon.fps:g} fps, "
+            f"{len(recon.rig) if recon.rig is not None else 0} cameras; median reprojection "
+            f"{np.nanmedian(recon.reproj_error_px[tri]) if tri.any() else float('nan'):.1f} px "
+            "over triangulated joints")
+    images = reprojection_images(recon, session, per_camera) if session is not None else {}
+    gallery = "".join(
+        f"<h3>{html.escape(name)}</h3><div class='row'>" + "".join(
+            f"<img alt='{html.escape(name)} frame {idx}' src='data:image/png;base64,{base64.b64encode(png).decode()}'>"
+            for idx, png in items) + "</div>" for name, items in images.items())
+    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;margin:24px;max-width:1500px}} table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}} .row{{display:flex;gap:8px;flex-wrap:wrap}}
+img{{border:1px solid #ddd}}</style></head><body>
+<h1>{html.escape(title)}</h1><p>{html.escape(head)}</p>{table}
+<h2>3D</h2>{parts[0]}
+<h2>Reprojected onto the images</h2><p>Solid joints triangulated, hollow interpolated.</p>
+{gallery or '<p>(no videos given)</p>'}
+<h2>Reprojection error</h2>{parts[1]}
+<h2>Tracks</h2>{parts[2]}
+<p style="color:#888">provenance: {html.escape(str(recon.provenance))}</p>
+</body></html>"""
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(doc)
+    tmp.replace(path)
+    return path
