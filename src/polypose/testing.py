@@ -175,3 +175,74 @@ def match_people_exhaustive(rig: Rig, keypoints: ArrayLike, confidence: ArrayLik
         used.update((c, int(p)) for c, p in enumerate(T[k]) if p >= 0)
         out.append(CrossViewMatch(T[k].astype(np.int64), res.points_3d[k], err[:, k]))
     return out
+
+
+# --- synthetic people ------------------------------------------------------------------------------------
+#: A person standing, facing +y, in COCO-17 order (m; x to the person's left is -x, z up).
+_COCO17_STANDING = np.array([
+    [0.0, 0.08, 1.62], [-0.03, 0.06, 1.66], [0.03, 0.06, 1.66], [-0.07, 0.0, 1.64], [0.07, 0.0, 1.64],
+    [-0.19, 0.0, 1.42], [0.19, 0.0, 1.42], [-0.24, 0.02, 1.14], [0.24, 0.02, 1.14], [-0.26, 0.08, 0.88],
+    [0.26, 0.08, 0.88], [-0.11, 0.0, 0.95], [0.11, 0.0, 0.95], [-0.12, 0.03, 0.52], [0.12, 0.03, 0.52],
+    [-0.12, -0.02, 0.08], [0.12, -0.02, 0.08],
+])
+
+
+def random_people(rng: np.random.Generator, n: int, half_extent_m: float = 1.5, min_separation_m: float = 0.7
+                  ) -> FloatArray:
+    """(n, 17, 3) COCO-17 people standing at random places (at least ``min_separation_m`` apart), random
+    headings, heights and arm poses, inside a square of half side ``half_extent_m`` around the origin."""
+    centres: list[FloatArray] = []
+    while len(centres) < n:
+        c = rng.uniform(-half_extent_m, half_extent_m, 2)
+        if all(np.linalg.norm(c - o) >= min_separation_m for o in centres):
+            centres.append(c)
+    out = np.empty((n, 17, 3))
+    for k, c in enumerate(centres):
+        body = _COCO17_STANDING * np.array([1, 1, rng.uniform(0.9, 1.12)])
+        for wrist, elbow in ((9, 7), (10, 8)):  # swing each forearm
+            body[wrist] = body[elbow] + rng.uniform(-0.25, 0.25, 3) * np.array([1, 1, 0.5]) + [0, 0, -0.1]
+        yaw = rng.uniform(-np.pi, np.pi)
+        Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        out[k] = body @ Rz.T + [c[0], c[1], 0.0]
+    return out
+
+
+def observe_people(rng: np.random.Generator, rig: Rig, people: FloatArray, noise_px: float = 2.0,
+                   miss_rate: float = 0.1, false_positives: int = 0, swap_rate: float = 0.0
+                   ) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.bool_]]:
+    """Per-view 2D detections of ``people`` (K, J, 3) as a detector would give them, with the truth.
+
+    Each view lists its visible people in random order; joints get Gaussian noise and go missing at
+    ``miss_rate``; a detection is left/right swapped with probability ``swap_rate``; ``false_positives``
+    one-view ghosts (a person placed where nobody is) are added to random views.
+
+    Returns
+    -------
+    keypoints (C, P, J, 2) px, confidence (C, P, J), truth (C, P) person index (-1 = false positive or empty),
+    swapped (C, P) bool.
+    """
+    from .skeleton import COCO17
+
+    C, (K, J) = len(rig), people.shape[:2]
+    fakes = random_people(rng, false_positives, half_extent_m=2.5, min_separation_m=0.0) if false_positives else \
+        np.zeros((0, J, 3))
+    fake_views = rng.integers(0, C, len(fakes))
+    P = K + false_positives
+    kp, conf = np.full((C, P, J, 2), np.nan), np.zeros((C, P, J))
+    truth, swapped = np.full((C, P), -1, np.int64), np.zeros((C, P), bool)
+    for c, cam in enumerate(rig):
+        entries = [(k, people[k]) for k in range(K)] + [(-1, f) for f, v in zip(fakes, fake_views, strict=True)
+                                                         if v == c]
+        order = rng.permutation(len(entries))
+        for slot, e in enumerate(order):
+            k, X = entries[e]
+            x = cam.project(X) + rng.normal(0, noise_px, (J, 2))
+            ok = cam.in_image(x) & (rng.random(J) >= miss_rate) & (cam.world_to_cam(X)[:, 2] > 0)
+            if ok.sum() < 5:
+                continue
+            sw = rng.random() < swap_rate
+            perm = COCO17.flip_permutation if sw else np.arange(J)
+            kp[c, slot] = np.where(ok[:, None], x, np.nan)[perm]
+            conf[c, slot] = np.where(ok, rng.uniform(0.6, 1.0, J), 0.0)[perm]
+            truth[c, slot], swapped[c, slot] = k, sw
+    return kp, conf, truth, swapped

@@ -13,7 +13,10 @@ One frame, in order:
    candidate within ``merge_distance_m`` of a kept one;
 2. E-M: exact constrained assignment (Rules 1-3) of all detections to the candidates, then each person is
    triangulated (robust DLT) from its detections; repeated until the assignment no longer changes;
-3. people whose skeletons coincide while their views do not overlap are merged, and step 2 runs once more.
+3. people whose skeletons coincide while their views do not overlap are merged, two-view "ghosts" dissolved, and
+   step 2 runs again;
+4. detections still unassigned are associated once more among themselves (no priors): a prediction that went
+   astray (it suppressed the pair candidate of its own person) must not hide a person.
 """
 
 from __future__ import annotations
@@ -203,7 +206,36 @@ def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, ske
             break
         kp, conf = joined
         result = _associate(rig, kp, conf, skeleton, priors, opts)
+    if priors is not None and len(priors):
+        result = _recover_unassigned(rig, kp, conf, skeleton, result, opts)
     return result
+
+
+def _recover_unassigned(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, a: FrameAssociation,
+                        opts: AssociationOptions) -> FrameAssociation:
+    """People found among the detections nobody took, appended after the others."""
+    free = (a.labels < 0) & (conf >= opts.min_confidence).any(-1)
+    if len(set(np.nonzero(free)[0].tolist())) < opts.min_views:
+        return a
+    extra = _associate(rig, np.where(free[..., None, None], kp, np.nan), np.where(free[..., None], conf, 0.0),
+                       skeleton, None, opts)
+    if not len(extra.points_3d):
+        return a
+    if len(a.points_3d):  # leftovers of a person already found (a second detection of them) are not a new person
+        near = _mean_distance(extra.points_3d, a.points_3d).min(1) < 2 * opts.merge_distance_m
+        if near.all():
+            return a
+        keep = np.nonzero(~near)[0]
+        remap = np.full(len(near), -1, np.int64)
+        remap[keep] = np.arange(len(keep))
+        extra = FrameAssociation(np.where(extra.labels >= 0, remap[np.maximum(extra.labels, 0)], -1),
+                                 extra.swapped, extra.points_3d[keep], extra.reproj_error_px[keep],
+                                 extra.n_views[keep], extra.confidence[keep])
+    K = len(a.points_3d)
+    labels = np.where(extra.labels >= 0, extra.labels + K, a.labels)
+    return FrameAssociation(labels, a.swapped | extra.swapped, np.concatenate([a.points_3d, extra.points_3d]),
+                            np.concatenate([a.reproj_error_px, extra.reproj_error_px]),
+                            np.concatenate([a.n_views, extra.n_views]), np.concatenate([a.confidence, extra.confidence]))
 
 
 def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, priors: FloatArray | None,
