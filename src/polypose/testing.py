@@ -189,8 +189,10 @@ _COCO17_STANDING = np.array([
 
 def random_people(rng: np.random.Generator, n: int, half_extent_m: float = 1.5, min_separation_m: float = 0.7
                   ) -> FloatArray:
-    """(n, 17, 3) COCO-17 people standing at random places (at least ``min_separation_m`` apart), random
-    headings, heights and arm poses, inside a square of half side ``half_extent_m`` around the origin."""
+    """(n, 17, 3) COCO-17 people standing at random places, at least ``min_separation_m`` apart.
+
+    Random headings, heights and forearm poses, inside a square of half side ``half_extent_m`` around the origin.
+    """
     centres: list[FloatArray] = []
     while len(centres) < n:
         c = rng.uniform(-half_extent_m, half_extent_m, 2)

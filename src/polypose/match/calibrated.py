@@ -235,7 +235,8 @@ def _recover_unassigned(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Sk
     labels = np.where(extra.labels >= 0, extra.labels + K, a.labels)
     return FrameAssociation(labels, a.swapped | extra.swapped, np.concatenate([a.points_3d, extra.points_3d]),
                             np.concatenate([a.reproj_error_px, extra.reproj_error_px]),
-                            np.concatenate([a.n_views, extra.n_views]), np.concatenate([a.confidence, extra.confidence]))
+                            np.concatenate([a.n_views, extra.n_views]),
+                            np.concatenate([a.confidence, extra.confidence]))
 
 
 def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, priors: FloatArray | None,

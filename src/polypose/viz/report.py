@@ -60,6 +60,8 @@ def figure_3d(recon: Reconstruction) -> go.Figure:
     people = list(range(len(recon.person_ids)))
     fig.frames = [go.Frame(data=traces(int(t)), name=str(int(recon.frames[t])), traces=people) for t in steps]
     pts = recon.points_3d[np.isfinite(recon.points_3d).all(-1)]
+    if recon.rig is not None:  # the cameras belong in the picture: they show where the views come from
+        pts = np.concatenate([pts, recon.rig.centers_world])
     lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.zeros(3) - 1, np.zeros(3) + 1)
     pad = 0.3
     fig.update_layout(
