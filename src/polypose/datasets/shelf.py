@@ -178,8 +178,9 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     for a in range(3):
         matched = np.full(len(gt.frames), -1, np.int64)
         for t in np.nonzero(gt.present[:, a])[0]:
-            with np.errstate(all="ignore"):
-                d = np.nanmean(np.linalg.norm(pred[t] - gt.points_3d[t, a][None], axis=-1), axis=-1)
+            e = np.linalg.norm(pred[t] - gt.points_3d[t, a][None], axis=-1)  # (P, 14)
+            n = np.isfinite(e).sum(-1)
+            d = np.where(n > 0, np.nansum(e, -1) / np.maximum(n, 1), np.nan)
             if np.isfinite(d).any():
                 k = int(np.nanargmin(d))
                 matched[t], nearest[t, a] = recon.person_ids[k], pred[t, k]

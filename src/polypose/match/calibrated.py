@@ -331,6 +331,12 @@ def _dissolve_ghosts(r: _Rays, centres: FloatArray, labels: NDArray[np.int64], o
     return np.delete(centres, ghosts, axis=0)
 
 
+def _nanmean0(x: FloatArray) -> FloatArray:
+    """Mean over axis 0 ignoring NaN; NaN where nothing is finite (without numpy's empty-slice warning)."""
+    n = np.isfinite(x).sum(0)
+    return np.where(n > 0, np.nansum(x, 0) / np.maximum(n, 1), np.nan)
+
+
 def _merge_people(centres: FloatArray, labels: NDArray[np.int64], view: NDArray[np.int64], merge_m: float
                   ) -> FloatArray | None:
     """Centres with coinciding people (close skeletons, disjoint views) merged; None when nothing merges."""
@@ -347,7 +353,7 @@ def _merge_people(centres: FloatArray, labels: NDArray[np.int64], view: NDArray[
         group = [k] + [m for m in range(k + 1, K) if m not in gone and dist[k, m] < merge_m
                        and not views[k] & views[m]]
         gone.update(group)
-        out.append(np.nanmean(centres[group], axis=0) if len(group) > 1 else centres[k])
+        out.append(_nanmean0(centres[group]) if len(group) > 1 else centres[k])
     return None if len(out) == K else np.array(out)
 
 

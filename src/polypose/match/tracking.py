@@ -10,6 +10,7 @@ for more than ``max_gap_s`` are closed.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -114,8 +115,9 @@ class PersonTracker:
 def _median_distance(A: FloatArray, B: FloatArray) -> FloatArray:
     """(K, M) median joint distance (robust to a few wrongly triangulated joints); inf when nothing is shared."""
     d = np.linalg.norm(A[:, None] - B[None], axis=-1)
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=-1) if d.size else np.zeros(d.shape[:2])
+    with warnings.catch_warnings():  # all-NaN rows (nothing shared) are expected: they become inf below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(d, axis=-1) if d.size else np.zeros(d.shape[:2])
     return np.where(np.isfinite(med), med, np.inf)
 
 

@@ -1,0 +1,164 @@
+"""The Reconstruction file round trip, the temporal filters, and the pipeline on synthetic and real data."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from polypose.geometry.temporal import bone_length_outliers, fill_gaps, lowpass
+from polypose.io.detections import Detections2D
+from polypose.io.reconstruction import read_reconstruction, write_reconstruction
+from polypose.reconstruct import ReconstructOptions, reconstruct_detections
+from polypose.reconstruction import JointStatus, Reconstruction
+from polypose.skeleton import COCO17
+from polypose.testing import observe_people, random_people, random_rig
+
+
+def test_fill_gaps_marks_only_short_interior_gaps():
+    t = np.arange(20.0)
+    x = np.stack([t, t**2 / 20, np.zeros(20)], -1)[:, None]  # (T, 1, 3)
+    x[[3, 4], 0] = np.nan  # short gap
+    x[10:17, 0] = np.nan  # long gap
+    x[0, 0] = np.nan  # leading: stays missing
+    out, filled = fill_gaps(x, max_gap=3)
+    assert filled[:, 0].tolist() == [i in (3, 4) for i in range(20)]
+    assert np.allclose(out[[3, 4], 0, 0], [3, 4], atol=0.05) and np.isnan(out[10:17]).all() and np.isnan(out[0]).all()
+
+
+def test_lowpass_removes_noise_keeps_slow_motion(rng):
+    fps, t = 60.0, np.arange(240) / 60.0
+    slow = np.sin(2 * np.pi * 0.5 * t)
+    noisy = slow + rng.normal(0, 0.02, t.shape)
+    x = np.stack([noisy, noisy, noisy], -1)[:, None]
+    x[100] = np.nan  # filtering runs on each finite run separately
+    out = lowpass(x, fps, cutoff_hz=6.0)[:, 0, 0]
+    ok = np.isfinite(out)
+    assert np.isnan(out[100])
+    assert np.abs(out[ok] - slow[ok]).std() < 0.5 * np.abs(noisy[ok] - slow[ok]).std()
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        lowpass(x, fps, cutoff_hz=40.0)
+
+
+def test_bone_outliers_flag_a_joint_that_jumped():
+    rng = np.random.default_rng(0)
+    person = random_people(rng, 1)[0]
+    x = np.repeat(person[None], 30, 0) + rng.normal(0, 0.005, (30, 17, 3))
+    x[12, COCO17.index("left_wrist")] += [0.0, 0.0, 0.6]  # 60 cm off: forearm length doubles
+    bad = bone_length_outliers(x, COCO17.bone_indices, 0.35)
+    assert bad[12, COCO17.index("left_wrist")] and bad.sum() == 1
+
+
+def _synthetic_sequence(rng, T=40, n_people=3, fps=30.0):
+    rig = random_rig(rng, n_cameras=4)
+    start = random_people(rng, n_people, half_extent_m=0.8, min_separation_m=0.9)
+    velocity = rng.normal(0, 0.3, (n_people, 1, 3)) * [1, 1, 0]
+    kps, confs, truths = [], [], []
+    for t in range(T):
+        kp, conf, truth, _ = observe_people(rng, rig, start + velocity * t / fps, miss_rate=0.1, false_positives=1)
+        kps.append(kp)
+        confs.append(conf)
+        truths.append(truth)
+    P = max(k.shape[1] for k in kps)
+    KP = np.full((4, T, P, 17, 2), np.nan)
+    CF = np.zeros((4, T, P, 17))
+    for t in range(T):
+        KP[:, t, :kps[t].shape[1]], CF[:, t, :kps[t].shape[1]] = kps[t], confs[t]
+    dets = Detections2D(COCO17, tuple(rig.names), np.arange(T), KP, CF, np.full((4, T, P), -1))
+    truth_3d = np.stack([start + velocity * t / fps for t in range(T)])
+    return rig, dets, truth_3d
+
+
+def test_pipeline_on_a_synthetic_sequence_and_file_round_trip(tmp_path):
+    rng = np.random.default_rng(11)
+    rig, dets, truth = _synthetic_sequence(rng)
+    recon = reconstruct_detections(dets, rig, 30.0, ReconstructOptions())
+    assert len(recon.person_ids) == 3 and recon.present.all()
+    for p in range(3):  # each track follows one true person throughout, to a few cm
+        d = np.nanmedian(np.linalg.norm(recon.points_3d[:, p][:, None] - truth, axis=-1), axis=(0, 2))
+        assert d.min() < 0.02 and np.sort(d)[1] > 0.5
+    path = write_reconstruction(recon, tmp_path / "rec.json")
+    back = read_reconstruction(path)
+    assert isinstance(back, Reconstruction) and back.skeleton is COCO17 and back.fps == 30.0
+    for name in ("points_3d", "confidence", "status", "reproj_error_px", "n_views", "frames", "person_ids"):
+        assert np.array_equal(getattr(back, name), getattr(recon, name), equal_nan=True), name
+    assert back.rig is not None and np.allclose(back.rig[2].K, rig[2].K) and back.rig.names == rig.names
+    assert json.loads(path.read_text())["provenance"]["options"]["smoothing"]["cutoff_hz"] == 6.0
+
+
+def test_interpolated_joints_are_marked_never_silent():
+    rng = np.random.default_rng(12)
+    rig, dets, _ = _synthetic_sequence(rng, T=30, n_people=1)
+    kp = dets.keypoints.copy()
+    kp[:, 10:13, :, COCO17.index("left_knee")] = np.nan  # the knee unseen for 3 frames in every view
+    dets = Detections2D(COCO17, dets.camera_names, dets.frames, kp, np.where(np.isfinite(kp).all(-1), dets.confidence,
+                                                                              0.0), dets.track_id)
+    recon = reconstruct_detections(dets, rig, 30.0)
+    knee = recon.status[:, 0, COCO17.index("left_knee")]
+    assert (knee[10:13] == JointStatus.INTERPOLATED).all() and (knee[:10] == JointStatus.TRIANGULATED).all()
+    assert np.isfinite(recon.points_3d[10:13, 0, COCO17.index("left_knee")]).all()
+    assert (recon.n_views[10:13, 0, COCO17.index("left_knee")] == 0).all()
+
+
+def test_shelf_pcp_with_the_real_detections(data_dir):
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir)
+    print(json.dumps(result))
+    assert result["pcp"]["average"] >= 97.0  # mvpose 96.9, VoxelPose 97.0 (RESEARCH §4)
+    assert result["pcp"]["actor2"] is None and result["frames"] == 150
+    assert result["identity_switches"] <= 1
+
+
+def test_shelf_cli_json_and_bad_range(data_dir):
+    args = [sys.executable, "-m", "polypose.cli", "eval", "shelf", "--data", str(data_dir), "--json"]
+    out = subprocess.run(args, capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert set(doc) >= {"pcp", "mpjpe_mm", "identity_switches", "frames", "fps"}
+    assert set(doc["pcp"]) == {"actor1", "actor2", "actor3", "average"}
+    bad = subprocess.run(args + ["--frames", "300:400"], capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "300:450" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_multi, blazepose_models, tmp_path):
+    from polypose.io.video import open_session
+    from polypose.reconstruct import reconstruct
+    from polypose.viz.report import write_report
+
+    session = open_session([pose2sim_multi])
+    recon = reconstruct(session, workers=2)
+    assert len(recon.person_ids) == 2  # identities constant: exactly two tracks over the 100 frames
+    assert (recon.present.mean(0) >= 0.95).all()
+    tri = recon.status == JointStatus.TRIANGULATED
+    assert np.nanmedian(recon.reproj_error_px[tri]) <= 15.0
+    html = write_report(recon, tmp_path / "report.html", session).read_text()
+    assert html.count("<img alt=") == 12 and "plotly" in html  # 4 cameras x 3 frames
+    assert not re.search(r"""<script[^>]+src=["']https?:""", html)  # self-contained: nothing fetched
+
+
+def test_cli_reconstruct_and_report(pose2sim_multi, blazepose_models, tmp_path):
+    import os
+    import shutil
+
+    (tmp_path / "videos").mkdir()
+    for cam in ("cam01", "cam02", "cam03", "cam04"):
+        os.symlink(pose2sim_multi / "videos" / f"{cam}.mp4", tmp_path / "videos" / f"{cam}.mp4")
+    shutil.copy(pose2sim_multi / "calibration.toml", tmp_path / "calibration.toml")
+    cli = [sys.executable, "-m", "polypose.cli"]
+    out = subprocess.run(cli + ["reconstruct", str(tmp_path), "--frames", "0:20", "--workers", "2",
+                                "--detect-interval", "5"], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "2 people over 20 frames" in out.stdout
+    recon = read_reconstruction(tmp_path / "reconstruction" / "reconstruction.json")
+    assert recon.points_3d.shape == (20, 2, 33, 3) and (tmp_path / "reconstruction" / "report.html").is_file()
+    again = subprocess.run(cli + ["report", str(tmp_path / "reconstruction" / "reconstruction.json"), "--out",
+                                  str(tmp_path / "r2.html")], capture_output=True, text=True, check=False)
+    assert again.returncode == 0 and (tmp_path / "r2.html").stat().st_size > 1_000_000
+    nocal = subprocess.run(cli + ["reconstruct", str(tmp_path / "videos" / ".."), "--calibration",
+                                  str(tmp_path / "missing.toml")], capture_output=True, text=True, check=False)
+    assert nocal.returncode == 2 and "missing.toml" in nocal.stderr
