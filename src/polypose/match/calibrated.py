@@ -130,9 +130,11 @@ def _rays(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, opts: 
 def _point_ray_cost(X: FloatArray, origin: FloatArray, direction: FloatArray, weight: FloatArray,
                     opts: AssociationOptions) -> FloatArray:
     """(D, K) weighted mean capped distance between skeletons X (K, J, 3) and detection rays (D, J, 3)."""
-    v = X[None, :, :, :] - origin[:, None, None, :]  # (D, K, J, 3)
-    along = np.einsum("dkjx,djx->dkj", v, direction)
-    perp = np.linalg.norm(v - along[..., None] * direction[:, None], axis=-1)
+    # |v|² and v·r for v = X - o, without (D, K, J, 3) temporaries: perp² = |v|² - (v·r)²
+    v2 = (X**2).sum(-1)[None] - 2 * np.einsum("kjx,dx->dkj", X, origin) + (origin**2).sum(-1)[:, None, None]
+    along = np.einsum("kjx,djx->dkj", X, direction) - np.einsum("dx,djx->dj", origin, direction)[:, None, :]
+    with np.errstate(invalid="ignore"):
+        perp = np.sqrt(np.maximum(v2 - along**2, 0.0))
     seen = weight[:, None, :] > 0
     ok = np.isfinite(perp) & (along > 0) & seen
     # a joint the detection has and the person lacks costs unexplained_joint_m: complete people win over fragments
@@ -177,12 +179,20 @@ def _mean_distance(A: FloatArray, B: FloatArray) -> FloatArray:
 
 
 def _suppress(cands: FloatArray, merge_m: float) -> FloatArray:
-    """Keep candidates in order, dropping any within ``merge_m`` of one already kept."""
-    kept: list[FloatArray] = []
-    for c in cands:
-        if not kept or _mean_distance(c[None], np.array(kept)).min() >= merge_m:
-            kept.append(c)
-    return np.array(kept).reshape(-1, *cands.shape[1:])
+    """Keep candidates in order, dropping any within ``merge_m`` of one already kept.
+
+    Vectorised over candidates: one pass per kept candidate (people + a few ghosts), not per candidate.
+    """
+    alive = np.ones(len(cands), bool)
+    kept = []
+    while alive.any():
+        i = int(np.argmax(alive))  # the best remaining (candidates come sorted best first)
+        kept.append(i)
+        alive[i] = False
+        rest = np.nonzero(alive)[0]
+        if len(rest):
+            alive[rest[_mean_distance(cands[rest], cands[i][None])[:, 0] < merge_m]] = False
+    return cands[kept].reshape(-1, *cands.shape[1:])
 
 
 def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, skeleton: Skeleton,
