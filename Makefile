@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct clean
 
 all: test
 
@@ -45,10 +45,13 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect
+bench: bench-triangulation bench-detect bench-reconstruct
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
+
+bench-reconstruct: $(STAMP)
+	$(VENV)/bin/python bench/bench_reconstruct.py --out bench/RESULTS_reconstruct.md
 
 bench-detect: $(STAMP) $(MP_STAMP)
 	$(VENV)/bin/python bench/bench_detect.py --out bench/RESULTS_detect.md --peer-python $(MP_VENV)/bin/python

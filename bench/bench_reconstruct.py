@@ -62,8 +62,8 @@ def main() -> None:
     lines += ["## Shelf, frames 300-449, real OpenPose detections (5 cameras)\n",
               "| frames/s (best of 3; runs) | PCP actor 1 | PCP actor 3 | average | MPJPE mm | identity switches |",
               "|---|---|---|---|---|---|",
-              f"| {best['fps']:.0f} ({runs}) | {best['pcp']['actor1']} | "
-              f"{best['pcp']['actor3']} | {best['pcp']['average']} | {best['mpjpe_mm']} | {best['identity_switches']} |",
+              f"| {best['fps']:.0f} ({runs}) | {best['pcp']['actor1']} | {best['pcp']['actor3']} | "
+              f"{best['pcp']['average']} | {best['mpjpe_mm']} | {best['identity_switches']} |",
               "", "Anchors (published, not measured here): 4D Association 30 fps (C++), Chen et al. CVPR 2020 "
               "154 fps on 12 cameras; target ≥ 100 frames/s.", ""]
     print("\n".join(lines), flush=True)
