@@ -11,6 +11,7 @@ from .geometry import (
     triangulate,
     triangulate_rig,
 )
+from .reconstruction import JointStatus, Reconstruction
 from .skeleton import SKELETONS, Skeleton, convert_joints, get_skeleton
 
 try:
@@ -23,8 +24,10 @@ __all__ = [
     "CalibrationError",
     "Camera",
     "FileFormatError",
+    "JointStatus",
     "MissingInputError",
     "PolyposeError",
+    "Reconstruction",
     "Rig",
     "Skeleton",
     "TriangulationOptions",

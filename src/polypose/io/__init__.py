@@ -1,4 +1,7 @@
-"""Readers and writers: calibrations, detections. The only package (with cli and app) that touches files."""
+"""Readers and writers: calibrations, detections, reconstructions, videos and sessions, the detection cache.
+
+The only package (with cli, viz and app) that touches files.
+"""
 
 from .calibration import (
     FORMATS,
@@ -21,23 +24,31 @@ from .detections import (
     read_shelf_candidates,
     write_openpose_folder,
 )
+from .reconstruction import read_reconstruction, write_reconstruction
+from .video import FrameRange, Session, open_session, open_source
 
 __all__ = [
     "FORMATS",
     "Detections2D",
+    "FrameRange",
     "JointCandidates",
+    "Session",
     "candidates_to_detections",
     "detect_calibration_format",
     "group_people",
+    "open_session",
+    "open_source",
     "read_calibration",
     "read_openpose_cameras",
     "read_openpose_folder",
     "read_panoptic_calibration",
     "read_qualisys_calibration",
+    "read_reconstruction",
     "read_shelf_calibration",
     "read_shelf_candidates",
     "read_toml_calibration",
     "read_voxelpose_calibration",
     "write_openpose_folder",
+    "write_reconstruction",
     "write_toml_calibration",
 ]
