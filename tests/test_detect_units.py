@@ -107,7 +107,7 @@ def _chunk(frames, P):
     return {"frames": np.array(frames), "keypoints": np.ones((n, P, 33, 2), np.float32),
             "visibility": np.ones((n, P, 33), np.float32), "presence": np.ones((n, P), np.float32),
             "track_id": np.zeros((n, P), np.int64), "world_m": np.zeros((n, P, 33, 3), np.float32),
-            "roi": np.zeros((n, P, 4), np.float32)}
+            "roi": np.zeros((n, P, 4), np.float32), "appearance": np.zeros((n, P, 9, 28), np.float32)}
 
 
 def test_cache_chunks_resume_and_merge(tmp_path):

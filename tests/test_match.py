@@ -130,3 +130,44 @@ def test_tracker_reidentifies_after_a_gap_and_starts_new_far_away():
     assert tracker.update(0, person).tolist() == [0]
     assert tracker.update(20, person + [0.5, 0, 0]).tolist() == [0]  # 0.8 s unseen, moved 0.5 m: same person
     assert tracker.update(21, person + [3.0, 0, 0]).tolist() == [1]  # 2.5 m in one frame: somebody else
+
+
+def test_appearance_descriptor_properties():
+    from polypose.match.appearance import PARTS, appearance_distance, describe_people
+
+    img = np.zeros((400, 300, 3), np.uint8)
+    img[:, :150] = (200, 30, 30)  # left half red, right half blue
+    img[:, 150:] = (30, 30, 200)
+    person = np.full((17, 2), np.nan)
+    for name, xy in {"left_shoulder": (60, 100), "right_shoulder": (100, 100), "left_hip": (65, 200),
+                     "right_hip": (95, 200), "left_knee": (65, 280), "left_ankle": (65, 360)}.items():
+        person[COCO17.index(name)] = xy
+    other = person + [150, 0]
+    conf = np.where(np.isfinite(person).all(-1), 1.0, 0.0)
+    d = describe_people(img, np.stack([person, other]), np.stack([conf, conf]), COCO17)
+    assert d.shape == (2, len(PARTS), d.shape[-1])
+    assert np.isfinite(d[0, 0]).all() and np.isnan(d[0, 1]).all()  # torso seen, left upper arm not
+    assert np.allclose(np.nansum(d[0], -1)[[0, 5, 7]], 1.0)  # torso, left thigh, left shin
+    assert appearance_distance(d[0], d[0]) < 1e-6 and appearance_distance(d[0], d[1]) > 0.9
+    assert np.isnan(appearance_distance(d[0, 1:2], d[1, 1:2]))  # nothing shared
+
+
+def test_appearance_separates_the_two_demo_people(pose2sim_multi, blazepose_models):
+    from polypose.detect import detect_session
+    from polypose.io.calibration import read_calibration
+    from polypose.io.video import open_session
+    from polypose.match.appearance import appearance_distance
+
+    session = open_session([pose2sim_multi])
+    dets = detect_session(session, workers=2).to_detections2d()
+    rig = read_calibration(session.calibration)
+    same, diff = [], []
+    for t in range(0, 100, 10):
+        a = associate_frame(rig, dets.keypoints[:, t], dets.confidence[:, t], dets.skeleton)
+        items = [(c, p, a.labels[c, p]) for c in range(4) for p in range(dets.keypoints.shape[2]) if a.labels[c, p] >= 0]
+        for (c1, p1, l1), (c2, p2, l2) in itertools.combinations(items, 2):
+            if c1 != c2:
+                d = float(appearance_distance(dets.appearance[c1, t, p1], dets.appearance[c2, t, p2]))
+                (same if l1 == l2 else diff).append(d)
+    auc = (np.array(same)[:, None] < np.array(diff)[None, :]).mean()
+    assert auc >= 0.95, auc  # measured 0.994 over every 5th frame

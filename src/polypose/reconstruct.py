@@ -78,8 +78,9 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
     T = len(detections.frames)
     for t in range(T):
         priors = tracker.recent(t, opts.prior_max_age_s)
+        app = None if detections.appearance is None else detections.appearance[:, t]
         a = associate_frame(rig, detections.keypoints[:, t], detections.confidence[:, t], detections.skeleton,
-                            priors, opts.association)
+                            priors, opts.association, app)
         ids = tracker.update(t, a.points_3d)
         for k, tid in enumerate(ids):
             if tid >= 0:

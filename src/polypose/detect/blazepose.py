@@ -91,7 +91,7 @@ class BlazePoseOptions:
 
     def key(self) -> str:
         """The options that change the output, as a short string for cache keys (num_threads excluded)."""
-        return (f"blazepose-full-v2_p{self.max_people}_i{self.detect_interval}_t{int(self.tiles)}"
+        return (f"blazepose-full-v3_p{self.max_people}_i{self.detect_interval}_t{int(self.tiles)}"
                 f"_s{self.min_detection_score:g}_n{self.nms_iou:g}_pr{self.min_presence:g}"
                 f"_d{self.duplicate_mask_overlap:g}_h{int(self.refine_heatmap)}")
 
@@ -365,6 +365,7 @@ class FramePeople:
 
     track_ids: list[int] = field(default_factory=list)
     people: list[PersonLandmarks] = field(default_factory=list)
+    appearance: FloatArray | None = None  # (P, parts, bins), filled by the session runner
 
 
 class BlazePoseTracker:

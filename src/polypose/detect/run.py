@@ -23,6 +23,7 @@ from ..conventions import FloatArray
 from ..io.detection_cache import CacheKey
 from ..io.detections import Detections2D
 from ..io.video import FrameRange, FrameSource, Session, open_source
+from ..match.appearance import N_BINS, PARTS, describe_people
 from ..skeleton import BLAZEPOSE33
 from .blazepose import LANDMARK_SIZE, N_BODY, BlazePoseOptions, BlazePoseTracker, FramePeople
 from .models import fetch_models
@@ -47,6 +48,8 @@ class CameraDetections:
     world_m : (T, P, 33, 3) m, hip-centred, the model's own 3D estimate
     roi : (T, P, 4) crop centre x, y (continuous px), side px, angle rad
     masks : (T, P, 256, 256) uint8 or None
+    appearance : (T, P, parts, bins)
+        Colour histograms of the body parts (``polypose.match.appearance``), NaN for parts not seen.
     timings_s : dict
         Seconds spent in decode / detector / landmarks in this run (cached frames cost nothing).
     """
@@ -61,6 +64,7 @@ class CameraDetections:
     world_m: FloatArray
     roi: FloatArray
     masks: NDArray[np.uint8] | None
+    appearance: FloatArray
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -79,6 +83,7 @@ def _frame_arrays(frames: list[int], found: list[FramePeople], masks: bool) -> d
         "track_id": np.full((n, P), -1, np.int64),
         "world_m": np.full((n, P, N_BODY, 3), np.nan, np.float32),
         "roi": np.full((n, P, 4), np.nan, np.float32),
+        "appearance": np.full((n, P, len(PARTS), N_BINS), np.nan, np.float32),
     }
     if masks:
         a["masks"] = np.zeros((n, P, LANDMARK_SIZE, LANDMARK_SIZE), np.uint8)
@@ -88,6 +93,8 @@ def _frame_arrays(frames: list[int], found: list[FramePeople], masks: bool) -> d
             a["presence"][i, p], a["track_id"][i, p], a["world_m"][i, p] = person.presence, tid, person.world
             r = person.roi
             a["roi"][i, p] = (r.cx, r.cy, r.size, r.angle)
+            if fp.appearance is not None:
+                a["appearance"][i, p] = fp.appearance[p]
             if masks:
                 a["masks"][i, p] = person.mask
     return a
@@ -140,7 +147,8 @@ def detect_camera(source: FrameSource, frames: FrameRange | None = None, options
                             arrays["keypoints"].astype(float), arrays["visibility"].astype(float),
                             arrays["presence"].astype(float), arrays["track_id"].astype(np.int64),
                             arrays["world_m"].astype(float), arrays["roi"].astype(float),
-                            arrays.get("masks") if masks else None, timings)  # type: ignore[arg-type]
+                            arrays.get("masks") if masks else None,  # type: ignore[arg-type]
+                            arrays["appearance"].astype(float), timings)
 
 
 def _run_frames(source: FrameSource, todo: NDArray[np.int64], tracker: BlazePoseTracker, key: CacheKey | None,
@@ -154,7 +162,11 @@ def _run_frames(source: FrameSource, todo: NDArray[np.int64], tracker: BlazePose
         if prev is not None and idx != prev + step:
             tracker.reset()  # a gap (cached frames in between): start tracking afresh
         prev = idx
-        found.append(tracker.process(rgb))
+        people = tracker.process(rgb)
+        if people.people:
+            people.appearance = describe_people(rgb, np.array([q.keypoints for q in people.people]),
+                                                np.array([q.visibility for q in people.people]), BLAZEPOSE33)
+        found.append(people)
         frames.append(idx)
         if len(frames) == chunk_frames:
             chunks.append(_flush(frames, found, masks, key))
@@ -192,14 +204,16 @@ class SessionDetections:
         P = max([c.track_id.shape[1] for c in self.cameras] + [1])
         C, T = len(self.cameras), len(frames)
         kp = np.full((C, T, P, N_BODY, 2), np.nan)
+        app = np.full((C, T, P, len(PARTS), N_BINS), np.nan)
         conf = np.zeros((C, T, P, N_BODY))
         ids = np.full((C, T, P), -1, np.int64)
         for ci, cam in enumerate(self.cameras):
             ti = np.searchsorted(frames, cam.frames)
             p = cam.track_id.shape[1]
             kp[ci, ti, :p], conf[ci, ti, :p], ids[ci, ti, :p] = cam.keypoints, cam.visibility, cam.track_id
+            app[ci, ti, :p] = cam.appearance
         conf[~np.isfinite(kp).all(-1)] = 0.0
-        return Detections2D(BLAZEPOSE33, self.camera_names, frames.astype(np.int64), kp, conf, ids)
+        return Detections2D(BLAZEPOSE33, self.camera_names, frames.astype(np.int64), kp, conf, ids, app)
 
     def summary(self) -> dict[str, dict[str, object]]:
         """What was found per camera, as plain JSON-ready values.

@@ -9,8 +9,9 @@ Layout (inside a session, see :mod:`polypose.io.video`)::
 A chunk ``.npz`` holds, for its n frames and P person slots (padded):
 ``frames`` (n,) int64, ``keypoints`` (n, P, 33, 2) float32 px (NaN padding), ``visibility`` (n, P, 33) float32,
 ``presence`` (n, P) float32 (0 padding), ``track_id`` (n, P) int64 (-1 padding), ``world_m`` (n, P, 33, 3) float32,
-``roi`` (n, P, 4) float32 (centre x, y px, side px, angle rad; continuous image coordinates) and, when masks were
-asked for, ``masks`` (n, P, 256, 256) uint8 (the crop of ``roi``).
+``roi`` (n, P, 4) float32 (centre x, y px, side px, angle rad; continuous image coordinates), ``appearance``
+(n, P, 9, 28) float32 (part colour histograms, ``polypose.match.appearance``) and, when masks were asked for,
+``masks`` (n, P, 256, 256) uint8 (the crop of ``roi``).
 
 The key covers the source's content and every option that changes the output, so editing a video or changing
 an option starts a new folder; an interrupted run keeps its finished chunks and redoes only the missing frames.
@@ -31,7 +32,7 @@ from .. import __version__
 from ..errors import FileFormatError
 from ..fetch import sha256_bytes, sha256_file
 
-CHUNK_ARRAYS = ("frames", "keypoints", "visibility", "presence", "track_id", "world_m", "roi")
+CHUNK_ARRAYS = ("frames", "keypoints", "visibility", "presence", "track_id", "world_m", "roi", "appearance")
 
 
 def source_hash(path: Path) -> str:

@@ -40,6 +40,8 @@ class Detections2D:
         In [0, 1]; 0 where missing.
     track_id : (C, T, P) int
         Per-camera track or person id, -1 when unknown or padding.
+    appearance : (C, T, P, parts, bins) or None
+        Optional appearance descriptors (``polypose.match.appearance``), NaN where not seen.
     """
 
     skeleton: Skeleton
@@ -48,6 +50,7 @@ class Detections2D:
     keypoints: FloatArray
     confidence: FloatArray
     track_id: NDArray[np.int64]
+    appearance: FloatArray | None = None
 
     def __post_init__(self) -> None:
         C, T = len(self.camera_names), len(self.frames)
@@ -55,6 +58,8 @@ class Detections2D:
         check_shape("confidence", self.confidence, kp.shape[:-1])
         if np.shape(self.track_id) != kp.shape[:3]:
             raise ValueError(f"track_id: expected shape {kp.shape[:3]}, got {np.shape(self.track_id)}")
+        if self.appearance is not None and np.shape(self.appearance)[:3] != kp.shape[:3]:
+            raise ValueError(f"appearance: expected leading shape {kp.shape[:3]}, got {np.shape(self.appearance)}")
 
     @property
     def n_people(self) -> NDArray[np.int64]:

@@ -30,6 +30,7 @@ from ..camera import Rig
 from ..conventions import FloatArray
 from ..geometry import TriangulationOptions, triangulate_rig
 from ..skeleton import Skeleton
+from .appearance import appearance_distance
 from .constrained import assign_to_clusters, enforce_min_views
 
 
@@ -58,6 +59,10 @@ class AssociationOptions:
         Rule 1: views a person needs.
     fix_swaps : bool
         Try each detection with left and right exchanged.
+    appearance_weight_m : float
+        When detections carry appearance descriptors, the cost grows by this many metres per unit of
+        appearance distance (Hellinger, 0-1) to the person's mean descriptor: a tie-breaker between people the
+        geometry leaves close (on the Pose2Sim demo the same person across views is 0.50, two people 0.79).
     max_iterations : int
         E-M iterations per frame.
     triangulation : TriangulationOptions
@@ -73,6 +78,7 @@ class AssociationOptions:
     merge_distance_m: float = 0.3
     min_views: int = 2
     fix_swaps: bool = True
+    appearance_weight_m: float = 0.05
     max_iterations: int = 6
     triangulation: TriangulationOptions = field(default_factory=lambda: TriangulationOptions(
         method="robust", max_reproj_error_px=20.0, min_confidence=0.3))
@@ -106,6 +112,7 @@ class FrameAssociation:
 
 @dataclass(frozen=True, eq=False)
 class _Rays:
+    appearance: FloatArray | None  # (D, parts, bins)
     view: NDArray[np.int64]  # (D,)
     slot: NDArray[np.int64]  # (D,)
     origin: FloatArray  # (D, 3)
@@ -115,7 +122,8 @@ class _Rays:
     weight_swapped: FloatArray
 
 
-def _rays(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, opts: AssociationOptions) -> _Rays:
+def _rays(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, opts: AssociationOptions,
+          appearance: FloatArray | None = None) -> _Rays:
     w = np.where(np.isfinite(kp).all(-1) & (conf >= opts.min_confidence), conf, 0.0)  # (C, P, J)
     view, slot = np.nonzero((w > 0).sum(-1) >= opts.min_joints)
     dirs = np.stack([rig[int(c)].rays_world(np.nan_to_num(kp[c, p])) for c, p in zip(view, slot, strict=True)]) \
@@ -123,7 +131,8 @@ def _rays(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, opts: 
     weight = w[view, slot]
     dirs = np.where(weight[..., None] > 0, dirs, np.nan)
     perm = skeleton.flip_permutation
-    return _Rays(view.astype(np.int64), slot.astype(np.int64), rig.centers_world[view], dirs, weight,
+    app = None if appearance is None else np.asarray(appearance, float)[view, slot]
+    return _Rays(app, view.astype(np.int64), slot.astype(np.int64), rig.centers_world[view], dirs, weight,
                  dirs[:, perm], weight[:, perm])
 
 
@@ -196,7 +205,8 @@ def _suppress(cands: FloatArray, merge_m: float) -> FloatArray:
 
 
 def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, skeleton: Skeleton,
-                    priors: FloatArray | None = None, options: AssociationOptions | None = None) -> FrameAssociation:
+                    priors: FloatArray | None = None, options: AssociationOptions | None = None,
+                    appearance: FloatArray | None = None) -> FrameAssociation:
     """Group one frame's detections across calibrated views into people and triangulate them.
 
     Parameters
@@ -206,29 +216,31 @@ def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, ske
     skeleton : the joint set (for left/right swaps)
     priors : (K0, J, 3) m, optional
         Where known people are expected (the tracker's predictions); tried before pair candidates.
+    appearance : (C, P, parts, bins), optional
+        Appearance descriptors of the detections (``polypose.match.appearance``).
     """
     opts = options or AssociationOptions()
     kp, conf = np.asarray(keypoints, float), np.asarray(confidence, float)
-    result = _associate(rig, kp, conf, skeleton, priors, opts)
+    result = _associate(rig, kp, conf, skeleton, priors, opts, appearance)
     for _ in range(3):  # bottom-up detectors split a person into fragments; join them and associate again
         joined = _join_fragments(result, kp, conf, skeleton, opts)
         if joined is None:
             break
         kp, conf = joined
-        result = _associate(rig, kp, conf, skeleton, priors, opts)
+        result = _associate(rig, kp, conf, skeleton, priors, opts, appearance)
     if priors is not None and len(priors):
-        result = _recover_unassigned(rig, kp, conf, skeleton, result, opts)
+        result = _recover_unassigned(rig, kp, conf, skeleton, result, opts, appearance)
     return result
 
 
 def _recover_unassigned(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, a: FrameAssociation,
-                        opts: AssociationOptions) -> FrameAssociation:
+                        opts: AssociationOptions, appearance: FloatArray | None) -> FrameAssociation:
     """People found among the detections nobody took, appended after the others."""
     free = (a.labels < 0) & (conf >= opts.min_confidence).any(-1)
     if len(set(np.nonzero(free)[0].tolist())) < opts.min_views:
         return a
     extra = _associate(rig, np.where(free[..., None, None], kp, np.nan), np.where(free[..., None], conf, 0.0),
-                       skeleton, None, opts)
+                       skeleton, None, opts, appearance)
     if not len(extra.points_3d):
         return a
     if len(a.points_3d):  # leftovers of a person already found (a second detection of them) are not a new person
@@ -250,16 +262,16 @@ def _recover_unassigned(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Sk
 
 
 def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, priors: FloatArray | None,
-               opts: AssociationOptions) -> FrameAssociation:
+               opts: AssociationOptions, appearance: FloatArray | None = None) -> FrameAssociation:
     C, P = conf.shape[:2]
-    r = _rays(rig, kp, conf, skeleton, opts)
+    r = _rays(rig, kp, conf, skeleton, opts, appearance)
     pairs, _ = _pair_candidates(r, opts)
     cands = pairs if priors is None or not len(priors) else np.concatenate([priors, pairs])
     centres = _suppress(cands, opts.merge_distance_m)
     labels, swapped = np.full(len(r.view), -1, np.int64), np.zeros(len(r.view), bool)
     for _ in range(3):  # E-M, then merge coinciding people / dissolve ghosts and run E-M again
         for _ in range(opts.max_iterations):
-            new, swapped = _assign(r, centres, opts)
+            new, swapped = _assign(r, centres, opts, labels)
             centres, new = _triangulate(rig, kp, conf, skeleton, r, new, swapped, len(centres), opts)
             if np.array_equal(new, labels):
                 break
@@ -273,8 +285,18 @@ def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, p
     return _result(rig, kp, conf, skeleton, r, labels, swapped, (C, P), opts)
 
 
-def _assign(r: _Rays, centres: FloatArray, opts: AssociationOptions) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+def _assign(r: _Rays, centres: FloatArray, opts: AssociationOptions, previous: NDArray[np.int64]
+            ) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """E-step: geometric cost (+ appearance against the members of the previous step), exact assignment."""
     cost = _point_ray_cost(centres, r.origin, r.direction, r.weight, opts)
+    if r.appearance is not None and opts.appearance_weight_m > 0 and (previous >= 0).any():
+        mean = np.full((len(centres), *r.appearance.shape[1:]), np.nan)
+        for k in range(len(centres)):
+            members = r.appearance[previous == k]
+            if len(members):
+                mean[k] = _nanmean0(members)
+        d_app = appearance_distance(r.appearance[:, None], mean[None])  # (D, K)
+        cost = cost + opts.appearance_weight_m * np.nan_to_num(d_app, nan=0.0)
     swapped = np.zeros(cost.shape, bool)
     if opts.fix_swaps:
         cost_sw = _point_ray_cost(centres, r.origin, r.direction_swapped, r.weight_swapped, opts)
