@@ -74,7 +74,6 @@ def describe_people(rgb: NDArray[np.uint8], keypoints: FloatArray, confidence: F
     -------
     (P, len(PARTS), N_BINS), rows sum to 1; NaN for parts not seen.
     """
-    hsv_img = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     H, W = rgb.shape[:2]
     kp, conf = np.asarray(keypoints, float), np.asarray(confidence, float)
     out = np.full((kp.shape[0], len(PARTS), N_BINS), np.nan)
@@ -97,7 +96,8 @@ def describe_people(rgb: NDArray[np.uint8], keypoints: FloatArray, confidence: F
             inside = (xy[:, 0] >= 0) & (xy[:, 0] < W) & (xy[:, 1] >= 0) & (xy[:, 1] < H)
             if inside.sum() < 0.5 * len(xy):
                 continue
-            out[p, i] = _histogram(hsv_img[xy[inside, 1], xy[inside, 0]])
+            pixels = np.ascontiguousarray(rgb[xy[inside, 1], xy[inside, 0]][:, None, :])  # only the samples
+            out[p, i] = _histogram(cv2.cvtColor(pixels, cv2.COLOR_RGB2HSV)[:, 0])
     return out
 
 
