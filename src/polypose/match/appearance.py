@@ -97,7 +97,7 @@ def describe_people(rgb: NDArray[np.uint8], keypoints: FloatArray, confidence: F
             if inside.sum() < 0.5 * len(xy):
                 continue
             pixels = np.ascontiguousarray(rgb[xy[inside, 1], xy[inside, 0]][:, None, :])  # only the samples
-            out[p, i] = _histogram(cv2.cvtColor(pixels, cv2.COLOR_RGB2HSV)[:, 0])
+            out[p, i] = _histogram(np.asarray(cv2.cvtColor(pixels, cv2.COLOR_RGB2HSV), np.uint8)[:, 0])
     return out
 
 

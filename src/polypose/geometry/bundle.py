@@ -1,0 +1,220 @@
+"""Bundle adjustment of camera poses (and optionally focal lengths) with 3D points, from 2D observations.
+
+Minimises the robust (Huber by default) reprojection error in pixels over every observation (the per-joint
+visibility of the uncalibrated paper's Eq. 6 is the observation mask), with ``scipy.optimize.least_squares``
+(trust-region reflective; plain least squares first, then the robust loss by reweighting) and the Jacobian's
+sparsity given, so finite differences need ~6 evaluations per camera plus 3 for all points together
+(RESEARCH.md §2: ~1 s on a 5-camera, 47k-observation problem where aniposelib takes 11-16 s). The gauge: the
+first camera's pose is held fixed; the overall scale stays free (callers fix it afterwards from a metric prior).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+from scipy.spatial.transform import Rotation
+
+from ..camera import Rig, distort_normalized
+from ..conventions import FloatArray, check_shape
+
+
+@dataclass(frozen=True)
+class BundleAdjustOptions:
+    """Settings of :func:`bundle_adjust`.
+
+    Attributes
+    ----------
+    loss : str
+        scipy robust loss ("huber", "soft_l1", "cauchy", "linear").
+    f_scale_px : float
+        Residual (px) where the robust loss starts to down-weight.
+    max_nfev : int
+        Cap on residual evaluations (each Jacobian costs ~6 per camera + 3).
+    refine_focal : bool
+        Also refine one focal-length scale per camera.
+    fix_first_camera : bool
+        Hold camera 0's pose (the gauge).
+    irls_rounds : int
+        Reweighting rounds of the robust loss after the plain least-squares solve.
+    """
+
+    loss: str = "huber"
+    f_scale_px: float = 2.0
+    max_nfev: int = 200
+    refine_focal: bool = False
+    fix_first_camera: bool = True
+    irls_rounds: int = 3
+
+
+@dataclass(frozen=True, eq=False)
+class BundleAdjustResult:
+    """Refined cameras and points.
+
+    Attributes
+    ----------
+    rig : Rig
+    points_3d : (N, 3)
+    initial_cost, final_cost : float
+        Half the sum of robust squared residuals (px²), before and after.
+    n_evaluations : int
+    median_error_px : (C,) median reprojection error per camera after refinement
+    success : bool
+    message : str
+    """
+
+    rig: Rig
+    points_3d: FloatArray
+    initial_cost: float
+    final_cost: float
+    n_evaluations: int
+    median_error_px: FloatArray
+    success: bool
+    message: str
+
+
+def _project(rvec: FloatArray, t: FloatArray, K: FloatArray, dist: FloatArray, focal_scale: float,
+             X: FloatArray) -> FloatArray:
+    x_cam = Rotation.from_rotvec(rvec).apply(X) + t
+    xy = x_cam[:, :2] / x_cam[:, 2:3]
+    if np.any(dist):
+        xy = distort_normalized(xy, dist)
+    return np.stack([focal_scale * K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2],
+                     focal_scale * K[1, 1] * xy[:, 1] + K[1, 2]], -1)
+
+
+def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None
+                  ) -> BundleAdjustResult:
+    """Refine ``rig``'s extrinsics (and focal lengths) and the points from their observations.
+
+    Parameters
+    ----------
+    rig : Rig
+        Initial cameras; intrinsics (and distortion) are kept unless ``refine_focal``.
+    points_3d : (N, 3)
+        Initial points (NaN rows are dropped from the problem and come back NaN).
+    observations : (C, N, 2) px, distorted; NaN = not observed
+    """
+    opts = options or BundleAdjustOptions()
+    X0 = check_shape("points_3d", points_3d, (None, 3))
+    obs = check_shape("observations", observations, (len(rig), X0.shape[0], 2))
+    use_pt = np.isfinite(X0).all(-1) & (np.isfinite(obs).all(-1).sum(0) >= 2)
+    cam_idx, pt_idx = np.nonzero(np.isfinite(obs).all(-1) & use_pt[None])
+    pts = np.nonzero(use_pt)[0]
+    remap = np.full(len(X0), -1)
+    remap[pts] = np.arange(len(pts))
+    pt_local = remap[pt_idx]
+    C, N = len(rig), len(pts)
+    per_cam = 7 if opts.refine_focal else 6
+    free = [c for c in range(C) if not (opts.fix_first_camera and c == 0)]
+    slot = {c: i for i, c in enumerate(free)}
+
+    def pack() -> FloatArray:
+        cams = []
+        for c in free:
+            cam = rig[c]
+            p = [*Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), *cam.t_cam_from_world]
+            cams += p + ([1.0] if opts.refine_focal else [])
+        return np.concatenate([np.asarray(cams, float), X0[pts].ravel()])
+
+    def unpack(x: FloatArray) -> tuple[list[tuple[FloatArray, FloatArray, float]], FloatArray]:
+        params = []
+        for c in range(C):
+            if c in slot:
+                q = x[slot[c] * per_cam:(slot[c] + 1) * per_cam]
+                params.append((q[:3], q[3:6], float(q[6]) if opts.refine_focal else 1.0))
+            else:
+                cam = rig[c]
+                params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, 1.0))
+        return params, x[len(free) * per_cam:].reshape(N, 3)
+
+    def residuals(x: FloatArray) -> FloatArray:
+        params, X = unpack(x)
+        out = np.empty((len(cam_idx), 2))
+        for c in range(C):
+            sel = cam_idx == c
+            if sel.any():
+                r, t, s = params[c]
+                out[sel] = _project(r, t, rig[c].K, rig[c].dist, s, X[pt_local[sel]]) - obs[c, pt_idx[sel]]
+        return out.ravel()
+
+    sparsity = lil_matrix((2 * len(cam_idx), len(free) * per_cam + 3 * N), dtype=np.int8)
+    rows = np.arange(len(cam_idx))
+    for k in range(per_cam):
+        for c in free:
+            sel = rows[cam_idx == c]
+            sparsity[2 * sel, slot[c] * per_cam + k] = 1
+            sparsity[2 * sel + 1, slot[c] * per_cam + k] = 1
+    for k in range(3):
+        sparsity[2 * rows, len(free) * per_cam + 3 * pt_local + k] = 1
+        sparsity[2 * rows + 1, len(free) * per_cam + 3 * pt_local + k] = 1
+    x0 = pack()
+    r0 = residuals(x0)
+    # Plain least squares converges in a few steps from far; scipy's robust losses flatten the large initial
+    # residuals into a tiny gradient and stall (200 evaluations on Shelf). So the robust loss is applied by
+    # iteratively reweighted least squares: each round fixes per-observation weights sqrt(rho'(r²)) from the
+    # current residuals and solves the weighted problem with the fast linear trust region.
+    weight = np.ones(len(cam_idx))
+    nfev = 0
+    for _ in range(1 if opts.loss == "linear" else opts.irls_rounds + 1):
+        res = least_squares(_weighted(residuals, np.repeat(weight, 2)), x0, jac_sparsity=sparsity, method="trf",
+                            x_scale="jac", max_nfev=opts.max_nfev)
+        nfev += res.nfev
+        x0 = res.x
+        weight = np.sqrt(_robust_weight(np.linalg.norm(residuals(x0).reshape(-1, 2), axis=-1), opts))
+    res.nfev = nfev
+    res.fun = residuals(res.x)
+    res.cost = 0.5 * float(np.sum(_robust(res.fun, opts)))
+    params, X = unpack(res.x)
+    cams = []
+    for c, (r, t, s) in enumerate(params):
+        cam = rig[c]
+        K = cam.K.copy()
+        K[0, 0] *= s
+        K[1, 1] *= s
+        cams.append(replace(cam, K=K, R_cam_from_world=Rotation.from_rotvec(r).as_matrix(),
+                            t_cam_from_world=np.asarray(t, float)))
+    out_pts = np.full_like(X0, np.nan)
+    out_pts[pts] = X
+    err = np.linalg.norm(res.fun.reshape(-1, 2), axis=-1)
+    med = np.array([np.median(err[cam_idx == c]) if (cam_idx == c).any() else np.nan for c in range(C)])
+    initial = float(0.5 * np.sum(_robust(r0, opts)))
+    return BundleAdjustResult(Rig(tuple(cams)), out_pts, initial, float(res.cost), int(res.nfev), med,
+                              bool(res.success), str(res.message))
+
+
+def _weighted(f: Callable[[FloatArray], FloatArray], w: FloatArray) -> Callable[[FloatArray], FloatArray]:
+    return lambda x: f(x) * w
+
+
+def _robust_weight(r: FloatArray, opts: BundleAdjustOptions) -> FloatArray:
+    """IRLS weight rho'(z) of residual norms r (px) for the chosen loss, z = (r / f_scale)²."""
+    z = (r / opts.f_scale_px) ** 2
+    if opts.loss == "huber":
+        return np.where(z <= 1, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-12)))
+    if opts.loss == "soft_l1":
+        return 1.0 / np.sqrt(1 + z)
+    if opts.loss == "cauchy":
+        return 1.0 / (1 + z)
+    return np.ones_like(r)
+
+
+def _robust(r: FloatArray, opts: BundleAdjustOptions) -> FloatArray:
+    """The robust cost rho(r²) of scipy's least_squares, scaled as it reports it (for the initial cost)."""
+    z = (r / opts.f_scale_px) ** 2
+    if opts.loss == "huber":
+        rho = np.where(z <= 1, z, 2 * np.sqrt(z) - 1)
+    elif opts.loss == "soft_l1":
+        rho = 2 * (np.sqrt(1 + z) - 1)
+    elif opts.loss == "cauchy":
+        rho = np.log1p(z)
+    else:  # linear
+        rho = z
+    return opts.f_scale_px**2 * rho
+
+
+__all__ = ["BundleAdjustOptions", "BundleAdjustResult", "bundle_adjust"]

@@ -1,0 +1,84 @@
+"""Relative pose and bundle adjustment: exact without noise, accurate with noise and outliers, degenerate input."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from polypose.camera import Rig
+from polypose.geometry.bundle import BundleAdjustOptions, bundle_adjust
+from polypose.geometry.epipolar import RelativePoseStatus, relative_pose, rotation_angle_deg
+from polypose.metrics import camera_pose_errors
+from polypose.testing import random_points, random_rig
+
+
+def _truth(rig, a, b):
+    R = rig[b].R_cam_from_world @ rig[a].R_cam_from_world.T
+    t = rig[b].t_cam_from_world - R @ rig[a].t_cam_from_world
+    return R, t / np.linalg.norm(t)
+
+
+def test_relative_pose_exact_without_noise(rng):
+    rig = random_rig(rng, n_cameras=2, distortion=True)
+    X = random_points(rng, 200)
+    x = rig.project(X)
+    res = relative_pose(x[0], x[1], rig[0], rig[1])
+    R, t = _truth(rig, 0, 1)
+    assert res.ok and rotation_angle_deg(res.R_b_from_a, R) < 1e-4 and np.allclose(res.t_b_from_a, t, atol=1e-5)
+
+
+def test_relative_pose_with_noise_and_outliers(rng):
+    rig = random_rig(rng, n_cameras=2)
+    X = random_points(rng, 1000)
+    x = rig.project(X) + rng.normal(0, 1.5, (2, 1000, 2))
+    bad = rng.random(1000) < 0.2
+    x[1, bad] += rng.normal(0, 80, (bad.sum(), 2))
+    res = relative_pose(x[0], x[1], rig[0], rig[1])
+    R, t = _truth(rig, 0, 1)
+    assert res.ok and rotation_angle_deg(res.R_b_from_a, R) < 0.5
+    assert np.degrees(np.arccos(np.clip(res.t_b_from_a @ t, -1, 1))) < 1.0
+    assert res.inliers[bad].mean() < 0.1 and res.inliers[~bad].mean() > 0.8
+
+
+def test_relative_pose_reports_too_few_points(rng):
+    rig = random_rig(rng, n_cameras=2)
+    x = rig.project(random_points(rng, 5))
+    assert relative_pose(x[0], x[1], rig[0], rig[1]).status == RelativePoseStatus.TOO_FEW_POINTS
+
+
+def _perturbed(rig, rng, deg=3.0, metres=0.1):
+    cams = [rig[0]]
+    for c in list(rig)[1:]:
+        dR = Rotation.from_rotvec(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(deg)).as_matrix()
+        C = c.center_world + rng.normal(0, metres / np.sqrt(3), 3)
+        R = dR @ c.R_cam_from_world
+        cams.append(replace(c, R_cam_from_world=R, t_cam_from_world=-R @ C))
+    return Rig(tuple(cams))
+
+
+def test_bundle_adjustment_recovers_perturbed_cameras(data_dir, rng):
+    from polypose.datasets.shelf import load_shelf
+
+    rig, gt, _ = load_shelf(data_dir)
+    X = gt.points_3d[np.isfinite(gt.points_3d).all(-1)][:2000]
+    obs = rig.project(X) + rng.normal(0, 2.0, (5, len(X), 2))
+    obs[rng.random(obs.shape[:2]) < 0.2] = np.nan
+    bad = rng.random(obs.shape[:2]) < 0.05
+    obs[bad] += rng.normal(0, 60, (bad.sum(), 2))
+    start = _perturbed(rig, rng)
+    res = bundle_adjust(start, X + rng.normal(0, 0.05, X.shape), obs, BundleAdjustOptions())
+    before, after = camera_pose_errors(start, rig), camera_pose_errors(res.rig, rig)
+    assert before.rotation_deg.max() > 1.0
+    assert after.rotation_deg.max() < 0.1 and after.center_m.max() < 0.005
+    assert res.final_cost < res.initial_cost and res.success
+
+
+def test_bundle_adjustment_exact_without_noise(rng):
+    rig = random_rig(rng, n_cameras=3)
+    X = random_points(rng, 300)
+    res = bundle_adjust(_perturbed(rig, rng, 1.0, 0.03), X + rng.normal(0, 0.01, X.shape), rig.project(X),
+                        BundleAdjustOptions(loss="linear"))
+    err = camera_pose_errors(res.rig, rig)
+    assert err.rotation_deg.max() < 1e-3 and err.center_m.max() < 1e-4 and res.median_error_px.max() < 1e-3
