@@ -276,6 +276,51 @@ def report(
     console.print(f"report: {path}")
 
 
+@app.command()
+def calibrate(
+    session_dir: Annotated[Path, typer.Argument(help="session folder (videos/)")],
+    intrinsics: Annotated[Path | None, typer.Option(help="calibration whose intrinsics to use (default: the "
+                                                         "session's; its extrinsics are ignored)")] = None,
+    person_height: Annotated[float, typer.Option(help="stature prior for the metric scale, m")] = 1.70,
+    out: Annotated[Path | None, typer.Option(help="output TOML (default: <session>/calibration_from_people.toml)")]
+    = None,
+    workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
+    as_json: Annotated[bool, typer.Option("--json", help="print the camera errors as JSON")] = False,
+) -> None:
+    """Calibrate the cameras' extrinsics from the people they see (intrinsics known)."""
+    from .calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
+    from .detect import detect_session
+    from .io.calibration import read_calibration, write_toml_calibration
+    from .io.video import open_session
+    from .metrics import camera_pose_errors
+
+    session = open_session([session_dir])
+    source = intrinsics or session.calibration
+    if source is None:
+        raise MissingInputError("no intrinsics", session.root, "pass --intrinsics FILE (any calibration format)")
+    rig = read_calibration(source)
+    with _camera_progress(session, quiet=False) as progress:
+        dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
+    cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height))
+    path = out or session.root / "calibration_from_people.toml"
+    write_toml_calibration(cal.rig, path)
+    doc: dict[str, Any] = {"status": cal.status.name, "calibration": str(path), "cameras": {}}
+    if cal.bundle is not None:
+        doc["median_reprojection_px"] = [round(float(v), 2) for v in cal.bundle.median_error_px]
+    if session.calibration is not None and cal.placed.any():
+        ref = read_calibration(session.calibration).subset(cal.rig.names)
+        err = camera_pose_errors(cal.rig, ref)
+        doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
+                          for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+    if as_json:
+        print(json.dumps(doc))
+        return
+    console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path}")
+    for name, e in doc["cameras"].items():
+        console.print(f"  {name}: {e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
+                      f"{session.calibration.name if session.calibration else ''} (after one similarity)")
+
+
 eval_app = typer.Typer(no_args_is_help=True, help="Benchmarks with ground truth.")
 app.add_typer(eval_app, name="eval")
 

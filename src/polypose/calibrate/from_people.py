@@ -1,0 +1,307 @@
+"""Camera extrinsics from the people in the scene (uncalibrated multi-view multi-person paper, §3.1-3.3).
+
+Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrinsics are found in four steps:
+
+1. **who is who across views, without geometry** — each per-camera track (a detector track id is one person
+   over time) is described by its mean appearance (part colour histograms, Hellinger embedding) and the tracks of
+   all cameras are clustered with the constrained clustering of §3.1 (at most one track per camera and person,
+   ≥ 2 cameras per person; K = the most tracks any camera holds at once);
+2. **relative poses** — every camera pair gets 2D-2D correspondences from the matched people's confident joints
+   over all frames, and an essential matrix with known intrinsics (``polypose.geometry.epipolar``);
+3. **one rig** — incremental: the pair with the most inliers defines the frame (its baseline = 1), its
+   correspondences are triangulated, and the other cameras are added best-connected first by PnP (RANSAC) on the
+   triangulated joints, re-triangulating after each; this is the paper's self-validation in spirit (every new
+   camera is checked against all cameras placed so far, not against one pair);
+4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
+   ankle-knee-hip-shoulder-eye chain is 0.897 of the stature in Drillis-Contini proportions; stature 1.70 m unless
+   given) and a world frame with z up (the plane of the ankles is the floor) and the origin at the people's centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera import Camera, Rig
+from ..conventions import FloatArray
+from ..geometry import TriangulationOptions, triangulate_rig
+from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult, bundle_adjust
+from ..geometry.epipolar import RelativePose, relative_pose
+from ..io.detections import Detections2D
+from ..match.constrained import constrained_kmeans
+
+CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
+         ("left_shoulder", "left_eye"))
+CHAIN_FRACTION_OF_STATURE = 0.897
+
+
+class CalibrationStatus(IntEnum):
+    """Outcome of :func:`calibrate_from_people`."""
+
+    OK = 0
+    NO_MATCHES = 1  # fewer than 2 cameras share a person
+    NO_PAIR = 2  # no camera pair gave a relative pose
+    PARTIAL = 3  # some cameras could not be placed (their poses are the identity, flagged in ``placed``)
+
+
+@dataclass(frozen=True)
+class SelfCalibrationOptions:
+    """Settings of :func:`calibrate_from_people`.
+
+    Attributes
+    ----------
+    min_confidence : float
+        Joints used as correspondences must be this confident in both views.
+    min_track_frames : int
+        Shorter per-camera tracks are ignored for matching.
+    person_height_m : float
+        Stature prior for the metric scale.
+    max_error_px : float
+        Inlier threshold of the essential matrix and PnP.
+    bundle : BundleAdjustOptions
+    """
+
+    min_confidence: float = 0.5
+    min_track_frames: int = 10
+    person_height_m: float = 1.70
+    max_error_px: float = 4.0
+    bundle: BundleAdjustOptions = field(default_factory=BundleAdjustOptions)
+
+
+@dataclass(frozen=True, eq=False)
+class SelfCalibration:
+    """Result of :func:`calibrate_from_people`.
+
+    Attributes
+    ----------
+    rig : Rig
+        The cameras, world z up, metres (scale from the stature prior).
+    status : CalibrationStatus
+    placed : (C,) bool
+    person_of_track : dict
+        (camera index, track id) → person cluster.
+    pairs : dict
+        (a, b) → RelativePose of every camera pair tried.
+    bundle : BundleAdjustResult or None
+    scale_m : float
+        Metres per unit of the first pair's baseline.
+    """
+
+    rig: Rig
+    status: CalibrationStatus
+    placed: NDArray[np.bool_]
+    person_of_track: dict[tuple[int, int], int]
+    pairs: dict[tuple[int, int], RelativePose]
+    bundle: BundleAdjustResult | None
+    scale_m: float
+
+
+def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[int, int], int]:
+    """Cluster the per-camera tracks of a video session into people by appearance, under §3.1's rules.
+
+    Needs ``dets.appearance``; tracks are the detector's per-camera track ids.
+    """
+    if dets.appearance is None:
+        raise ValueError("matching without geometry needs appearance descriptors (detect with polypose)")
+    keys, feats, views = [], [], []
+    for c in range(len(dets.camera_names)):
+        ids, counts = np.unique(dets.track_id[c][dets.track_id[c] >= 0], return_counts=True)
+        for tid, n in zip(ids, counts, strict=True):
+            if n < min_track_frames:
+                continue
+            sel = dets.track_id[c] == tid
+            desc = dets.appearance[c][sel]  # (n, parts, bins)
+            with np.errstate(invalid="ignore"):
+                mean = np.nanmean(np.where(np.isfinite(desc), desc, np.nan), axis=0)
+            feats.append(np.sqrt(np.nan_to_num(mean, nan=0.0)).ravel())  # Hellinger embedding
+            keys.append((c, int(tid)))
+            views.append(c)
+    if not keys:
+        return {}
+    x, view = np.array(feats), np.array(views)
+    seeds = _seeds(dets, keys, x)
+    labels, centres = constrained_kmeans(x, view, seeds)
+    frames_of = {k: set(np.nonzero((dets.track_id[k[0]] == k[1]).any(-1))[0].tolist()) for k in keys}
+    # Rule 3 holds per time-freeze: a track that was left out because its camera already gave the person a
+    # track may still be that person later (a detector track that broke and restarted). It joins the nearest
+    # person whose tracks in its camera never overlap it in time, if it is as close as that person's members.
+    for i in np.nonzero(labels < 0)[0]:
+        d = np.linalg.norm(centres - x[i], axis=-1)
+        for k in np.argsort(d):
+            members = np.nonzero(labels == k)[0]
+            if not len(members):
+                continue
+            spread = max((np.linalg.norm(x[m] - centres[k]) for m in members), default=0.0)
+            clash = any(view[m] == view[i] and frames_of[keys[m]] & frames_of[keys[i]] for m in members)
+            if not clash and d[k] <= 1.5 * spread + 1e-9:
+                labels[i] = k
+                break
+    return {k: int(lab) for k, lab in zip(keys, labels, strict=True) if lab >= 0}
+
+
+def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> FloatArray:
+    """K initial centres: the tracks of the frame and camera that see the most (long-tracked) people at once."""
+    index = {k: i for i, k in enumerate(keys)}
+    best: list[int] = []
+    for c in range(len(dets.camera_names)):
+        for t in range(dets.track_id.shape[1]):
+            here = [index[(c, int(tid))] for tid in dets.track_id[c, t] if (c, int(tid)) in index]
+            if len(here) > len(best):
+                best = here
+    return x[best] if best else x[:1]
+
+
+def _correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
+                     min_conf: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """Pixels (M, 2) in a and b of the same person's same joint in the same frame, and (M,) flat joint keys."""
+    xa, xb, keys = [], [], []
+    T, _, J = dets.confidence.shape[1:]
+    for t in range(T):
+        for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
+            person = person_of_track.get((a, int(dets.track_id[a, t, pa])))
+            if person is None:
+                continue
+            for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
+                if person_of_track.get((b, int(dets.track_id[b, t, pb]))) != person:
+                    continue
+                ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
+                xa.append(dets.keypoints[a, t, pa, ok])
+                xb.append(dets.keypoints[b, t, pb, ok])
+                keys.append((t * 64 + person) * J + np.nonzero(ok)[0])
+    if not xa:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
+    return np.concatenate(xa), np.concatenate(xb), np.concatenate(keys).astype(np.int64)
+
+
+def _observations(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float
+                  ) -> tuple[FloatArray, NDArray[np.int64]]:
+    """(C, N, 2) observations of every (frame, person, joint) point any two cameras share, and their keys."""
+    C, T, _, J = dets.confidence.shape
+    n_people = max(person_of_track.values()) + 1 if person_of_track else 0
+    obs = np.full((C, T, max(n_people, 1), J, 2), np.nan)
+    for c in range(C):
+        for t in range(T):
+            for p in np.nonzero(dets.track_id[c, t] >= 0)[0]:
+                person = person_of_track.get((c, int(dets.track_id[c, t, p])))
+                if person is None:
+                    continue
+                ok = dets.confidence[c, t, p] >= min_conf
+                obs[c, t, person, ok] = dets.keypoints[c, t, p, ok]
+    flat = obs.reshape(C, -1, 2)
+    shared = np.isfinite(flat).all(-1).sum(0) >= 2
+    return flat[:, shared], np.nonzero(shared)[0]
+
+
+def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None
+                          ) -> SelfCalibration:
+    """Extrinsics of ``intrinsics``' cameras (matched to ``dets`` by name) from the people they see."""
+    opts = options or SelfCalibrationOptions()
+    rig = intrinsics.subset(list(dets.camera_names))
+    C = len(rig)
+    person_of_track = match_tracks(dets, opts.min_track_frames)
+    identity = _identity_rig(rig)
+    if len({c for c, _ in person_of_track}) < 2:
+        return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
+                               float("nan"))
+    pairs: dict[tuple[int, int], RelativePose] = {}
+    for a in range(C):
+        for b in range(a + 1, C):
+            xa, xb, _ = _correspondences(dets, person_of_track, a, b, opts.min_confidence)
+            pairs[(a, b)] = relative_pose(xa, xb, rig[a], rig[b], opts.max_error_px)
+    good = {k: v for k, v in pairs.items() if v.ok}
+    if not good:
+        return SelfCalibration(identity, CalibrationStatus.NO_PAIR, np.zeros(C, bool), person_of_track, pairs, None,
+                               float("nan"))
+    obs, keys = _observations(dets, person_of_track, opts.min_confidence)
+    placed_rig, placed = _incremental(rig, good, obs, opts)
+    X = _triangulate(placed_rig, obs, placed)
+    sub = [c for c in range(C) if placed[c]]
+    ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle)
+    cams = list(placed_rig)
+    for i, c in enumerate(sub):
+        cams[c] = ba.rig[i]
+    out_rig = Rig(tuple(cams))
+    out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
+    status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
+    return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale)
+
+
+def _identity_rig(rig: Rig) -> Rig:
+    return Rig(tuple(replace(c, R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for c in rig))
+
+
+def _triangulate(rig: Rig, obs: FloatArray, placed: NDArray[np.bool_]) -> FloatArray:
+    o = np.where(placed[:, None, None], obs, np.nan)
+    res = triangulate_rig(rig, o, None, TriangulationOptions(method="robust", max_reproj_error_px=15.0))
+    return res.points_3d
+
+
+def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
+                 ) -> tuple[Rig, NDArray[np.bool_]]:
+    """Place the best pair, then every other camera by PnP on the points triangulated so far."""
+    C = len(rig)
+    (a, b), best = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))
+    cams = list(_identity_rig(rig))
+    cams[b] = replace(cams[b], R_cam_from_world=best.R_b_from_a, t_cam_from_world=best.t_b_from_a)
+    placed = np.zeros(C, bool)
+    placed[[a, b]] = True
+    while not placed.all():
+        X = _triangulate(Rig(tuple(cams)), obs, placed)
+        known = np.isfinite(X).all(-1)
+        counts = [(np.isfinite(obs[c]).all(-1) & known).sum() if not placed[c] else -1 for c in range(C)]
+        c = int(np.argmax(counts))
+        if counts[c] < 12:
+            break
+        sel = np.isfinite(obs[c]).all(-1) & known
+        pose = _pnp(rig[c], X[sel], obs[c, sel], opts.max_error_px)
+        if pose is None:
+            placed[c] = False
+            break
+        cams[c] = replace(cams[c], R_cam_from_world=pose[0], t_cam_from_world=pose[1])
+        placed[c] = True
+    return Rig(tuple(cams)), placed
+
+
+def _pnp(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> tuple[FloatArray, FloatArray] | None:
+    ok, rvec, tvec, inliers = cv2.solvePnPRansac(X.astype(np.float64), x.astype(np.float64), cam.K, cam.dist,
+                                                 reprojectionError=max_error_px, iterationsCount=2000,
+                                                 flags=cv2.SOLVEPNP_SQPNP)
+    if not ok or inliers is None or len(inliers) < 12:
+        return None
+    idx = inliers.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(X[idx], x[idx], cam.K, cam.dist, rvec, tvec)
+    return np.asarray(cv2.Rodrigues(rvec)[0], float), np.asarray(tvec, float).ravel()
+
+
+def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detections2D, height_m: float
+                  ) -> tuple[Rig, float]:
+    """Scale from the stature prior; z up from the ankles' plane; origin at the people's centre on the floor."""
+    J = len(dets.skeleton)
+    pts = np.full((keys.max() + 1 if len(keys) else 0, 3), np.nan)
+    pts[keys] = X
+    people = pts[: (len(pts) // J) * J].reshape(-1, J, 3)  # (frame x person, J, 3)
+    idx = [(dets.skeleton.index(a), dets.skeleton.index(b)) for a, b in CHAIN]
+    chain = sum(np.linalg.norm(people[:, i] - people[:, j], axis=-1) for i, j in idx)
+    chain = chain[np.isfinite(chain)]
+    scale = height_m * CHAIN_FRACTION_OF_STATURE / float(np.median(chain)) if len(chain) else 1.0
+    ankles = people[:, [dets.skeleton.index("left_ankle"), dets.skeleton.index("right_ankle")]].reshape(-1, 3)
+    ankles = ankles[np.isfinite(ankles).all(-1)]
+    heads = people[:, dets.skeleton.index("nose")]
+    heads = heads[np.isfinite(heads).all(-1)]
+    centre = ankles.mean(0)
+    _, _, vt = np.linalg.svd(ankles - centre)
+    up = vt[2] if (heads.mean(0) - centre) @ vt[2] > 0 else -vt[2]
+    x_axis = np.cross([0.0, 1.0, 0.0], up) if abs(up[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], up)
+    x_axis /= np.linalg.norm(x_axis)
+    R_w_from_o = np.stack([x_axis, np.cross(up, x_axis), up])  # rows: world axes in the old frame
+    cams = []
+    for cam in rig:
+        # X_old = R_w_from_oᵀ X_w / scale + centre  →  x_cam = R (R_w_from_oᵀ X_w / scale + centre) + t
+        R = cam.R_cam_from_world @ R_w_from_o.T
+        t = scale * (cam.R_cam_from_world @ centre + cam.t_cam_from_world)
+        cams.append(replace(cam, R_cam_from_world=R, t_cam_from_world=t))
+    return Rig(tuple(cams)), scale
