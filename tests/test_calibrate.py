@@ -49,7 +49,7 @@ def test_synthetic_rig_recovered(rng):
     cal = calibrate_from_people(dets, _intrinsics_only(rig))
     assert cal.status == CalibrationStatus.OK and cal.placed.all()
     people = {}
-    for (c, tid), person in cal.person_of_track.items():
+    for (_, tid), person in cal.person_of_track.items():
         people.setdefault(tid % 10, set()).add(person)  # true identity = tid % 10
     assert all(len(v) == 1 for v in people.values()) and len(people) == 2
     err = camera_pose_errors(cal.rig, rig)
