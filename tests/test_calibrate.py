@@ -99,3 +99,30 @@ def test_pose2sim_demo_calibrated_from_its_people(pose2sim_multi, blazepose_mode
     print("rotation deg", err.rotation_deg.round(2), "centre m", err.center_m.round(3))
     # The target is 1° and 3 cm; measured 1.1-2.9° and 5-11 cm (see the note): this bounds regressions.
     assert err.rotation_deg.max() < 3.5 and err.center_m.max() < 0.15
+
+
+def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tmp_path):
+    import json
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    (tmp_path / "videos").mkdir()
+    for cam in ("cam01", "cam02", "cam03", "cam04"):
+        os.symlink(pose2sim_multi / "videos" / f"{cam}.mp4", tmp_path / "videos" / f"{cam}.mp4")
+    shutil.copy(pose2sim_multi / "calibration.toml", tmp_path / "calibration.toml")
+    cli = [sys.executable, "-m", "polypose.cli"]
+    out = subprocess.run(cli + ["calibrate", str(tmp_path), "--workers", "2", "--json"], capture_output=True,
+                         text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["status"] == "OK" and set(doc["cameras"]) == {"cam01", "cam02", "cam03", "cam04"}
+    assert all(set(v) == {"rotation_error_deg", "center_error_m"} for v in doc["cameras"].values())
+    from polypose.io.calibration import read_calibration
+
+    assert len(read_calibration(tmp_path / "calibration_from_people.toml")) == 4
+    auto = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--no-report"],
+                          capture_output=True, text=True, check=False)
+    assert auto.returncode == 0, auto.stderr
+    assert "2 people over 100 frames" in auto.stdout

@@ -31,6 +31,7 @@ console = Console(width=130)
 err_console = Console(stderr=True, width=130)
 
 if TYPE_CHECKING:
+    from .camera import Rig
     from .detect.run import SessionDetections
     from .io.video import Session
     from .reconstruction import Reconstruction
@@ -220,7 +221,9 @@ def _export_openpose(result: SessionDetections, folder: Path) -> None:
 @app.command()
 def reconstruct(
     session_dir: Annotated[Path, typer.Argument(help="session folder (videos/, calibration.*)")],
-    calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's)")] = None,
+    calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's); 'auto': "
+                                                          "calibrate from the people, intrinsics from the session's")
+                           ] = None,
     out: Annotated[Path | None, typer.Option(help="output folder (default: <session>/reconstruction)")] = None,
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
@@ -235,7 +238,9 @@ def reconstruct(
     from .reconstruct import reconstruct as run
 
     session = open_session([session_dir])
-    rig = read_calibration(calibration) if calibration is not None else None
+    rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
+    if calibration is not None and str(calibration) == "auto":
+        rig = _self_calibrate(session, workers, detect_interval)
     with _camera_progress(session, quiet=False) as progress:
         recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                     frames=FrameRange.parse(frames), workers=workers, progress=progress)
@@ -246,6 +251,23 @@ def reconstruct(
         from .viz.report import write_report
 
         console.print(f"report: {write_report(recon, out / 'report.html', session)}")
+
+
+def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig:
+    from .calibrate.from_people import calibrate_from_people
+    from .detect import BlazePoseOptions, detect_session
+    from .io.calibration import read_calibration
+
+    if session.calibration is None:
+        raise MissingInputError("--calibration auto needs the cameras' intrinsics", session.root,
+                                "put a calibration file (its extrinsics are ignored) in the session")
+    with _camera_progress(session, quiet=False) as progress:
+        dets = detect_session(session, options=BlazePoseOptions(detect_interval=detect_interval), workers=workers,
+                              progress=progress).to_detections2d()
+    cal = calibrate_from_people(dets, read_calibration(session.calibration))
+    console.print(f"calibrated from the people: {cal.status.name}, "
+                  f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
+    return cal.rig
 
 
 def _reconstruction_summary(recon: Reconstruction) -> str:
@@ -377,6 +399,26 @@ def demo(
     html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")
     console.print(_reconstruction_summary(recon))
     console.print(f"reconstruction: {path}\nreport: {html_path}")
+    _demo_self_calibration(session, out, workers)
+
+
+def _demo_self_calibration(session: Session, out: Path, workers: int) -> None:
+    """Calibrate the demo rig from its two people and say how far it is from the Qualisys calibration."""
+    from .calibrate.from_people import calibrate_from_people
+    from .detect import detect_session
+    from .io.calibration import read_calibration, write_toml_calibration
+    from .metrics import camera_pose_errors
+
+    assert session.calibration is not None
+    ref = read_calibration(session.calibration)
+    dets = detect_session(session, workers=workers).to_detections2d()  # cached by the reconstruction above
+    cal = calibrate_from_people(dets, ref)
+    write_toml_calibration(cal.rig, out / "calibration_from_people.toml")
+    err = camera_pose_errors(cal.rig, ref)
+    rows = ", ".join(f"{n} {r:.1f}° {c * 100:.0f} cm" for n, r, c in zip(cal.rig.names, err.rotation_deg,
+                                                                        err.center_m, strict=True))
+    console.print(f"calibrated from the people ({cal.status.name}) → {out / 'calibration_from_people.toml'}; "
+                  f"against Qualisys after one similarity: {rows}")
 
 
 def _camera_folders(root: Path, names: list[str]) -> list[Path]:
