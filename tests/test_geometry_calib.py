@@ -82,3 +82,22 @@ def test_bundle_adjustment_exact_without_noise(rng):
                         BundleAdjustOptions(loss="linear"))
     err = camera_pose_errors(res.rig, rig)
     assert err.rotation_deg.max() < 1e-3 and err.center_m.max() < 1e-4 and res.median_error_px.max() < 1e-3
+
+
+def test_bone_length_term_makes_a_bone_rigid(rng):
+    rig = random_rig(rng, n_cameras=3)
+    T = 60
+    a = random_points(rng, T, half_extent_m=0.5)
+    direction = rng.normal(0, 1, (T, 3))
+    b = a + 0.4 * direction / np.linalg.norm(direction, axis=-1, keepdims=True)  # a 40 cm bone, moving
+    X = np.concatenate([a, b])
+    obs = rig.project(X) + rng.normal(0, 3.0, (3, 2 * T, 2))
+    bones = np.stack([np.arange(T), np.arange(T) + T], -1)
+    plain = bundle_adjust(rig, X, obs, BundleAdjustOptions(loss="linear"))
+    rigid = bundle_adjust(rig, X, obs, BundleAdjustOptions(loss="linear", bone_weight_px_per_m=2000.0), bones,
+                          np.zeros(T, int))
+
+    def spread(res):
+        return np.linalg.norm(res.points_3d[:T] - res.points_3d[T:], axis=-1).std()
+
+    assert spread(rigid) < 0.3 * spread(plain)

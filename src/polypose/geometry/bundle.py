@@ -41,6 +41,9 @@ class BundleAdjustOptions:
         Hold camera 0's pose (the gauge).
     irls_rounds : int
         Reweighting rounds of the robust loss after the plain least-squares solve.
+    bone_weight_px_per_m : float
+        Weight of the bone-length consistency residuals (0 = off): a bone 1 cm off its length costs as much as
+        ``bone_weight_px_per_m / 100`` px of reprojection error.
     """
 
     loss: str = "huber"
@@ -49,6 +52,7 @@ class BundleAdjustOptions:
     refine_focal: bool = False
     fix_first_camera: bool = True
     irls_rounds: int = 3
+    bone_weight_px_per_m: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,8 +91,8 @@ def _project(rvec: FloatArray, t: FloatArray, K: FloatArray, dist: FloatArray, f
                      focal_scale * K[1, 1] * xy[:, 1] + K[1, 2]], -1)
 
 
-def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None
-                  ) -> BundleAdjustResult:
+def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None,
+                  bones: ArrayLike | None = None, bone_groups: ArrayLike | None = None) -> BundleAdjustResult:
     """Refine ``rig``'s extrinsics (and focal lengths) and the points from their observations.
 
     Parameters
@@ -98,6 +102,10 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     points_3d : (N, 3)
         Initial points (NaN rows are dropped from the problem and come back NaN).
     observations : (C, N, 2) px, distorted; NaN = not observed
+    bones : (M, 2) int, optional
+        Point index pairs that are one bone of one person in one frame; with ``options.bone_weight_px_per_m`` > 0
+        each adds the residual ``w (|X_i - X_j| - L_g)``, L_g the median length of its group (the same bone of
+        the same person over time, ``bone_groups`` (M,)), re-estimated each reweighting round.
     """
     opts = options or BundleAdjustOptions()
     X0 = check_shape("points_3d", points_3d, (None, 3))
@@ -132,7 +140,30 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                 params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, 1.0))
         return params, x[len(free) * per_cam:].reshape(N, 3)
 
+    B = np.zeros((0, 2), np.int64)
+    G = np.zeros(0, np.int64)
+    if bones is not None and opts.bone_weight_px_per_m > 0:
+        b = np.asarray(bones, np.int64).reshape(-1, 2)
+        g = np.asarray(bone_groups if bone_groups is not None else np.zeros(len(b)), np.int64)
+        keep = use_pt[b].all(-1)
+        B, G = remap[b[keep]], g[keep]
+    lengths = np.zeros(G.max() + 1 if len(G) else 0)
+
+    def bone_residuals(X: FloatArray) -> FloatArray:
+        d = np.linalg.norm(X[B[:, 0]] - X[B[:, 1]], axis=-1)
+        return opts.bone_weight_px_per_m * (d - lengths[G])
+
+    def group_medians(X: FloatArray) -> FloatArray:
+        d = np.linalg.norm(X[B[:, 0]] - X[B[:, 1]], axis=-1)
+        out = np.zeros(len(lengths))
+        for k in np.unique(G):
+            out[k] = np.median(d[k == G])
+        return out
+
     def residuals(x: FloatArray) -> FloatArray:
+        return np.concatenate([reprojection(x), bone_residuals(unpack(x)[1])]) if len(B) else reprojection(x)
+
+    def reprojection(x: FloatArray) -> FloatArray:
         params, X = unpack(x)
         out = np.empty((len(cam_idx), 2))
         for c in range(C):
@@ -142,7 +173,7 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                 out[sel] = _project(r, t, rig[c].K, rig[c].dist, s, X[pt_local[sel]]) - obs[c, pt_idx[sel]]
         return out.ravel()
 
-    sparsity = lil_matrix((2 * len(cam_idx), len(free) * per_cam + 3 * N), dtype=np.int8)
+    sparsity = lil_matrix((2 * len(cam_idx) + len(B), len(free) * per_cam + 3 * N), dtype=np.int8)
     rows = np.arange(len(cam_idx))
     for k in range(per_cam):
         for c in free:
@@ -152,22 +183,29 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     for k in range(3):
         sparsity[2 * rows, len(free) * per_cam + 3 * pt_local + k] = 1
         sparsity[2 * rows + 1, len(free) * per_cam + 3 * pt_local + k] = 1
+        for end in (0, 1):
+            sparsity[2 * len(cam_idx) + np.arange(len(B)), len(free) * per_cam + 3 * B[:, end] + k] = 1
     x0 = pack()
-    r0 = residuals(x0)
+    r0 = reprojection(x0)
     # Plain least squares converges in a few steps from far; scipy's robust losses flatten the large initial
     # residuals into a tiny gradient and stall (200 evaluations on Shelf). So the robust loss is applied by
     # iteratively reweighted least squares: each round fixes per-observation weights sqrt(rho'(r²)) from the
     # current residuals and solves the weighted problem with the fast linear trust region.
     weight = np.ones(len(cam_idx))
     nfev = 0
-    for _ in range(1 if opts.loss == "linear" else opts.irls_rounds + 1):
-        res = least_squares(_weighted(residuals, np.repeat(weight, 2)), x0, jac_sparsity=sparsity, method="trf",
+    rounds = 1 if opts.loss == "linear" else opts.irls_rounds + 1
+    for _ in range(max(rounds, 3 if len(B) else 1)):  # bone lengths are re-estimated between rounds
+        if len(B):
+            lengths[:] = group_medians(unpack(x0)[1])
+        w = np.concatenate([np.repeat(weight, 2), np.ones(len(B))])
+        res = least_squares(_weighted(residuals, w), x0, jac_sparsity=sparsity, method="trf",
                             x_scale="jac", max_nfev=opts.max_nfev)
         nfev += res.nfev
         x0 = res.x
-        weight = np.sqrt(_robust_weight(np.linalg.norm(residuals(x0).reshape(-1, 2), axis=-1), opts))
+        if opts.loss != "linear":
+            weight = np.sqrt(_robust_weight(np.linalg.norm(reprojection(x0).reshape(-1, 2), axis=-1), opts))
     res.nfev = nfev
-    res.fun = residuals(res.x)
+    res.fun = reprojection(res.x)
     res.cost = 0.5 * float(np.sum(_robust(res.fun, opts)))
     params, X = unpack(res.x)
     cams = []
