@@ -171,3 +171,25 @@ def test_appearance_separates_the_two_demo_people(pose2sim_multi, blazepose_mode
                 (same if l1 == l2 else diff).append(d)
     auc = (np.array(same)[:, None] < np.array(diff)[None, :]).mean()
     assert auc >= 0.95, auc  # measured 0.994 over every 5th frame
+
+
+def test_track_2d_follows_people_through_a_gap_and_across_slots():
+    from polypose.match.tracking import track_2d
+
+    rng = np.random.default_rng(1)
+    T, J = 30, 17
+    base = np.stack([rng.uniform(100, 200, (J, 2)), rng.uniform(600, 700, (J, 2))])  # two people far apart
+    kp = np.full((T, 3, J, 2), np.nan)
+    conf = np.zeros((T, 3, J))
+    for t in range(T):
+        order = rng.permutation(2)  # the detector lists them in any order
+        for slot, k in enumerate(order):
+            if k == 1 and 10 <= t < 13:
+                continue  # person 1 unseen for 3 frames
+            kp[t, slot] = base[k] + [2.0 * t, 0.0] + rng.normal(0, 1.0, (J, 2))
+            conf[t, slot] = 0.9
+    ids = track_2d(kp, conf)
+    person = np.where(np.isfinite(kp[..., 0, 0]), (kp[..., 0, 0] > 400).astype(int), -1)
+    for k in (0, 1):
+        assert len(np.unique(ids[person == k])) == 1  # one id per person, through the gap
+    assert len(np.unique(ids[ids >= 0])) == 2

@@ -125,3 +125,53 @@ def identity_switches(track_ids: NDArray[np.int64]) -> int:
     """Changes of id along (T,) matched track ids of one true person (-1 = unmatched frames are skipped)."""
     seen = track_ids[track_ids >= 0]
     return int((seen[1:] != seen[:-1]).sum())
+
+
+def track_2d(keypoints: FloatArray, confidence: FloatArray, max_gap: int = 5, gate: float = 0.3
+             ) -> NDArray[np.int64]:
+    """Per-camera 2D track ids for detections without them: frame-to-frame Hungarian on mean joint distance.
+
+    Parameters
+    ----------
+    keypoints : (T, P, J, 2) px of one camera
+    confidence : (T, P, J)
+    max_gap : frames a track may go unseen and still continue
+    gate : largest mean joint distance to continue a track, as a fraction of the track's size (bounding-box
+        diagonal)
+
+    Returns
+    -------
+    (T, P) int track ids, -1 for empty slots.
+    """
+    T, P = confidence.shape[:2]
+    ids = np.full((T, P), -1, np.int64)
+    tracks: list[tuple[int, FloatArray, int]] = []  # (id, last keypoints (J, 2), last frame)
+    next_id = 0
+    for t in range(T):
+        slots = [p for p in range(P) if (confidence[t, p] > 0).sum() >= 3]
+        tracks = [tr for tr in tracks if t - tr[2] <= max_gap]
+        if tracks and slots:
+            cost = np.full((len(tracks), len(slots)), np.inf)
+            for i, (_, last, _) in enumerate(tracks):
+                ok = np.isfinite(last).all(-1)
+                size = np.linalg.norm(np.ptp(last[ok], axis=0)) if ok.sum() >= 2 else np.inf
+                for j, p in enumerate(slots):
+                    both = ok & (confidence[t, p] > 0)
+                    if both.sum() >= 3:
+                        d = np.linalg.norm(keypoints[t, p, both] - last[both], axis=-1).mean()
+                        cost[i, j] = d / size if d <= gate * size else np.inf
+            big = 1e9
+            rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, big))
+            for r, c in zip(rows, cols, strict=True):
+                if cost[r, c] < big:
+                    p = slots[c]
+                    ids[t, p] = tracks[r][0]
+                    seen = confidence[t, p] > 0
+                    last = np.where(seen[:, None], keypoints[t, p], tracks[r][1])
+                    tracks[r] = (tracks[r][0], last, t)
+        for p in slots:
+            if ids[t, p] < 0:
+                ids[t, p] = next_id
+                tracks.append((next_id, np.where((confidence[t, p] > 0)[:, None], keypoints[t, p], np.nan), t))
+                next_id += 1
+    return ids
