@@ -126,3 +126,18 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
                           capture_output=True, text=True, check=False)
     assert auto.returncode == 0, auto.stderr
     assert "2 people over 100 frames" in auto.stdout
+
+
+def test_geometric_track_matching_without_appearance(rng):
+    from polypose.calibrate.from_people import match_tracks_geometric
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=2, T=60)
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
+    mapping = match_tracks_geometric(bare, rig)
+    people = {}
+    for (_, tid), person in mapping.items():
+        people.setdefault(tid % 10, set()).add(person)
+    assert len(mapping) == 8 and all(len(v) == 1 for v in people.values()) and len(people) == 2
+    cal = calibrate_from_people(bare, _intrinsics_only(rig))
+    err = camera_pose_errors(cal.rig, rig)
+    assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01

@@ -22,6 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
+import itertools
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +35,7 @@ from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult, bundle_ad
 from ..geometry.epipolar import RelativePose, relative_pose
 from ..io.detections import Detections2D
 from ..match.constrained import constrained_kmeans
+from ..match.tracking import track_2d
 
 CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
          ("left_shoulder", "left_eye"))
@@ -143,6 +146,68 @@ def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[i
     return {k: int(lab) for k, lab in zip(keys, labels, strict=True) if lab >= 0}
 
 
+def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames: int = 30,
+                           min_confidence: float = 0.5, max_error_px: float = 4.0) -> dict[tuple[int, int], int]:
+    """Match per-camera tracks to a reference camera's tracks by epipolar consistency (no appearance needed).
+
+    The reference is the camera whose K longest tracks cover the most frames (K = the typical number of people
+    tracked at once). For every other camera, each of its long tracks goes to one reference track or to none —
+    tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and the hypothesis whose pooled
+    joint correspondences fit one essential matrix with the most inliers wins (exhaustive: (K + 1)^n hypotheses
+    for n long tracks; fine for a few people).
+    """
+    C = len(dets.camera_names)
+    long_tracks = []
+    for c in range(C):
+        ids, n = np.unique(dets.track_id[c][dets.track_id[c] >= 0], return_counts=True)
+        long_tracks.append([int(i) for i, m in sorted(zip(ids, n, strict=True), key=lambda v: -v[1])
+                            if m >= min_track_frames])
+    frames = {(c, tid): (dets.track_id[c] == tid).any(-1) for c in range(C) for tid in long_tracks[c]}
+    simultaneous = [int(np.max(np.sum([frames[(c, tid)] for tid in long_tracks[c]], axis=0)))
+                    if long_tracks[c] else 0 for c in range(C)]
+    K = max(int(np.median(simultaneous)), 1)
+    ref = int(np.argmax([sum(frames[(c, tid)].sum() for tid in long_tracks[c][:K]) for c in range(C)]))
+    refs = long_tracks[ref][:K]
+    out = {(ref, tid): k for k, tid in enumerate(refs)}
+    for c in range(C):
+        if c == ref or not long_tracks[c]:
+            continue
+        best, best_score = None, -1
+        for hyp in itertools.product(range(-1, len(refs)), repeat=len(long_tracks[c])):
+            if all(h < 0 for h in hyp) or _overlapping(hyp, long_tracks[c], c, frames):
+                continue
+            mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
+                       **{(c, tid): h for tid, h in zip(long_tracks[c], hyp, strict=True) if h >= 0}}
+            xa, xb, _ = _correspondences(dets, mapping, ref, c, min_confidence)
+            score = _epipolar_inliers(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
+            if score > best_score:
+                best, best_score = hyp, score
+        if best is not None:
+            out.update({(c, tid): h for tid, h in zip(long_tracks[c], best, strict=True) if h >= 0})
+    return out
+
+
+def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[tuple[int, int], NDArray[np.bool_]]
+                 ) -> bool:
+    for i in range(len(tracks)):
+        for j in range(i + 1, len(tracks)):
+            if hyp[i] >= 0 and hyp[i] == hyp[j] and (frames[(c, tracks[i])] & frames[(c, tracks[j])]).any():
+                return True
+    return False
+
+
+def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
+    """Inliers of the best essential matrix (fast RANSAC: a score for comparing hypotheses, not a pose)."""
+    if len(xa) < 8:
+        return 0
+    na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
+    nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
+    cv2.setRNGSeed(0)
+    E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999,
+                                   threshold=max_error_px / float(cam_b.K[0, 0]), maxIters=300)
+    return 0 if E is None else int(mask.sum())
+
+
 def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> FloatArray:
     """K initial centres: the tracks of the frame and camera that see the most (long-tracked) people at once."""
     index = {k: i for i, k in enumerate(keys)}
@@ -202,7 +267,14 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     opts = options or SelfCalibrationOptions()
     rig = intrinsics.subset(list(dets.camera_names))
     C = len(rig)
-    person_of_track = match_tracks(dets, opts.min_track_frames)
+    if dets.appearance is not None:
+        person_of_track = match_tracks(dets, opts.min_track_frames)
+    else:  # no images (e.g. detections from files): tracks from 2D motion, matched by epipolar consistency
+        if (dets.track_id < 0).all():
+            ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(C)])
+            dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
+        person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
+                                                 max_error_px=opts.max_error_px)
     identity = _identity_rig(rig)
     if len({c for c, _ in person_of_track}) < 2:
         return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
