@@ -19,10 +19,9 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
-
-import itertools
 
 import cv2
 import numpy as np
