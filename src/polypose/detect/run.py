@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..conventions import FloatArray
-from ..io.detection_cache import CacheKey
+from ..io.detection_cache import CacheKey, merge_chunks
 from ..io.detections import Detections2D
 from ..io.video import FrameRange, FrameSource, Session, open_source
 from ..match.appearance import N_BINS, PARTS, describe_people
@@ -135,8 +135,6 @@ def detect_camera(source: FrameSource, frames: FrameRange | None = None, options
         timings.update(tracker.timings_s)
     elif progress is not None:
         progress(source.name, len(wanted), len(wanted))
-    from ..io.detection_cache import merge_chunks
-
     arrays = key.load() if key is not None else merge_chunks(chunks)
     if arrays:
         sel = np.isin(arrays["frames"], wanted)
