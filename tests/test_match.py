@@ -193,3 +193,19 @@ def test_track_2d_follows_people_through_a_gap_and_across_slots():
     for k in (0, 1):
         assert len(np.unique(ids[person == k])) == 1  # one id per person, through the gap
     assert len(np.unique(ids[ids >= 0])) == 2
+
+
+def test_dense_dome_with_restricted_seeding_finds_everyone():
+    from polypose.match.calibrated import seed_view_pairs
+    from polypose.testing import dome_rig
+
+    rng = np.random.default_rng(5)
+    rig = dome_rig(20)
+    allowed = seed_view_pairs(rig, 6)
+    assert allowed.sum(1).min() >= 6 and allowed.sum() < 20 * 19 and (allowed == allowed.T).all()
+    people = random_people(rng, 6)
+    kp, conf, truth, _ = observe_people(rng, rig, people, false_positives=2)
+    a = associate_frame(rig, kp, conf, COCO17)
+    assert _pairwise_f1(a.labels, truth) >= 0.97
+    assert len({int(np.bincount(truth[a.labels == k][truth[a.labels == k] >= 0]).argmax())
+                for k in range(len(a.points_3d)) if (truth[a.labels == k] >= 0).any()}) == 6

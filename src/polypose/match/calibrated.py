@@ -59,6 +59,9 @@ class AssociationOptions:
         Rule 1: views a person needs.
     fix_swaps : bool
         Try each detection with left and right exchanged.
+    seed_partners : int
+        With more cameras than this + 1, each camera seeds candidates only with this many partner cameras (the
+        cost of seeding grows with cameras²); people missed that way are found among the leftovers.
     appearance_weight_m : float
         When detections carry appearance descriptors, the cost grows by this many metres per unit of
         appearance distance (Hellinger, 0-1) to the person's mean descriptor: a tie-breaker between people the
@@ -79,6 +82,7 @@ class AssociationOptions:
     min_views: int = 2
     fix_swaps: bool = True
     appearance_weight_m: float = 0.05
+    seed_partners: int = 6
     max_iterations: int = 6
     triangulation: TriangulationOptions = field(default_factory=lambda: TriangulationOptions(
         method="robust", max_reproj_error_px=20.0, min_confidence=0.3))
@@ -153,10 +157,36 @@ def _point_ray_cost(X: FloatArray, origin: FloatArray, direction: FloatArray, we
     return np.where(ok.sum(-1) >= opts.min_joints, cost, np.inf)
 
 
-def _pair_candidates(r: _Rays, opts: AssociationOptions) -> tuple[FloatArray, FloatArray]:
-    """Skeletons (N, J, 3) from ray midpoints of every cross-view detection pair below the gate, and their costs."""
+def seed_view_pairs(rig: Rig, partners: int) -> NDArray[np.bool_]:
+    """(C, C) which camera pairs seed candidates.
+
+    All pairs when C ≤ partners + 1; else each camera with the ``partners`` cameras whose directions from the
+    rig's centre are closest to 60° apart (good triangulation, likely to see the same people).
+    """
+    C = len(rig)
+    if partners + 1 >= C:
+        return ~np.eye(C, dtype=bool)
+    centres = rig.centers_world
+    rays = centres - centres.mean(0)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    angle = np.degrees(np.arccos(np.clip(rays @ rays.T, -1, 1)))
+    score = np.abs(angle - 60.0) + np.where(np.eye(C, dtype=bool), np.inf, 0.0)
+    allowed = np.zeros((C, C), bool)
+    for c in range(C):
+        allowed[c, np.argsort(score[c])[:partners]] = True
+    return allowed | allowed.T
+
+
+def _pair_candidates(r: _Rays, opts: AssociationOptions, allowed: NDArray[np.bool_] | None = None
+                     ) -> tuple[FloatArray, FloatArray]:
+    """Skeletons (N, J, 3) from ray midpoints of cross-view detection pairs below the gate, and their costs.
+
+    ``allowed`` (C, C) limits which view pairs seed (default: all).
+    """
     a, b = np.triu_indices(len(r.view), k=1)
     keep = r.view[a] != r.view[b]
+    if allowed is not None:
+        keep &= allowed[r.view[a], r.view[b]]
     a, b = a[keep], b[keep]
     if not len(a):
         return np.zeros((0, r.direction.shape[1], 3)), np.zeros(0)
@@ -228,7 +258,8 @@ def associate_frame(rig: Rig, keypoints: FloatArray, confidence: FloatArray, ske
             break
         kp, conf = joined
         result = _associate(rig, kp, conf, skeleton, priors, opts, appearance)
-    if priors is not None and len(priors):
+    if (priors is not None and len(priors)) or len(rig) > opts.seed_partners + 1:
+        # people a wrong prediction or the restricted seeding missed, among the detections nobody took
         result = _recover_unassigned(rig, kp, conf, skeleton, result, opts, appearance)
     return result
 
@@ -265,7 +296,7 @@ def _associate(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, p
                opts: AssociationOptions, appearance: FloatArray | None = None) -> FrameAssociation:
     C, P = conf.shape[:2]
     r = _rays(rig, kp, conf, skeleton, opts, appearance)
-    pairs, _ = _pair_candidates(r, opts)
+    pairs, _ = _pair_candidates(r, opts, seed_view_pairs(rig, opts.seed_partners))
     cands = pairs if priors is None or not len(priors) else np.concatenate([priors, pairs])
     centres = _suppress(cands, opts.merge_distance_m)
     labels, swapped = np.full(len(r.view), -1, np.int64), np.zeros(len(r.view), bool)
