@@ -178,7 +178,7 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
             mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
                        **{(c, tid): h for tid, h in zip(long_tracks[c], hyp, strict=True) if h >= 0}}
             xa, xb, _ = _correspondences(dets, mapping, ref, c, min_confidence)
-            score = _epipolar_inliers(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
+            score = _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
             if score > best_score:
                 best, best_score = hyp, score
         if best is not None:
@@ -195,16 +195,20 @@ def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[t
     return False
 
 
-def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
-    """Inliers of the best essential matrix (fast RANSAC: a score for comparing hypotheses, not a pose)."""
+def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
+    """Inliers minus outliers of the best essential matrix (fast RANSAC: a score for comparing
+    hypotheses, not a pose)."""
     if len(xa) < 8:
-        return 0
+        return -len(xa)
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
     nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
     cv2.setRNGSeed(0)
     E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999,
                                    threshold=max_error_px / float(cam_b.K[0, 0]), maxIters=300)
-    return 0 if E is None else int(mask.sum())
+    if E is None:
+        return 0
+    inliers = int(mask.sum())
+    return inliers - (len(xa) - inliers)  # a wrong assignment adds more outliers than inliers: it must cost
 
 
 def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> FloatArray:
