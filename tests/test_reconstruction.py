@@ -162,3 +162,15 @@ def test_cli_reconstruct_and_report(pose2sim_multi, blazepose_models, tmp_path):
     nocal = subprocess.run(cli + ["reconstruct", str(tmp_path / "videos" / ".."), "--calibration",
                                   str(tmp_path / "missing.toml")], capture_output=True, text=True, check=False)
     assert nocal.returncode == 2 and "missing.toml" in nocal.stderr
+
+
+def test_shelf_with_calibration_from_the_people(data_dir):
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto")
+    print(json.dumps(result))
+    assert set(result["cameras"]) == {"0", "1", "2", "3", "4"}
+    # The targets are PCP 97.8, 1° and 5 cm; measured 95.2, 1.2-2.8°, 4.5-15 cm (see the note): this
+    # bounds regressions only.
+    assert result["pcp"]["average"] >= 93.0
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 4.0

@@ -196,8 +196,10 @@ def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[t
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
-    """Inliers minus outliers of the best essential matrix (fast RANSAC: a score for comparing
-    hypotheses, not a pose)."""
+    """Inliers minus outliers of the best essential matrix.
+
+    Fast RANSAC: a score for comparing track assignments, not a pose.
+    """
     if len(xa) < 8:
         return -len(xa)
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))

@@ -135,7 +135,10 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     data_dir : the folder holding ``shelf/`` (``calibration_metres.json``, ``detections/{0..4}.txt``)
     gt_file : ground truth whose first entry is frame ``frames[0]`` (default ``shelf/gt_frames_300_449.txt``)
     frames : half-open range of Shelf frame numbers; the ground truth must hold exactly that many frames
-    calibration : another calibration of the same 5 cameras (default ``shelf/calibration_metres.json``)
+    calibration : another calibration of the same 5 cameras (default ``shelf/calibration_metres.json``), or
+        ``"auto"``: extrinsics calibrated from the people (intrinsics from the default file); the reconstruction
+        is then brought into the ground truth's frame by one similarity for the whole sequence (from the camera
+        centres), and ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m``
 
     Returns
     -------
@@ -158,7 +161,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     if len(gt.frames) != stop - first:
         raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks for "
                               f"{stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
-    rig = read_calibration(calibration) if calibration is not None else read_shelf_calibration(
+    auto = calibration is not None and str(calibration) == "auto"
+    rig = read_calibration(calibration) if calibration is not None and not auto else read_shelf_calibration(
         root / "calibration_metres.json")
     cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
     dets = candidates_to_detections(cands, rig.names)
@@ -168,10 +172,24 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
                                 f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
     dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames[sel], dets.keypoints[:, sel],
                         dets.confidence[:, sel], dets.track_id[:, sel])
+    cameras: dict[str, dict[str, float]] = {}
+    sim = None
+    if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
+        from ..calibrate.from_people import calibrate_from_people
+        from ..geometry.similarity import align_similarity
+        from ..metrics import camera_pose_errors
+
+        reference = rig
+        rig = calibrate_from_people(dets, reference).rig
+        err = camera_pose_errors(rig, reference)
+        cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
+                   for n, r, c in zip(rig.names, err.rotation_deg, err.center_m, strict=True)}
+        sim = align_similarity(rig.centers_world, reference.centers_world)
     t0 = time.perf_counter()
     recon = reconstruct_detections(dets, rig, fps, options)
     elapsed = time.perf_counter() - t0
-    pred, _ = convert_joints(recon.points_3d, BODY25, SHELF14)
+    points = recon.points_3d if sim is None else sim.apply(recon.points_3d)
+    pred, _ = convert_joints(points, BODY25, SHELF14)
     score = pcp(pred, gt.points_3d)
     switches = 0
     nearest = np.full_like(gt.points_3d, np.nan)  # (T, A, 14, 3): the prediction PCP matched to each actor
@@ -190,4 +208,5 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     pcp_doc["average"] = round(float(score.mean), 2)
     return {"pcp": pcp_doc, "mpjpe_mm": round(mpjpe(nearest, gt.points_3d) * 1000, 1),
             "identity_switches": int(switches), "frames": len(gt.frames),
-            "fps": round(len(gt.frames) / elapsed, 1), "people_per_frame": round(float(recon.present.sum(1).mean()), 2)}
+            "fps": round(len(gt.frames) / elapsed, 1), "people_per_frame": round(float(recon.present.sum(1).mean()), 2),
+            **({"cameras": cameras} if auto else {})}

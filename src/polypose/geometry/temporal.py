@@ -7,6 +7,7 @@ interpolated joints as such (never silently).
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,7 +112,8 @@ def bone_length_outliers(x: FloatArray, bones: NDArray[np.intp], tolerance: floa
     x = np.asarray(x, float)
     T, J = x.shape[:2]
     length = np.linalg.norm(x[:, bones[:, 0]] - x[:, bones[:, 1]], axis=-1)  # (T, B)
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():  # a bone never seen has no median: NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
         med = np.nanmedian(length, axis=0)
         off = np.abs(length - med) > tolerance * med
     seen = np.isfinite(length)
