@@ -170,7 +170,7 @@ def test_shelf_with_calibration_from_the_people(data_dir):
     result = evaluate_shelf(data_dir, calibration="auto")
     print(json.dumps(result))
     assert set(result["cameras"]) == {"0", "1", "2", "3", "4"}
-    # The targets are PCP 97.8, 1° and 5 cm; measured 95.2, 1.2-2.8°, 4.5-15 cm (see the note): this
-    # bounds regressions only.
-    assert result["pcp"]["average"] >= 93.0
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 4.0
+    assert result["pcp"]["average"] >= 97.8  # the paper's own claim (RESEARCH §4); measured 98.17
+    assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # the 5 cm; measured ≤ 4.4
+    # The 1° is met by 4 of 5 cameras (0.26-0.98°); camera 1 is at 1.09°: this bound is for regressions.
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 1.5
