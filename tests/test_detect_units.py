@@ -169,3 +169,19 @@ def test_image_folder_source_and_session_errors(data_dir, tmp_path):
     (tmp_path / "notes.txt").write_text("x")
     with pytest.raises(Exception, match="not a video"):
         open_source(tmp_path / "notes.txt")
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    from polypose.io.atomic import atomic_write, atomic_write_bytes
+
+    target = tmp_path / "out.bin"
+    atomic_write_bytes(target, b"first")
+
+    def crash(f):
+        f.write(b"half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        atomic_write(target, crash)
+    assert target.read_bytes() == b"first" and sorted(p.name for p in tmp_path.iterdir()) == ["out.bin"]
+    assert oct(target.stat().st_mode & 0o777) == "0o644"

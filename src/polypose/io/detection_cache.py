@@ -20,8 +20,6 @@ an option starts a new folder; an interrupted run keeps its finished chunks and 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from numpy.typing import NDArray
 from .. import __version__
 from ..errors import FileFormatError
 from ..fetch import sha256_bytes, sha256_file
+from .atomic import atomic_write, atomic_write_bytes
 
 CHUNK_ARRAYS = ("frames", "keypoints", "visibility", "presence", "track_id", "world_m", "roi", "appearance")
 
@@ -60,7 +59,7 @@ class CacheKey:
             folder.mkdir(parents=True, exist_ok=True)
             meta = {"source": source_path.name, "source_sha256": digest, "options": options_key,
                     "polypose": __version__}
-            _atomic_write_bytes(folder / "meta.json", json.dumps(meta, indent=1).encode())
+            atomic_write_bytes(folder / "meta.json", json.dumps(meta, indent=1).encode())
         return cls(folder)
 
     def chunk_files(self) -> list[Path]:
@@ -82,16 +81,7 @@ class CacheKey:
             raise ValueError(f"chunk lacks {missing}")
         frames = arrays["frames"]
         path = self.folder / f"frames_{int(frames[0]):06d}_{int(frames[-1]):06d}.npz"
-        fd, tmp = tempfile.mkstemp(dir=self.folder, suffix=".part")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
-            os.chmod(tmp, 0o644)  # mkstemp makes it private
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
 
     def load(self) -> dict[str, NDArray[np.generic]]:
         """All chunks merged and sorted by frame; person slots padded to the widest chunk."""
@@ -127,9 +117,3 @@ def merge_chunks(chunks: list[dict[str, NDArray[np.generic]]]) -> dict[str, NDAr
 
 def _pad(key: str) -> float:
     return {"track_id": -1, "presence": 0, "visibility": 0, "masks": 0}.get(key, np.nan)
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)

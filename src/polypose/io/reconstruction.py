@@ -17,8 +17,6 @@ the metadata that points at them).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +26,7 @@ from ..camera import Camera, Rig
 from ..errors import FileFormatError, MissingInputError
 from ..reconstruction import Reconstruction
 from ..skeleton import get_skeleton
+from .atomic import atomic_write, atomic_write_bytes
 
 FORMAT = "polypose-reconstruction"
 VERSION = 1
@@ -54,13 +53,13 @@ def write_reconstruction(recon: Reconstruction, path: str | Path) -> Path:
     path = Path(path).with_suffix(".json")
     path.parent.mkdir(parents=True, exist_ok=True)
     npz = path.with_suffix(".npz")
-    _atomic(npz, lambda f: np.savez_compressed(f, **{k: getattr(recon, k) for k in ARRAYS}))
+    atomic_write(npz, lambda f: np.savez_compressed(f, **{k: getattr(recon, k) for k in ARRAYS}))
     doc = {"format": FORMAT, "version": VERSION, "skeleton": recon.skeleton.name,
            "joints": list(recon.skeleton.joints), "fps": recon.fps, "frames": recon.frames.tolist(),
            "person_ids": recon.person_ids.tolist(), "arrays": npz.name, "units": "m, world z up",
            "status_codes": {"0": "missing", "1": "triangulated", "2": "interpolated"},
            "rig": _rig_doc(recon.rig), "provenance": recon.provenance}
-    _atomic(path, lambda f: f.write(json.dumps(doc, indent=1).encode()))
+    atomic_write_bytes(path, json.dumps(doc, indent=1).encode())
     return path
 
 
@@ -81,15 +80,3 @@ def read_reconstruction(path: str | Path) -> Reconstruction:
                           np.asarray(doc["person_ids"], np.int64), arrays["points_3d"], arrays["confidence"],
                           arrays["status"], arrays["reproj_error_px"], arrays["n_views"], _rig_from(doc["rig"]),
                           doc.get("provenance", {}))
-
-
-def _atomic(path: Path, write: Any) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

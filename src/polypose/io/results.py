@@ -7,8 +7,6 @@ world z up, null = missing), "reproj_error_px": T x J, "n_views": T x J}``.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +14,7 @@ from numpy.typing import ArrayLike
 
 from ..geometry.triangulation import TriangulationResult
 from ..skeleton import Skeleton
+from .atomic import atomic_write, atomic_write_bytes
 
 
 def _nullable(a: np.ndarray) -> list:
@@ -31,25 +30,16 @@ def write_points(path: str | Path, frames: ArrayLike, skeleton: Skeleton, result
     frames_arr = np.asarray(frames, dtype=np.int64)
     if path.suffix not in (".json", ".npz"):
         raise ValueError(f"output must end in .json or .npz, got {path.name!r}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        if path.suffix == ".npz":
-            np.savez_compressed(tmp, frames=frames_arr, joints=np.array(skeleton.joints), points_3d=result.points_3d,
-                                reproj_error_px=result.reproj_error_px, n_views=result.n_views, status=result.status)
-        else:
-            doc = {
-                "skeleton": skeleton.name, "joints": list(skeleton.joints), "frames": frames_arr.tolist(),
-                "points_3d": _nullable(result.points_3d), "reproj_error_px": _nullable(result.reproj_error_px),
-                "n_views": result.n_views.tolist(), "units": "m, world z up",
-            }
-            tmp.write_text(json.dumps(doc, allow_nan=False))
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    if path.suffix == ".npz":
+        return atomic_write(path, lambda f: np.savez_compressed(
+            f, frames=frames_arr, joints=np.array(skeleton.joints), points_3d=result.points_3d,
+            reproj_error_px=result.reproj_error_px, n_views=result.n_views, status=result.status))
+    doc = {
+        "skeleton": skeleton.name, "joints": list(skeleton.joints), "frames": frames_arr.tolist(),
+        "points_3d": _nullable(result.points_3d), "reproj_error_px": _nullable(result.reproj_error_px),
+        "n_views": result.n_views.tolist(), "units": "m, world z up",
+    }
+    return atomic_write_bytes(path, json.dumps(doc, allow_nan=False).encode())
 
 
 def read_points(path: str | Path) -> tuple[np.ndarray, list[str], np.ndarray]:

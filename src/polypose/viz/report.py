@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import plotly.graph_objects as go
 
+from ..io.atomic import atomic_write_bytes
 from ..io.video import Session
 from ..reconstruction import JointStatus, Reconstruction
 from .overlay import draw_people, track_colour
@@ -187,7 +188,4 @@ img{{border:1px solid #ddd}}</style></head><body>
 <h2>Tracks</h2>{parts[2]}
 <p style="color:#888">provenance: {html.escape(str(recon.provenance))}</p>
 </body></html>"""
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(doc)
-    tmp.replace(path)
-    return path
+    return atomic_write_bytes(path, doc.encode())
