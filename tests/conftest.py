@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -21,26 +23,34 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
 
 
-@pytest.fixture(scope="session")
-def pose2sim_demo() -> Path:
+def _demo(name: str) -> Path:
     from polypose.datasets.pose2sim_demo import demo_dir
     from polypose.errors import PolyposeError
 
     try:
-        return demo_dir("Demo_SinglePerson")
+        return demo_dir(name)
     except PolyposeError as exc:
         pytest.skip(f"Pose2Sim demo unavailable: {exc}")
+
+
+@pytest.fixture(scope="session")
+def pose2sim_demo() -> Path:
+    return _demo("Demo_SinglePerson")
 
 
 @pytest.fixture(scope="session")
 def pose2sim_multi() -> Path:
-    from polypose.datasets.pose2sim_demo import demo_dir
-    from polypose.errors import PolyposeError
+    return _demo("Demo_MultiPerson")
 
-    try:
-        return demo_dir("Demo_MultiPerson")
-    except PolyposeError as exc:
-        pytest.skip(f"Pose2Sim demo unavailable: {exc}")
+
+def link_session(demo: Path, root: Path, cameras=("cam01", "cam02", "cam03", "cam04"), calibration=True) -> Path:
+    """A session at ``root`` whose videos are symlinks to the demo's (and a copy of its calibration)."""
+    (root / "videos").mkdir(parents=True, exist_ok=True)
+    for cam in cameras:
+        os.symlink(demo / "videos" / f"{cam}.mp4", root / "videos" / f"{cam}.mp4")
+    if calibration:
+        shutil.copy(demo / "calibration.toml", root / "calibration.toml")
+    return root
 
 
 @pytest.fixture(scope="session")

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
-from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people, match_tracks
-from polypose.camera import Rig
+from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people, intrinsics_only, match_tracks
 from polypose.io.detections import Detections2D
 from polypose.match.appearance import N_BINS, PARTS
 from polypose.metrics import camera_pose_errors
@@ -40,13 +37,9 @@ def _scene(rng, n_cameras=4, n_people=2, T=40, noise_px=1.0):
     return rig, dets
 
 
-def _intrinsics_only(rig):
-    return Rig(tuple(replace(c, R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for c in rig))
-
-
 def test_synthetic_rig_recovered(rng):
     rig, dets = _scene(rng)
-    cal = calibrate_from_people(dets, _intrinsics_only(rig))
+    cal = calibrate_from_people(dets, intrinsics_only(rig))
     assert cal.status == CalibrationStatus.OK and cal.placed.all()
     people = {}
     for (_, tid), person in cal.person_of_track.items():
@@ -63,7 +56,7 @@ def test_one_camera_or_no_appearance_fail_clearly(rng):
     rig, dets = _scene(rng, n_cameras=2)
     one = Detections2D(COCO17, dets.camera_names[:1], dets.frames, dets.keypoints[:1], dets.confidence[:1],
                        dets.track_id[:1], dets.appearance[:1])
-    cal = calibrate_from_people(one, _intrinsics_only(rig))
+    cal = calibrate_from_people(one, intrinsics_only(rig))
     assert cal.status == CalibrationStatus.NO_MATCHES and not cal.placed.any()
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
     with pytest.raises(ValueError, match="appearance"):
@@ -103,15 +96,12 @@ def test_pose2sim_demo_calibrated_from_its_people(pose2sim_multi, blazepose_mode
 
 def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tmp_path):
     import json
-    import os
-    import shutil
     import subprocess
     import sys
 
-    (tmp_path / "videos").mkdir()
-    for cam in ("cam01", "cam02", "cam03", "cam04"):
-        os.symlink(pose2sim_multi / "videos" / f"{cam}.mp4", tmp_path / "videos" / f"{cam}.mp4")
-    shutil.copy(pose2sim_multi / "calibration.toml", tmp_path / "calibration.toml")
+    from conftest import link_session
+
+    link_session(pose2sim_multi, tmp_path)
     cli = [sys.executable, "-m", "polypose.cli"]
     out = subprocess.run(cli + ["calibrate", str(tmp_path), "--workers", "2", "--json"], capture_output=True,
                          text=True, check=False)
@@ -138,6 +128,6 @@ def test_geometric_track_matching_without_appearance(rng):
     for (_, tid), person in mapping.items():
         people.setdefault(tid % 10, set()).add(person)
     assert len(mapping) == 8 and all(len(v) == 1 for v in people.values()) and len(people) == 2
-    cal = calibrate_from_people(bare, _intrinsics_only(rig))
+    cal = calibrate_from_people(bare, intrinsics_only(rig))
     err = camera_pose_errors(cal.rig, rig)
     assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01

@@ -7,7 +7,6 @@ matched across views and triangulated, they must reproject close to where they w
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 
@@ -15,6 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import link_session
 from polypose.detect import BlazePoseOptions, detect_camera, detect_session
 from polypose.detect.blazepose import detect_image, mask_to_image
 from polypose.io.calibration import read_calibration
@@ -136,9 +136,7 @@ def test_cache_resumes_after_an_interruption(pose2sim_multi, blazepose_models, t
 
 
 def test_cli_detect_on_a_session_of_loose_videos(pose2sim_multi, blazepose_models, tmp_path):
-    for cam in ("cam01", "cam02"):
-        (tmp_path / "videos").mkdir(exist_ok=True)
-        os.symlink(pose2sim_multi / "videos" / f"{cam}.mp4", tmp_path / "videos" / f"{cam}.mp4")
+    link_session(pose2sim_multi, tmp_path, cameras=("cam01", "cam02"), calibration=False)
     args = [sys.executable, "-m", "polypose.cli", "detect", str(tmp_path / "videos" / "cam01.mp4"),
             str(tmp_path / "videos" / "cam02.mp4"), "--frames", "0:6", "--detect-interval", "3",
             "--overlay", str(tmp_path / "overlay"), "--openpose", str(tmp_path / "openpose"), "--json"]

@@ -142,13 +142,9 @@ def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_mul
 
 
 def test_cli_reconstruct_and_report(pose2sim_multi, blazepose_models, tmp_path):
-    import os
-    import shutil
+    from conftest import link_session
 
-    (tmp_path / "videos").mkdir()
-    for cam in ("cam01", "cam02", "cam03", "cam04"):
-        os.symlink(pose2sim_multi / "videos" / f"{cam}.mp4", tmp_path / "videos" / f"{cam}.mp4")
-    shutil.copy(pose2sim_multi / "calibration.toml", tmp_path / "calibration.toml")
+    link_session(pose2sim_multi, tmp_path)
     cli = [sys.executable, "-m", "polypose.cli"]
     out = subprocess.run(cli + ["reconstruct", str(tmp_path), "--frames", "0:20", "--workers", "2",
                                 "--detect-interval", "5"], capture_output=True, text=True, check=False)

@@ -13,8 +13,9 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    triangulated joints, re-triangulating after each; this is the paper's self-validation in spirit (every new
    camera is checked against all cameras placed so far, not against one pair);
 4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
-   ankle-knee-hip-shoulder-eye chain is 0.897 of the stature in Drillis-Contini proportions; stature 1.70 m unless
-   given) and a world frame with z up (the plane of the ankles is the floor) and the origin at the people's centre.
+   ankle-knee-hip-shoulder-eye chain is 0.897 of the stature: shank 0.246 + thigh 0.245 + hip-shoulder 0.288 +
+   shoulder-eye 0.118 in Drillis-Contini proportions; stature 1.70 m unless given) and a world frame with z up
+   (the plane of the ankles is the floor) and the origin at the people's centre.
 """
 
 from __future__ import annotations
@@ -285,7 +286,7 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
             dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px)
-    identity = _identity_rig(rig)
+    identity = intrinsics_only(rig)
     if len({c for c, _ in person_of_track}) < 2:
         return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
                                float("nan"))
@@ -312,7 +313,8 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale)
 
 
-def _identity_rig(rig: Rig) -> Rig:
+def intrinsics_only(rig: Rig) -> Rig:
+    """The same cameras with their poses reset to the identity: what a calibration from people starts from."""
     return Rig(tuple(replace(c, R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3)) for c in rig))
 
 
@@ -327,7 +329,7 @@ def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: Float
     """Place the best pair, then every other camera by PnP on the points triangulated so far."""
     C = len(rig)
     (a, b), best = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))
-    cams = list(_identity_rig(rig))
+    cams = list(intrinsics_only(rig))
     cams[b] = replace(cams[b], R_cam_from_world=best.R_b_from_a, t_cam_from_world=best.t_b_from_a)
     placed = np.zeros(C, bool)
     placed[[a, b]] = True

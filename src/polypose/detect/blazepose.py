@@ -47,8 +47,8 @@ class BlazePoseOptions:
         Most people kept per image (the most confident, older tracks first).
     detect_interval : int
         Run the person detector every n-th frame (and on any frame where nobody is tracked); in between people
-        are followed through their landmark ROIs. 1 = every frame; 5 costs ~40% less and finds new people at
-        most 4 frames late.
+        are followed through their landmark ROIs. 1 = every frame; 5 costs 40-60% less per frame (bench: 2
+        people 91-102 → 49-59 ms, 1 person 78-87 → 35-37 ms) and finds new people at most 4 frames late.
     tiles : int
         Detector windows besides the whole frame: 0 none; 1 square tiles of the short side along the long side
         (people partly hidden or far away are found far more often; 3 tiles on a 1088x1920 frame, ~11 ms each);
