@@ -51,11 +51,8 @@ class ReconstructOptions:
     prior_max_age_s: float = 0.5
 
 
-@dataclass
-class _Frames:
-    """Per-track accumulation: frame index → (points (J, 3), reproj (J,), n_views (J,), confidence (J,))."""
-
-    rows: dict[int, dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]]] = field(default_factory=dict)
+_TrackRows = dict[int, dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]]]
+"""track id → frame index → (points (J, 3), reproj (J,), n_views (J,), confidence (J,))"""
 
 
 def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, options: ReconstructOptions | None = None,
@@ -73,7 +70,7 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
     opts = options or ReconstructOptions()
     rig = rig.subset(list(detections.camera_names))
     tracker = PersonTracker(fps, opts.tracking)
-    acc = _Frames()
+    acc: _TrackRows = {}
     t0 = time.perf_counter()
     T = len(detections.frames)
     for t in range(T):
@@ -84,7 +81,7 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
         ids = tracker.update(t, a.points_3d)
         for k, tid in enumerate(ids):
             if tid >= 0:
-                acc.rows.setdefault(int(tid), {})[t] = (a.points_3d[k], a.reproj_error_px[k], a.n_views[k],
+                acc.setdefault(int(tid), {})[t] = (a.points_3d[k], a.reproj_error_px[k], a.n_views[k],
                                                         a.confidence[k])
         if progress is not None:
             progress("associate + triangulate + track", t + 1, T)
@@ -96,15 +93,15 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
                           recon.status, recon.reproj_error_px, recon.n_views, rig, provenance)
 
 
-def _assemble(dets: Detections2D, rig: Rig, fps: float, acc: _Frames, opts: ReconstructOptions) -> Reconstruction:
+def _assemble(dets: Detections2D, rig: Rig, fps: float, acc: _TrackRows, opts: ReconstructOptions) -> Reconstruction:
     T, J = len(dets.frames), len(dets.skeleton)
-    ids = [tid for tid, rows in sorted(acc.rows.items()) if len(rows) >= opts.min_track_frames]
+    ids = [tid for tid, rows in sorted(acc.items()) if len(rows) >= opts.min_track_frames]
     P = len(ids)
     X = np.full((T, P, J, 3), np.nan)
     err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
     nv = np.zeros((T, P, J), np.int32)
     for p, tid in enumerate(ids):
-        for t, (x, e, n, c) in acc.rows[tid].items():
+        for t, (x, e, n, c) in acc[tid].items():
             X[t, p], err[t, p], nv[t, p], conf[t, p] = x, e, n, c
     status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
     X, status, conf = _temporal(X, status, conf, dets, fps, opts.smoothing)
