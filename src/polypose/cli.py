@@ -343,6 +343,45 @@ def calibrate(
                       f"{session.calibration.name if session.calibration else ''} (after one similarity)")
 
 
+@app.command()
+def sim(
+    out: Annotated[Path, typer.Option(help="session folder to write")],
+    rig: Annotated[str, typer.Option(help="panoptic, panoptic-vga, panoptic-all, shelf, campus, pose2sim, dome<N>, "
+                                          "ring<N>, drone<N>")] = "shelf",
+    people: Annotated[int, typer.Option(help="number of people, 1-8")] = 3,
+    duration: Annotated[float, typer.Option(help="seconds")] = 4.0,
+    fps: Annotated[float, typer.Option(help="frames per second")] = 25.0,
+    seed: Annotated[int, typer.Option(help="random seed (the same seed gives the same session)")] = 0,
+    interaction: Annotated[bool, typer.Option(help="people in facing pairs at conversational distance")] = False,
+    skeleton: Annotated[str, typer.Option(help="joint set of the detections: BODY25 or COCO17")] = "BODY25",
+    model: Annotated[str, typer.Option(help="detector model: a shipped name or a JSON file")] = "openpose_shelf",
+    clips: Annotated[list[Path] | None, typer.Option(help="mocap files (.bvh / .amc); default: the data folder's")
+                     ] = None,
+    debug: Annotated[bool, typer.Option(help="write debug pictures of the middle frame")] = True,
+) -> None:
+    """Write a simulated session: mocap people in a rig, detections from a fitted detector model, ground truth."""
+    from .datasets import find_data_dir
+    from .io.sim_session import write_sim_session
+    from .sim import SceneOptions, load_clip, named_rig, shipped_model, simulate
+    from .sim.detector import DetectorModel
+    from .sim.scene import default_clip_paths
+    from .skeleton import get_skeleton
+
+    skel = get_skeleton(skeleton)
+    if skel.name not in ("BODY25", "COCO17"):
+        raise ValueError(f"--skeleton must be BODY25 or COCO17 (the OpenPose JSON layouts), got {skeleton!r}")
+    paths = clips or default_clip_paths(find_data_dir(required=True) or Path("."))
+    detector = DetectorModel.from_json(model) if model.endswith(".json") else shipped_model(model)
+    result = simulate(named_rig(rig), [load_clip(p) for p in paths],
+                      SceneOptions(n_people=people, duration_s=duration, fps=fps, seed=seed, interaction=interaction),
+                      detector, skel)
+    folder = write_sim_session(result, out, debug_images=debug)
+    vis = result.detections.visibility
+    seen = float((vis == 0).sum() / max((vis != 5).sum(), 1))
+    console.print(f"{result.scene.n_frames} frames, {people} people ({', '.join(result.scene.clips)}), "
+                  f"{len(result.rig.rig)} cameras of {rig}; {seen * 100:.0f}% of joints visible → {folder}")
+
+
 eval_app = typer.Typer(no_args_is_help=True, help="Benchmarks with ground truth.")
 app.add_typer(eval_app, name="eval")
 
@@ -376,6 +415,26 @@ def eval_shelf(
     table.add_row(*(f"{p[k]:.1f}" if p[k] is not None else "absent" for k in ("actor1", "actor2", "actor3", "average")),
                   f"{result['mpjpe_mm']:.1f}", str(result["identity_switches"]), f"{result['fps']:.0f}")
     console.print(table)
+
+
+@eval_app.command("sim")
+def eval_sim(
+    session: Annotated[Path, typer.Argument(help="folder written by polypose sim")],
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
+) -> None:
+    """The calibrated pipeline on a simulated session's detections, scored against its ground truth."""
+    from .io.sim_session import read_sim_session
+    from .reconstruct import reconstruct_detections
+    from .sim.evaluate import evaluate_against_truth
+
+    dets, rig, truth, meta = read_sim_session(session)
+    result = evaluate_against_truth(reconstruct_detections(dets, rig, float(meta["fps"])), truth)  # type: ignore[arg-type]
+    if as_json:
+        print(json.dumps(result))
+        return
+    console.print(f"{session}: PCP {result['pcp']['average']:.1f}% ({result['pcp']}), MPJPE "
+                  f"{result['mpjpe_mm']:.1f} mm, {result['identity_switches']} identity switches, "
+                  f"{result['people_per_frame']} people per frame over {result['frames']} frames")
 
 
 @app.command()

@@ -54,22 +54,6 @@ def random_rig(
     return Rig(tuple(cams))
 
 
-def dome_rig(n_cameras: int = 31, radius_m: float = 4.5, image_size: tuple[int, int] = (1920, 1080)) -> Rig:
-    """A Panoptic-like dome: cameras spread over a hemisphere band (elevation 5-50°) looking at the centre."""
-    golden = np.pi * (3.0 - np.sqrt(5.0))
-    cams = []
-    for i in range(n_cameras):
-        elev = np.deg2rad(5.0 + 45.0 * (i + 0.5) / n_cameras)
-        azim = i * golden
-        center = radius_m * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
-        center[2] += 1.0
-        R = look_at(center, np.array([0.0, 0.0, 1.0]))
-        w, h = image_size
-        K = np.array([[1400.0, 0, w / 2 - 0.5], [0, 1400.0, h / 2 - 0.5], [0, 0, 1]])
-        cams.append(Camera(f"{i // 31:02d}_{i % 31:02d}", K, np.zeros(5), R, -R @ center, image_size))
-    return Rig(tuple(cams))
-
-
 def random_points(rng: np.random.Generator, n: int, half_extent_m: float = 1.0) -> FloatArray:
     """(n, 3) points in a box around (0, 0, 1) m, the volume a person occupies in front of a rig."""
     return rng.uniform(-half_extent_m, half_extent_m, (n, 3)) + np.array([0.0, 0.0, 1.0])

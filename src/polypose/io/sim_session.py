@@ -1,0 +1,96 @@
+"""A simulated session on disk, readable by the rest of polypose.
+
+``<out>/``::
+
+    calibration.toml            the rig (aniposelib/Pose2Sim TOML)
+    detections/<camera>/        OpenPose JSON per frame (the simulated detector's output)
+    ground_truth/people.json    the true 3D people as a Reconstruction file (+ .npz)
+    ground_truth/truth.npz      visibility (C, T, P, J) codes, pixels (C, T, P, J, 2), person (C, T, D) per slot
+    scene.json                  how it was made (rig, options, clips, statures, detector model)
+    debug/                      a picture per camera of the middle frame and a sheet of every camera
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Rig
+from ..errors import FileFormatError, MissingInputError
+from ..reconstruction import JointStatus, Reconstruction
+from ..sim import Simulation
+from ..skeleton import get_skeleton
+from .atomic import atomic_write, atomic_write_bytes
+from .calibration import read_calibration, write_toml_calibration
+from .detections import Detections2D, read_openpose_cameras, write_openpose_folder
+from .reconstruction import read_reconstruction, write_reconstruction
+
+
+def ground_truth_reconstruction(sim: Simulation) -> Reconstruction:
+    """The simulated people as a Reconstruction.
+
+    Status TRIANGULATED where the joint exists; ``n_views`` = the cameras that see it.
+    """
+    pts = sim.people
+    ok = np.isfinite(pts).all(-1)
+    n_views = (sim.detections.visibility == 0).sum(0).astype(np.int32)  # (T, P, J)
+    return Reconstruction(sim.skeleton, np.arange(len(pts), dtype=np.int64), sim.scene.fps,
+                          np.arange(pts.shape[1], dtype=np.int64), pts, ok.astype(float),
+                          np.where(ok, JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8),
+                          np.where(ok, 0.0, np.nan), n_views, sim.rig.rig,
+                          {"kind": "simulated ground truth", "clips": list(sim.scene.clips)})
+
+
+def write_sim_session(sim: Simulation, out: str | Path, debug_images: bool = True) -> Path:
+    """Write the session folder; returns it."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    d = sim.detections.detections
+    for c, name in enumerate(d.camera_names):
+        write_openpose_folder(out / "detections" / name, d.frames, d.keypoints[c], d.confidence[c])
+    write_reconstruction(ground_truth_reconstruction(sim), out / "ground_truth" / "people.json")
+    atomic_write(out / "ground_truth" / "truth.npz", lambda f: np.savez_compressed(
+        f, visibility=sim.detections.visibility, pixels=sim.detections.pixels, person=sim.detections.person))
+    meta = {"format": "polypose-sim-session", "version": 1, "rig": sim.rig.name, "skeleton": sim.skeleton.name,
+            "fps": sim.scene.fps, "frames": len(d.frames), "options": asdict(sim.scene.options),
+            "clips": list(sim.scene.clips), "start_s": sim.scene.start_s.round(3).tolist(),
+            "heights_m": sim.scene.heights_m.round(3).tolist(), "detector_model": sim.model.name}
+    atomic_write_bytes(out / "scene.json", (json.dumps(meta, indent=1) + "\n").encode())
+    write_toml_calibration(sim.rig.rig, out / "calibration.toml")
+    if debug_images:
+        _debug_images(sim, out / "debug")
+    return out
+
+
+def _debug_images(sim: Simulation, folder: Path) -> None:
+    from ..viz.overlay import save_png
+    from ..viz.sim import contact_sheet, render_simulated_view
+
+    t = len(sim.detections.detections.frames) // 2
+    d = sim.detections
+    views = [render_simulated_view(cam, sim.skeleton, d.pixels[c, t], d.visibility[c, t],
+                                   d.detections.keypoints[c, t], d.person[c, t], label=f"{cam.name} frame {t}")
+             for c, cam in enumerate(sim.rig.rig)]
+    for cam, img in zip(sim.rig.rig, views, strict=True):
+        save_png(folder / f"{cam.name}_frame{t:06d}.png", img)
+    save_png(folder / f"all_cameras_frame{t:06d}.png", contact_sheet(views), max_side=1920)
+
+
+def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruction, dict[str, object]]:
+    """Detections, rig, ground truth and metadata of a session written by ``write_sim_session``."""
+    folder = Path(folder)
+    meta_path = folder / "scene.json"
+    if not meta_path.is_file():
+        raise MissingInputError("no scene.json: not a simulated session", folder, "write one with polypose sim")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"scene.json is not valid JSON ({exc})", meta_path, "rewrite the session") from exc
+    rig = read_calibration(folder / "calibration.toml")
+    dets = read_openpose_cameras([folder / "detections" / n for n in rig.names], rig.names,
+                                 get_skeleton(str(meta["skeleton"])))
+    truth = read_reconstruction(folder / "ground_truth" / "people.json")
+    return dets, rig, truth, meta
