@@ -8,8 +8,10 @@ models are in ``polypose/sim/data/``). Per camera and person:
 2. each joint goes missing with a probability by its ``Visibility`` (visible, occluded by another person,
    self-occluded), higher within ``border_margin`` of the image border; joints outside the image or behind the
    camera are never detected;
-3. a detected joint moves by a Gaussian of ``sigma`` (per axis, in units of the person's image height) or,
-   with ``outlier_rate``, of ``outlier_sigma``, per joint type (left and right pooled);
+3. a detected joint moves in a uniformly random direction by a length drawn from the real error lengths of its
+   joint type (left and right pooled; quantiles at ``ERROR_LEVELS``, in units of the person's image height). The
+   real errors are not Gaussian — a joint-definition offset between detector and ground truth makes them
+   Rice-like — so the model keeps their measured distribution instead of a sigma;
 4. the arms, and separately the legs, swap left for right with ``arm_swap_rate`` / ``leg_swap_rate``;
 5. confidences are drawn from the fitted quantiles of the real scores for the joint's visibility;
 6. false positives: a Poisson number per image, each a copy of a person's 2D skeleton moved to a random place,
@@ -55,13 +57,20 @@ def joint_type(name: str) -> str:
     return name
 
 
+#: Cumulative levels of ``JointError.length_quantiles``: every 5 %, and the tail at 98, 99, 99.5 and 100 %.
+ERROR_LEVELS = (*np.round(np.arange(0.0, 0.951, 0.05), 2).tolist(), 0.98, 0.99, 0.995, 1.0)
+
+
 @dataclass(frozen=True)
 class JointError:
-    """Position error of one joint type, per image axis, in units of the person's image height."""
+    """Position error of one joint type: quantiles (at ``ERROR_LEVELS``) of the error length in person heights."""
 
-    sigma: float
-    outlier_rate: float
-    outlier_sigma: float
+    length_quantiles: list[float]
+
+    @property
+    def median(self) -> float:
+        """Median error length, person heights."""
+        return float(np.interp(0.5, ERROR_LEVELS, self.length_quantiles))
 
 
 @dataclass(frozen=True)
@@ -209,18 +218,18 @@ def _person_detected(rng: np.random.Generator, vis: NDArray[np.int8], model: Det
     present = vis != Visibility.MISSING
     seen = (vis == Visibility.VISIBLE).sum(-1) / np.maximum(present.sum(-1), 1)
     p = np.interp(seen, model.person_bins, model.person_detection_rate)
-    return (rng.random(seen.shape) < p) & ((vis == Visibility.VISIBLE).sum(-1) > 0)
+    in_view = np.isin(vis, (Visibility.VISIBLE, Visibility.OCCLUDED, Visibility.SELF_OCCLUDED)).any(-1)
+    return (rng.random(seen.shape) < p) & in_view
 
 
 def _joint_noise(rng: np.random.Generator, rig: Rig, vis: NDArray[np.int8], px: FloatArray, scale: FloatArray,
                  skeleton: Skeleton, model: DetectorModel) -> tuple[FloatArray, FloatArray]:
     errs = [model.error_for(n) for n in skeleton.joints]
-    sigma = np.array([e.sigma for e in errs])
-    out_rate = np.array([e.outlier_rate for e in errs])
-    out_sigma = np.array([e.outlier_sigma for e in errs])
-    outlier = rng.random(vis.shape) < out_rate
-    s = np.where(outlier, out_sigma, sigma) * scale[..., None]  # (C, T, P, J) px
-    kp = px + rng.normal(size=px.shape) * s[..., None]
+    u = rng.random(vis.shape)
+    length = np.stack([np.interp(u[..., j], ERROR_LEVELS, e.length_quantiles) for j, e in enumerate(errs)], -1)
+    angle = rng.uniform(0.0, 2 * np.pi, vis.shape)
+    length *= scale[..., None]  # (C, T, P, J) px
+    kp = px + np.stack([length * np.cos(angle), length * np.sin(angle)], -1)
     miss_p = np.zeros(vis.shape)
     for state, code in zip(STATES, (Visibility.VISIBLE, Visibility.OCCLUDED, Visibility.SELF_OCCLUDED), strict=True):
         miss_p[vis == code] = model.miss_rate[state]
@@ -263,12 +272,13 @@ def _false_positives(rng: np.random.Generator, rig: Rig, px: FloatArray, vis: ND
     conf = np.zeros((C, T, F, J))
     if F == 0 or P == 0:
         return kp, conf
+    shapes = np.argwhere(np.isfinite(px).all(-1).sum(-1) >= 2)  # (N, 3) (c, t, p) of people with a 2D shape
+    if len(shapes) == 0:
+        return kp, conf
     for c, t in zip(*np.nonzero(n), strict=True):
         w, h = rig[c].image_size
         for f in range(n[c, t]):
-            src = px[rng.integers(C), rng.integers(T), rng.integers(P)]  # a person's 2D shape from anywhere
-            if not np.isfinite(src).any():
-                continue
+            src = px[tuple(shapes[rng.integers(len(shapes))])]  # a person's 2D shape from anywhere
             shape = (src - np.nanmean(src, axis=0)) * rng.uniform(0.5, 1.2)
             pts = shape + rng.uniform([0, 0], [w, h])
             keep = (rng.random(J) < model.false_positive_joint_fraction) & np.isfinite(pts).all(-1)

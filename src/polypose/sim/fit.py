@@ -24,7 +24,7 @@ from ..camera import Rig
 from ..conventions import FloatArray
 from ..io.detections import Detections2D
 from ..skeleton import Skeleton
-from .detector import _ARM, _LEG, STATES, DetectorModel, JointError, joint_type
+from .detector import _ARM, _LEG, ERROR_LEVELS, STATES, DetectorModel, JointError, joint_type
 from .occlusion import Visibility, joint_visibility, stature
 
 _QUANTILES = np.linspace(0.0, 1.0, 11)
@@ -190,12 +190,8 @@ def fit_detector_model(rig: Rig, people: FloatArray, detections: FloatArray, con
 
 
 def _fit_error(e: FloatArray) -> JointError:
-    """Gaussian core (1.4826 MAD of both axes) plus the outliers beyond 4 core sigmas."""
-    flat = e.ravel()
-    sigma = 1.4826 * float(np.median(np.abs(flat - np.median(flat))))
-    out = np.abs(e).max(-1) > 4 * sigma
-    out_sigma = float(np.sqrt(np.mean(e[out] ** 2))) if out.any() else 4 * sigma
-    return JointError(round(sigma, 5), round(float(out.mean()), 5), round(out_sigma, 5))
+    """Quantiles of the (N, 2) errors' lengths at ``ERROR_LEVELS``."""
+    return JointError(np.quantile(np.linalg.norm(e, axis=-1), ERROR_LEVELS).round(5).tolist())
 
 
 def _false_positive_stats(kp: FloatArray, conf: FloatArray, match: NDArray[np.int64]
@@ -214,8 +210,30 @@ def _false_positive_stats(kp: FloatArray, conf: FloatArray, match: NDArray[np.in
     return round(n_fp / (C * T), 5), round(frac, 4), np.quantile(scores, _QUANTILES).round(4).tolist()
 
 
-def fit_openpose_shelf(data_dir: str | Path) -> tuple[DetectorModel, ErrorSamples]:
-    """Fit to Shelf's OpenPose BODY25 detections (frames 300-449) against its ground truth, in SHELF14 joints."""
+@dataclass(frozen=True, eq=False)
+class FitData:
+    """Everything a fit reads: rig, true people, the people the ground truth leaves out, real detections.
+
+    Attributes
+    ----------
+    rig : Rig
+    people : (T, P, J, 3) m; others : (T, Q, J, 3) m
+    keypoints : (C, T, D, J, 2) px; confidence : (C, T, D, J)
+    skeleton : Skeleton
+    floor_z_m : float
+    """
+
+    rig: Rig
+    people: FloatArray
+    others: FloatArray
+    keypoints: FloatArray
+    confidence: FloatArray
+    skeleton: Skeleton
+    floor_z_m: float
+
+
+def shelf_fit_data(data_dir: str | Path) -> FitData:
+    """Shelf frames 300-449: OpenPose BODY25 detections (converted to SHELF14 by name) and the ground truth."""
     from ..datasets.shelf import IMAGE_SIZE, read_shelf_ground_truth
     from ..io.calibration import read_shelf_calibration
     from ..io.detections import candidates_to_detections, read_shelf_candidates
@@ -231,11 +249,20 @@ def fit_openpose_shelf(data_dir: str | Path) -> tuple[DetectorModel, ErrorSample
     kp, conf = convert_joints(dets.keypoints[:, sel], BODY25, SHELF14, dets.confidence[:, sel])
     people = np.where(gt.present[..., None, None], gt.points_3d, np.nan)
     others = _unannotated_people(dets, rig, sel, people)
-    return fit_detector_model(rig, people, kp, conf, SHELF14, "openpose_shelf",
-                              "OpenPose BODY25 on Shelf frames 300-449 (4D Association's detections) against the "
-                              "Shelf ground truth, SHELF14 joints; people the ground truth leaves out found by "
-                              "polypose's calibrated pipeline", floor_z_m=shelf(root / "calibration_metres.json"
-                                                                                ).floor_z_m, others=others)
+    return FitData(rig, people, others, kp, conf, SHELF14, shelf(root / "calibration_metres.json").floor_z_m)
+
+
+def fit_to(data: FitData, name: str, source: str) -> tuple[DetectorModel, ErrorSamples]:
+    """``fit_detector_model`` on a ``FitData``."""
+    return fit_detector_model(data.rig, data.people, data.keypoints, data.confidence, data.skeleton, name, source,
+                              floor_z_m=data.floor_z_m, others=data.others)
+
+
+def fit_openpose_shelf(data_dir: str | Path) -> tuple[DetectorModel, ErrorSamples]:
+    """Fit to Shelf's OpenPose BODY25 detections (frames 300-449) against its ground truth, in SHELF14 joints."""
+    return fit_to(shelf_fit_data(data_dir), "openpose_shelf",
+                  "OpenPose BODY25 on Shelf frames 300-449 (4D Association's detections) against the Shelf ground "
+                  "truth, SHELF14 joints; people the ground truth leaves out found by polypose's calibrated pipeline")
 
 
 def _unannotated_people(dets: Detections2D, rig: Rig, sel: NDArray[np.bool_], people: FloatArray) -> FloatArray:
