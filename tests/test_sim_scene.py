@@ -65,6 +65,9 @@ def _naive_visibility(rig, people, skeleton, heights):
         z = cam.world_to_cam(people)[..., 2]
         for p in range(P):
             for j in range(J):
+                if not np.isfinite(people[p, j]).all():
+                    out[c, p, j] = 5
+                    continue
                 if z[p, j] < 0.1:
                     out[c, p, j] = 1
                     continue
@@ -76,6 +79,8 @@ def _naive_visibility(rig, people, skeleton, heights):
                 for q in range(P):
                     for (a, b), frac in zip(model.pairs, model.radius_per_height, strict=True):
                         A, B, r = people[q, a], people[q, b], frac * heights[q]
+                        if not (np.isfinite(A).all() and np.isfinite(B).all()):
+                            continue
                         t = np.clip(((ray - A) @ (B - A)) / ((B - A) @ (B - A)), 0, 1)
                         d = np.linalg.norm(ray - (A + t[:, None] * (B - A)), axis=-1)
                         own = q == p and np.linalg.norm(people[p, j] - (A + np.clip(
@@ -93,6 +98,7 @@ def test_visibility_kernel_agrees_with_a_naive_reference(rng):
     agree, total = 0, 0
     for _ in range(3):
         people = random_people(rng, 4, half_extent_m=1.0, min_separation_m=0.5)
+        people[rng.random(people.shape[:2]) < 0.15] = np.nan  # missing joints must not hide anything
         heights = np.full(4, 1.7)
         fast, _ = joint_visibility(rig, people, COCO17, heights)
         slow = _naive_visibility(rig, people, COCO17, heights)
@@ -193,7 +199,7 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
     """A simulated Shelf session through the calibrated pipeline: PCP within a few points of the real Shelf 98.5."""
     runner = CliRunner()
     scores = []
-    for seed in (0, 1):
+    for seed in range(4):
         out = tmp_path / f"s{seed}"
         r = runner.invoke(app, ["sim", "--out", str(out), "--rig", "shelf", "--people", "3", "--duration", "4",
                                 "--seed", str(seed)])
@@ -203,4 +209,4 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
         r = runner.invoke(app, ["eval", "sim", str(out), "--json"])
         assert r.exit_code == 0, r.output
         scores.append(json.loads(r.output.strip().splitlines()[-1])["pcp"]["average"])
-    assert 93.5 <= np.mean(scores) <= 100.0, scores
+    assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench/bench_sim.py: 94.7 over 8 seeds of 6 s, range 86-97

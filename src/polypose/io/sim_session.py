@@ -76,7 +76,7 @@ def _debug_images(sim: Simulation, folder: Path) -> None:
              for c, cam in enumerate(sim.rig.rig)]
     for cam, img in zip(sim.rig.rig, views, strict=True):
         save_png(folder / f"{cam.name}_frame{t:06d}.png", img)
-    save_png(folder / f"all_cameras_frame{t:06d}.png", contact_sheet(views), max_side=1920)
+    save_png(folder / f"all_cameras_frame{t:06d}.png", contact_sheet(views, columns=min(len(views), 6)), max_side=1920)
 
 
 def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruction, dict[str, object]]:

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -172,10 +173,6 @@ class SimulatedDetections:
     pixels: FloatArray
 
 
-def _quantile_sample(rng: np.random.Generator, quantiles: list[float], shape: tuple[int, ...]) -> FloatArray:
-    return np.interp(rng.random(shape), np.linspace(0, 1, len(quantiles)), quantiles)
-
-
 def simulate_detections(rng: np.random.Generator, rig: Rig, people: FloatArray, skeleton: Skeleton,
                         model: DetectorModel, frames: NDArray[np.int64] | None = None,
                         heights_m: FloatArray | None = None) -> SimulatedDetections:
@@ -192,26 +189,49 @@ def simulate_detections(rng: np.random.Generator, rig: Rig, people: FloatArray, 
     conf[~det] = 0.0
     fp_kp, fp_conf = _false_positives(rng, rig, px, vis, model)
     F = fp_kp.shape[2]
-    all_kp = np.concatenate([kp, fp_kp], axis=2)
-    all_conf = np.concatenate([conf, fp_conf], axis=2)
-    truth = np.concatenate([np.broadcast_to(np.arange(P), (C, T, P)), np.full((C, T, F), -1)], axis=2)
     order = np.argsort(rng.random((C, T, P + F)), axis=-1)  # the detector lists people in no particular order
-    all_kp = np.take_along_axis(all_kp, order[..., None, None], axis=2)
-    all_conf = np.take_along_axis(all_conf, order[..., None], axis=2)
-    truth = np.take_along_axis(truth, order, axis=2)
-    truth = np.where((all_conf > 0).any(-1), truth, -1)
+    all_kp = np.empty((C, T, P + F) + kp.shape[3:])
+    all_conf = np.empty((C, T, P + F, conf.shape[3]))
+    truth = np.empty((C, T, P + F), np.int64)
+    _assemble(kp, conf, fp_kp, fp_conf, order, all_kp, all_conf, truth)
     frames = np.arange(T) if frames is None else np.asarray(frames)
     dets = Detections2D(skeleton, tuple(rig.names), frames.astype(np.int64), all_kp, all_conf,
                         np.full((C, T, P + F), -1, np.int64))
     return SimulatedDetections(dets, truth.astype(np.int64), vis, px)
 
 
+@numba.njit(cache=True, boundscheck=False)
+def _assemble(kp: FloatArray, conf: FloatArray, fp_kp: FloatArray, fp_conf: FloatArray, order: NDArray[np.intp],
+              out_kp: FloatArray, out_conf: FloatArray, truth: NDArray[np.int64]) -> None:
+    """People then false positives, slot s of an image taking entry order[s]; truth -1 for empty slots."""
+    C, T, P = kp.shape[0], kp.shape[1], kp.shape[2]
+    for c in range(C):
+        for t in range(T):
+            for s in range(order.shape[2]):
+                k = order[c, t, s]
+                src_kp = kp[c, t, k] if k < P else fp_kp[c, t, k - P]
+                src_conf = conf[c, t, k] if k < P else fp_conf[c, t, k - P]
+                out_kp[c, t, s] = src_kp
+                out_conf[c, t, s] = src_conf
+                truth[c, t, s] = k if k < P and src_conf.max() > 0 else -1
+
+
+@numba.njit(cache=True, boundscheck=False)
 def _image_height(px: FloatArray) -> FloatArray:
-    """(C, T, P) px: vertical extent of each person's projected joints (≥ 1 px), NaN when not projected."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN people
-        h = np.nanmax(px[..., 1], axis=-1) - np.nanmin(px[..., 1], axis=-1)
-    return np.maximum(h, 1.0)
+    """(C, T, P) px: vertical extent of each person's projected joints (≥ 1 px)."""
+    C, T, P, J = px.shape[0], px.shape[1], px.shape[2], px.shape[3]
+    out = np.ones((C, T, P))
+    for c in range(C):
+        for t in range(T):
+            for p in range(P):
+                lo, hi = np.inf, -np.inf
+                for j in range(J):
+                    v = px[c, t, p, j, 1]
+                    if np.isfinite(v):
+                        lo, hi = min(lo, v), max(hi, v)
+                if hi > lo + 1.0:
+                    out[c, t, p] = hi - lo
+    return out
 
 
 def _person_detected(rng: np.random.Generator, vis: NDArray[np.int8], model: DetectorModel) -> NDArray[np.bool_]:
@@ -224,27 +244,56 @@ def _person_detected(rng: np.random.Generator, vis: NDArray[np.int8], model: Det
 
 def _joint_noise(rng: np.random.Generator, rig: Rig, vis: NDArray[np.int8], px: FloatArray, scale: FloatArray,
                  skeleton: Skeleton, model: DetectorModel) -> tuple[FloatArray, FloatArray]:
-    errs = [model.error_for(n) for n in skeleton.joints]
-    u = rng.random(vis.shape)
-    length = np.stack([np.interp(u[..., j], ERROR_LEVELS, e.length_quantiles) for j, e in enumerate(errs)], -1)
-    angle = rng.uniform(0.0, 2 * np.pi, vis.shape)
-    length *= scale[..., None]  # (C, T, P, J) px
-    kp = px + np.stack([length * np.cos(angle), length * np.sin(angle)], -1)
-    miss_p = np.zeros(vis.shape)
-    for state, code in zip(STATES, (Visibility.VISIBLE, Visibility.OCCLUDED, Visibility.SELF_OCCLUDED), strict=True):
-        miss_p[vis == code] = model.miss_rate[state]
-    size = np.array([c.image_size for c in rig], float)[:, None, None, None, :]  # (C, 1, 1, 1, 2)
-    border = np.minimum(px, size - 1 - px).min(-1) / scale[..., None]
-    seen = np.isin(vis, (Visibility.VISIBLE, Visibility.OCCLUDED, Visibility.SELF_OCCLUDED))
-    miss_p = np.where(seen & (border < model.border_margin), np.maximum(miss_p, model.border_miss_rate), miss_p)
-    found = seen & (rng.random(vis.shape) >= miss_p)
-    conf = np.zeros(vis.shape)
-    for state, code in zip(STATES, (Visibility.VISIBLE, Visibility.OCCLUDED, Visibility.SELF_OCCLUDED), strict=True):
-        m = found & (vis == code)
-        conf[m] = _quantile_sample(rng, model.confidence_quantiles[state], (int(m.sum()),))
-    conf = np.clip(conf, 1e-3, 1.0) * found
-    kp[~found] = np.nan
+    """Steps 2, 3 and 5 of the model for every joint: misses, position errors, confidences."""
+    lengths = np.array([model.error_for(n).length_quantiles for n in skeleton.joints])  # (J, L)
+    conf_q = np.array([model.confidence_quantiles[s] for s in STATES])  # (3, 11)
+    miss = np.array([model.miss_rate[s] for s in STATES])
+    size = np.array([c.image_size for c in rig], float)
+    u = rng.random(vis.shape + (4,))  # miss, length, angle, confidence
+    kp = np.empty(px.shape)
+    conf = np.empty(vis.shape)
+    _joint_kernel(vis, px, scale, u, lengths, np.asarray(ERROR_LEVELS), conf_q, miss, model.border_margin,
+                  model.border_miss_rate, size, kp, conf)
     return kp, conf
+
+
+@numba.njit(cache=True, boundscheck=False)
+def _interp(u: float, levels: FloatArray, values: FloatArray) -> float:
+    """Piecewise-linear inverse CDF: the value at cumulative level u."""
+    k = int(np.searchsorted(levels, u)) - 1
+    k = min(max(k, 0), len(levels) - 2)
+    w = (u - levels[k]) / (levels[k + 1] - levels[k])
+    return values[k] + w * (values[k + 1] - values[k])
+
+
+@numba.njit(cache=True, parallel=True, boundscheck=False)
+def _joint_kernel(vis: NDArray[np.int8], px: FloatArray, scale: FloatArray, u: FloatArray, lengths: FloatArray,
+                  levels: FloatArray, conf_q: FloatArray, miss: FloatArray, border_margin: float,
+                  border_miss: float, size: FloatArray, kp: FloatArray, conf: FloatArray) -> None:
+    C, T, P, J = vis.shape
+    conf_levels = np.linspace(0.0, 1.0, conf_q.shape[1])
+    for ct in numba.prange(C * T):
+        c, t = ct // T, ct % T
+        for p in range(P):
+            for j in range(J):
+                code = vis[c, t, p, j]
+                kp[c, t, p, j, 0] = np.nan
+                kp[c, t, p, j, 1] = np.nan
+                conf[c, t, p, j] = 0.0
+                if code != 0 and code != 3 and code != 4:  # not in the image: never detected
+                    continue
+                state = 0 if code == 0 else code - 2  # visible, occluded, self-occluded
+                x, y = px[c, t, p, j, 0], px[c, t, p, j, 1]
+                border = min(x, y, size[c, 0] - 1 - x, size[c, 1] - 1 - y) / scale[c, t, p]
+                p_miss = max(miss[state], border_miss) if border < border_margin else miss[state]
+                r = u[c, t, p, j]
+                if r[0] < p_miss:
+                    continue
+                length = _interp(r[1], levels, lengths[j]) * scale[c, t, p]
+                angle = 2.0 * np.pi * r[2]
+                kp[c, t, p, j, 0] = x + length * np.cos(angle)
+                kp[c, t, p, j, 1] = y + length * np.sin(angle)
+                conf[c, t, p, j] = min(max(_interp(r[3], conf_levels, conf_q[state]), 1e-3), 1.0)
 
 
 def _swaps(rng: np.random.Generator, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, model: DetectorModel
@@ -265,24 +314,27 @@ def _swaps(rng: np.random.Generator, kp: FloatArray, conf: FloatArray, skeleton:
 
 def _false_positives(rng: np.random.Generator, rig: Rig, px: FloatArray, vis: NDArray[np.int8],
                      model: DetectorModel) -> tuple[FloatArray, FloatArray]:
-    C, T, P, J = vis.shape
+    """Step 6: (C, T, F, J, 2) px and (C, T, F, J) false positives, F = the most in one image."""
+    C, T, _, J = vis.shape
     n = rng.poisson(model.false_positives_per_image, (C, T))
     F = int(n.max()) if n.size else 0
     kp = np.full((C, T, F, J, 2), np.nan)
     conf = np.zeros((C, T, F, J))
-    if F == 0 or P == 0:
-        return kp, conf
     shapes = np.argwhere(np.isfinite(px).all(-1).sum(-1) >= 2)  # (N, 3) (c, t, p) of people with a 2D shape
-    if len(shapes) == 0:
+    if F == 0 or len(shapes) == 0:
         return kp, conf
-    for c, t in zip(*np.nonzero(n), strict=True):
-        w, h = rig[c].image_size
-        for f in range(n[c, t]):
-            src = px[tuple(shapes[rng.integers(len(shapes))])]  # a person's 2D shape from anywhere
-            shape = (src - np.nanmean(src, axis=0)) * rng.uniform(0.5, 1.2)
-            pts = shape + rng.uniform([0, 0], [w, h])
-            keep = (rng.random(J) < model.false_positive_joint_fraction) & np.isfinite(pts).all(-1)
-            keep &= (pts >= 0).all(-1) & (pts[:, 0] <= w - 1) & (pts[:, 1] <= h - 1)
-            kp[c, t, f] = np.where(keep[:, None], pts, np.nan)
-            conf[c, t, f] = np.where(keep, _quantile_sample(rng, model.false_positive_confidence_quantiles, (J,)), 0)
+    cam, frame = np.repeat(np.arange(C * T), n.ravel()) // T, np.repeat(np.arange(C * T), n.ravel()) % T
+    slot = np.arange(len(cam)) - np.repeat(np.cumsum(n.ravel()) - n.ravel(), n.ravel())  # k-th of its image
+    src = px[tuple(shapes[rng.integers(len(shapes), size=len(cam))].T)]  # (N, J, 2) someone's 2D shape
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centred = (src - np.nanmean(src, axis=1, keepdims=True)) * rng.uniform(0.5, 1.2, (len(cam), 1, 1))
+    wh = np.array([c.image_size for c in rig], float)[cam]  # (N, 2)
+    pts = centred + (rng.random((len(cam), 2)) * wh)[:, None]
+    keep = (rng.random((len(cam), J)) < model.false_positive_joint_fraction) & np.isfinite(pts).all(-1)
+    keep &= (pts >= 0).all(-1) & (pts <= wh[:, None] - 1).all(-1)
+    levels = np.linspace(0, 1, len(model.false_positive_confidence_quantiles))
+    scores = np.interp(rng.random((len(cam), J)), levels, model.false_positive_confidence_quantiles)
+    kp[cam, frame, slot] = np.where(keep[..., None], pts, np.nan)
+    conf[cam, frame, slot] = np.where(keep, scores, 0.0)
     return kp, conf

@@ -33,6 +33,8 @@ BODY_CAPSULES: tuple[tuple[str, str, float], ...] = (
     ("left_shoulder", "left_hip", 0.065), ("right_shoulder", "right_hip", 0.065),
     ("left_shoulder", "right_shoulder", 0.05), ("left_hip", "right_hip", 0.06),
 )
+#: Fast-math without "nnan"/"ninf": NaN marks missing joints, and fast-math would fold the isfinite tests away.
+_FLAGS = {"contract", "arcp", "nsz"}
 _HEADS = (("head_bottom", "head_top", 0.053), ("neck", "nose", 0.053))
 
 
@@ -116,7 +118,7 @@ def _rig_arrays(rig: Rig) -> tuple[FloatArray, ...]:
     return K, R, t, dist, size
 
 
-@numba.njit(cache=True, fastmath=True, boundscheck=False, inline="always")
+@numba.njit(cache=True, fastmath=_FLAGS, boundscheck=False, inline="always")
 def _segment_distance_sq(d1x: float, d1y: float, d1z: float, rx: float, ry: float, rz: float,
                          d2x: float, d2y: float, d2z: float) -> float:
     """Squared distance between the segments s d1 (s in [0, 1], from the camera) and q0 + t d2, with r = -q0.
@@ -143,7 +145,7 @@ def _segment_distance_sq(d1x: float, d1y: float, d1z: float, rx: float, ry: floa
     return dx * dx + dy * dy + dz * dz
 
 
-@numba.njit(cache=True, fastmath=True, boundscheck=False, inline="always")
+@numba.njit(cache=True, fastmath=_FLAGS, boundscheck=False, inline="always")
 def _point_segment_distance_sq(wx: float, wy: float, wz: float, dx: float, dy: float, dz: float) -> float:
     """Squared distance of the point q0 + w from the segment q0 + t d, t in [0, 1]."""
     e = dx * dx + dy * dy + dz * dz
@@ -178,9 +180,16 @@ def _visibility_kernel(K: FloatArray, R: FloatArray, t: FloatArray, dist: FloatA
     C = K.shape[0]
     F, P, J = X.shape[0], X.shape[1], X.shape[2]
     centre, bound = _bounding_spheres(X, heights, radius_per_height.max())
+    rmax = radius_per_height.max()
     for cf in numba.prange(C * F):
         c, f = cf // F, cf % F
         o = -R[c].T @ t[c]
+        # per person: image box of its joints grown by its thickest capsule at its nearest depth (px); a person
+        # with a joint behind the camera gets no box (always tested)
+        box = np.empty((P, 4))
+        zmin = np.full(P, np.inf)
+        boxed = np.ones(P, np.bool_)
+        box[:, 0], box[:, 1], box[:, 2], box[:, 3] = np.inf, -np.inf, np.inf, -np.inf
         for p in range(P):
             for j in range(J):
                 x = X[f, p, j]
@@ -194,13 +203,25 @@ def _visibility_kernel(K: FloatArray, R: FloatArray, t: FloatArray, dist: FloatA
                     vis[c, f, p, j] = 1
                     px[c, f, p, j, 0] = np.nan
                     px[c, f, p, j, 1] = np.nan
+                    boxed[p] = False
                     continue
                 u, v = px[c, f, p, j, 0], px[c, f, p, j, 1]
-                if u < -0.5 or v < -0.5 or u > size[c, 0] - 0.5 or v > size[c, 1] - 0.5:
-                    vis[c, f, p, j] = 2
+                box[p, 0], box[p, 1] = min(box[p, 0], u), max(box[p, 1], u)
+                box[p, 2], box[p, 3] = min(box[p, 2], v), max(box[p, 3], v)
+                zmin[p] = min(zmin[p], z)
+                inside = -0.5 <= u <= size[c, 0] - 0.5 and -0.5 <= v <= size[c, 1] - 0.5
+                vis[c, f, p, j] = 0 if inside else 2
+        grow = np.empty(P)
+        for p in range(P):
+            grow[p] = rmax * heights[f, p] * max(K[c, 0, 0], K[c, 1, 1]) / max(zmin[p], 0.1) + 2.0
+        for p in range(P):
+            for j in range(J):
+                if vis[c, f, p, j] != 0:
                     continue
-                vis[c, f, p, j] = _hidden(o[0], o[1], o[2], x[0], x[1], x[2], X[f], centre[f], bound[f], heights[f],
-                                          pairs, radius_per_height, p)
+                x = X[f, p, j]
+                vis[c, f, p, j] = _hidden(o[0], o[1], o[2], x[0], x[1], x[2], px[c, f, p, j, 0], px[c, f, p, j, 1],
+                                          X[f], centre[f], bound[f], heights[f], pairs, radius_per_height, p, box,
+                                          grow, boxed)
 
 
 @numba.njit(cache=True, boundscheck=False)
@@ -228,17 +249,20 @@ def _bounding_spheres(X: FloatArray, heights: FloatArray, max_radius_per_height:
     return centre, bound
 
 
-@numba.njit(cache=True, fastmath=True, boundscheck=False)
-def _hidden(ox: float, oy: float, oz: float, xx: float, xy: float, xz: float, Xf: FloatArray, centre: FloatArray,
-            bound: FloatArray, heights: FloatArray, pairs: NDArray[np.intp], radius_per_height: FloatArray,
-            p: int) -> int:
-    """Visibility code of joint x of person p seen from camera centre o."""
+@numba.njit(cache=True, fastmath=_FLAGS, boundscheck=False)
+def _hidden(ox: float, oy: float, oz: float, xx: float, xy: float, xz: float, u: float, v: float, Xf: FloatArray,
+            centre: FloatArray, bound: FloatArray, heights: FloatArray, pairs: NDArray[np.intp],
+            radius_per_height: FloatArray, p: int, box: FloatArray, grow: FloatArray, boxed: NDArray[np.bool_]) -> int:
+    """Visibility code of joint x (pixel u, v) of person p seen from camera centre o."""
     dx, dy, dz = xx - ox, xy - oy, xz - oz
     length_sq = dx * dx + dy * dy + dz * dz
     own = 0
     for q in range(Xf.shape[0]):
         if bound[q] < 0:
             continue
+        if q != p and boxed[q] and (u < box[q, 0] - grow[q] or u > box[q, 1] + grow[q] or v < box[q, 2] - grow[q]
+                                    or v > box[q, 3] + grow[q]):
+            continue  # cull: the joint is outside the other person's image box
         cx, cy, cz = centre[q, 0] - ox, centre[q, 1] - oy, centre[q, 2] - oz
         s = min(max((cx * dx + cy * dy + cz * dz) / length_sq, 0.0), 1.0)  # cull: ray far from the person
         ex, ey, ez = s * dx - cx, s * dy - cy, s * dz - cz

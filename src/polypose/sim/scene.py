@@ -3,8 +3,10 @@
 Each person plays a clip (chosen at random) from a random start, back and forth when the scene outlasts the clip
 (ping-pong keeps the motion continuous), scaled to a stature drawn from a height distribution (default adult
 mean 1.70 m, sd 0.09 m), turned to a random heading and moved so that the middle of its path lies at a random
-point of the region, at least ``min_separation_m`` from everyone else's path at every instant (rejection
-sampling). With ``interaction``, people are placed in pairs facing each other at ``conversation_distance_m``.
+point of the region, with the whole path inside the region and at least ``min_separation_m`` from everyone
+else's path at every instant (rejection sampling; a clip that travels farther than the region is wide keeps the
+placement with most of its path inside). With ``interaction``, people are placed in pairs facing each other at
+``conversation_distance_m``.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ class SceneOptions:
     interaction : bool
         Place people in facing pairs at ``conversation_distance_m`` (pelvis to pelvis).
     conversation_distance_m : float
+    keep_in_region : bool
+        Keep every person's whole pelvis path inside the rig's region (when some placement of its clip does).
     seed : int
     """
 
@@ -49,6 +53,7 @@ class SceneOptions:
     min_separation_m: float = 0.7
     interaction: bool = False
     conversation_distance_m: float = 1.2
+    keep_in_region: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -183,10 +188,14 @@ def _turn_to_face(person: FloatArray, target_xy: FloatArray) -> FloatArray:
 
 def _place(rng: np.random.Generator, rig: SimRig, local: FloatArray, others: list[FloatArray], opt: SceneOptions,
            partner: FloatArray | None) -> FloatArray:
-    """Heading and position for one person: the first of 200 draws that keeps the separation (else the best)."""
+    """Heading and position for one person.
+
+    The first of 400 draws whose pelvis path stays in the region (``opt.keep_in_region``) and keeps the separation;
+    else the separated draw with the most of its path inside (else the one with the widest gap).
+    """
     pel = MOCAP.index("pelvis")
-    best, best_gap = local, -np.inf
-    for _ in range(200):
+    best, best_score = local, (False, -np.inf, -np.inf)
+    for _ in range(400):
         if partner is not None:  # face the partner from the conversation distance
             to = rng.uniform(-np.pi, np.pi)
             pos = partner[0, pel, :2] + opt.conversation_distance_m * np.array([np.cos(to), np.sin(to)])
@@ -201,8 +210,11 @@ def _place(rng: np.random.Generator, rig: SimRig, local: FloatArray, others: lis
         cand[..., 2] += rig.floor_z_m
         gap = min((float(np.min(np.linalg.norm(cand[:, pel, :2] - o[:, pel, :2], axis=-1))) for o in others),
                   default=np.inf)
-        if gap >= opt.min_separation_m:
+        inside = float(np.mean(np.all(np.abs(cand[:, pel, :2] - rig.centre_xy_m) <= rig.half_extent_m, axis=-1))) \
+            if opt.keep_in_region else 1.0
+        if gap >= opt.min_separation_m and inside == 1.0:
             return cand
-        if gap > best_gap:
-            best, best_gap = cand, gap
+        score = (gap >= opt.min_separation_m, inside, gap)  # people never overlap; the region gives way first
+        if score > best_score:
+            best, best_score = cand, score
     return best
