@@ -8,7 +8,7 @@
 2. Occlusion: the fraction of the Panoptic band1 ground-truth joints (20 frames, 3 people) the model calls
    hidden, per HD camera; and where the real OpenPose misses on Shelf, by the model's visibility.
 3. Simulated Shelf sessions (mocap people, the fitted OpenPose model) through the calibrated pipeline, against the
-   real Shelf result (bench_reconstruct: PCP 98.5).
+   real Shelf result (bench_reconstruct: PCP 98.5); and Shelf's own people through the model and the pipeline.
 """
 
 from __future__ import annotations
@@ -23,14 +23,15 @@ import numpy as np
 from polypose.datasets import find_data_dir
 from polypose.datasets.panoptic import read_panoptic_poses
 from polypose.io.sim_session import ground_truth_reconstruction
+from polypose.metrics import pcp
 from polypose.reconstruct import reconstruct_detections
 from polypose.sim import SceneOptions, named_rig, shipped_model, simulate
 from polypose.sim.detector import simulate_detections
 from polypose.sim.evaluate import evaluate_against_truth
-from polypose.sim.fit import fit_openpose_shelf
+from polypose.sim.fit import fit_openpose_shelf, shelf_fit_data
 from polypose.sim.occlusion import Visibility, joint_visibility, stature
 from polypose.sim.scene import default_clip_paths, load_clips, make_scene
-from polypose.skeleton import PANOPTIC19
+from polypose.skeleton import PANOPTIC19, SHELF14
 
 
 def speed(data: Path) -> list[str]:
@@ -43,17 +44,21 @@ def speed(data: Path) -> list[str]:
     model = shipped_model()
     rng = np.random.default_rng(0)
     simulate_detections(rng, rig.rig, people[:2], PANOPTIC19, model, heights_m=heights[:2])  # compile
-    rows = ["| call | time-freezes | visibility only /s | + detector model /s |", "|---|---|---|---|"]
+    rows = ["| call | time-freezes | visibility only /s (best of 3) | + detector model /s (best of 3) |",
+            "|---|---|---|---|"]
     for label, batch in (("whole scene per call", len(people)), ("50 per call", 50), ("one per call", 1)):
         n = min(len(people), 500 if batch > 1 else 200)
-        t0 = time.perf_counter()
-        for s in range(0, n, batch):
-            joint_visibility(rig.rig, people[s:s + batch], PANOPTIC19, heights[s:s + batch])
-        vis_rate = n / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        for s in range(0, n, batch):
-            simulate_detections(rng, rig.rig, people[s:s + batch], PANOPTIC19, model, heights_m=heights[s:s + batch])
-        full_rate = n / (time.perf_counter() - t0)
+        vis_rate = full_rate = 0.0
+        for _ in range(3):  # best of 3: this 2-core machine is shared and noisy
+            t0 = time.perf_counter()
+            for s in range(0, n, batch):
+                joint_visibility(rig.rig, people[s:s + batch], PANOPTIC19, heights[s:s + batch])
+            vis_rate = max(vis_rate, n / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            for s in range(0, n, batch):
+                simulate_detections(rng, rig.rig, people[s:s + batch], PANOPTIC19, model,
+                                    heights_m=heights[s:s + batch])
+            full_rate = max(full_rate, n / (time.perf_counter() - t0))
         rows.append(f"| {label} | {n} | {vis_rate:.0f} | {full_rate:.0f} |")
         print(rows[-1], flush=True)
     return ["## Speed: Panoptic dome, 31 HD cameras x 6 people x 19 joints (target ≥ 1000 time-freezes/s)\n",
@@ -105,8 +110,18 @@ def shelf_pcp(data: Path, seeds: int = 5) -> list[str]:
                     f"{r['identity_switches']} |")
         print(rows[-1], flush=True)
     rows.append(f"| **mean** | | | {np.mean(pcps):.1f} | | |")
+    own = ["", "Shelf's own people (ground truth of frames 300-449 plus the people it leaves out) seen through the "
+           "fitted model (SHELF14 detections) and reconstructed: the detector model alone, without the mocap scenes:",
+           "", "| seed | PCP actor 1 | PCP actor 3 | average |", "|---|---|---|---|"]
+    fit = shelf_fit_data(data)
+    everyone = np.concatenate([fit.people, fit.others], axis=1)
+    for seed in range(3):
+        sim_d = simulate_detections(np.random.default_rng(seed), fit.rig, everyone, SHELF14, shipped_model())
+        score = pcp(reconstruct_detections(sim_d.detections, fit.rig, 25.0).points_3d, fit.people)
+        own.append(f"| {seed} | {score.per_actor[0]:.1f} | {score.per_actor[2]:.1f} | {score.mean:.1f} |")
+        print(own[-1], flush=True)
     return ["## Simulated Shelf (mocap people, fitted OpenPose model, 150 frames each) vs the real Shelf PCP 98.5\n",
-            *rows, ""]
+            *rows, *own, ""]
 
 
 def main() -> None:

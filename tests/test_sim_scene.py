@@ -210,3 +210,14 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
         assert r.exit_code == 0, r.output
         scores.append(json.loads(r.output.strip().splitlines()[-1])["pcp"]["average"])
     assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench/bench_sim.py: 94.7 over 8 seeds of 6 s, range 86-97
+
+
+@pytest.mark.data
+def test_shipped_blazepose_model_is_what_the_fit_gives(pose2sim_multi, blazepose_models):
+    """BlazePose on the Pose2Sim demo against its own reconstruction: residual errors, confidences by visibility."""
+    from polypose.sim.fit import fit_blazepose_pose2sim
+
+    fitted, _ = fit_blazepose_pose2sim()
+    assert _close(asdict(fitted), asdict(shipped_model("blazepose_pose2sim")), rel=1e-2)
+    q = fitted.confidence_quantiles  # BlazePose reports every joint; the visibility score carries occlusion
+    assert q["self_occluded"][5] < q["occluded"][5] < q["visible"][5]

@@ -173,31 +173,53 @@ class SimulatedDetections:
     pixels: FloatArray
 
 
+#: Time-freezes simulated per pass: long scenes go through in chunks that stay in the CPU caches (measured on the
+#: 31-camera dome: 50 per pass ~1.7x faster than 500 at once).
+CHUNK_FRAMES = 50
+
+
 def simulate_detections(rng: np.random.Generator, rig: Rig, people: FloatArray, skeleton: Skeleton,
                         model: DetectorModel, frames: NDArray[np.int64] | None = None,
                         heights_m: FloatArray | None = None) -> SimulatedDetections:
-    """Detections of ``people`` (T, P, J, 3) m in every camera of ``rig`` as the fitted detector would give them."""
+    """Detections of ``people`` (T, P, J, 3) m in every camera of ``rig`` as the fitted detector would give them.
+
+    ``heights_m`` : (T, P) or (P,) statures for the capsules (default: from the joints).
+    """
     X = np.asarray(people, float)
-    T, P = X.shape[:2]
+    T, P, J = X.shape[:3]
     C = len(rig)
+    frames = np.arange(T) if frames is None else np.asarray(frames)
+    h = None if heights_m is None else np.broadcast_to(np.asarray(heights_m, float), X.shape[:2])
+    n_fp = rng.poisson(model.false_positives_per_image, (C, T))
+    S = P + (int(n_fp.max()) if n_fp.size else 0)
+    kp, conf = np.empty((C, T, S, J, 2)), np.empty((C, T, S, J))
+    truth = np.empty((C, T, S), np.int64)
+    vis, px = np.empty((C, T, P, J), np.int8), np.empty((C, T, P, J, 2))
+    for s in range(0, T, CHUNK_FRAMES):
+        part = slice(s, s + CHUNK_FRAMES)
+        _simulate(rng, rig, X[part], skeleton, model, None if h is None else h[part], n_fp[:, part],
+                  kp[:, part], conf[:, part], truth[:, part], vis[:, part], px[:, part])
+    dets = Detections2D(skeleton, tuple(rig.names), frames.astype(np.int64), kp, conf, np.full((C, T, S), -1))
+    return SimulatedDetections(dets, truth, vis, px)
+
+
+def _simulate(rng: np.random.Generator, rig: Rig, X: FloatArray, skeleton: Skeleton, model: DetectorModel,
+              heights_m: FloatArray | None, n_fp: NDArray[np.int64], out_kp: FloatArray, out_conf: FloatArray,
+              out_truth: NDArray[np.int64], out_vis: NDArray[np.int8], out_px: FloatArray) -> None:
+    """One chunk of time-freezes, written into the ``out_*`` views (S slots per image)."""
+    T, P = X.shape[:2]
+    C, S = len(rig), out_kp.shape[2]
     vis, px = joint_visibility(rig, X, skeleton, heights_m)  # (C, T, P, J)
+    out_vis[...], out_px[...] = vis, px
     scale = _image_height(px)  # (C, T, P)
     det = _person_detected(rng, vis, model)
     kp, conf = _joint_noise(rng, rig, vis, px, scale, skeleton, model)
     kp, conf = _swaps(rng, kp, conf, skeleton, model)
     kp[~det] = np.nan
     conf[~det] = 0.0
-    fp_kp, fp_conf = _false_positives(rng, rig, px, vis, model)
-    F = fp_kp.shape[2]
-    order = np.argsort(rng.random((C, T, P + F)), axis=-1)  # the detector lists people in no particular order
-    all_kp = np.empty((C, T, P + F) + kp.shape[3:])
-    all_conf = np.empty((C, T, P + F, conf.shape[3]))
-    truth = np.empty((C, T, P + F), np.int64)
-    _assemble(kp, conf, fp_kp, fp_conf, order, all_kp, all_conf, truth)
-    frames = np.arange(T) if frames is None else np.asarray(frames)
-    dets = Detections2D(skeleton, tuple(rig.names), frames.astype(np.int64), all_kp, all_conf,
-                        np.full((C, T, P + F), -1, np.int64))
-    return SimulatedDetections(dets, truth.astype(np.int64), vis, px)
+    fp_kp, fp_conf = _false_positives(rng, rig, px, n_fp, S - P, model)
+    order = np.argsort(rng.random((C, T, S)), axis=-1)  # the detector lists people in no particular order
+    _assemble(kp, conf, fp_kp, fp_conf, order, out_kp, out_conf, out_truth)
 
 
 @numba.njit(cache=True, boundscheck=False)
@@ -312,12 +334,10 @@ def _swaps(rng: np.random.Generator, kp: FloatArray, conf: FloatArray, skeleton:
     return kp, conf
 
 
-def _false_positives(rng: np.random.Generator, rig: Rig, px: FloatArray, vis: NDArray[np.int8],
+def _false_positives(rng: np.random.Generator, rig: Rig, px: FloatArray, n: NDArray[np.int64], F: int,
                      model: DetectorModel) -> tuple[FloatArray, FloatArray]:
-    """Step 6: (C, T, F, J, 2) px and (C, T, F, J) false positives, F = the most in one image."""
-    C, T, _, J = vis.shape
-    n = rng.poisson(model.false_positives_per_image, (C, T))
-    F = int(n.max()) if n.size else 0
+    """Step 6: (C, T, F, J, 2) px and (C, T, F, J) false positives, ``n`` (C, T) of them per image."""
+    C, T, _, J = px.shape[:4]
     kp = np.full((C, T, F, J, 2), np.nan)
     conf = np.zeros((C, T, F, J))
     shapes = np.argwhere(np.isfinite(px).all(-1).sum(-1) >= 2)  # (N, 3) (c, t, p) of people with a 2D shape

@@ -265,6 +265,40 @@ def fit_openpose_shelf(data_dir: str | Path) -> tuple[DetectorModel, ErrorSample
                   "truth, SHELF14 joints; people the ground truth leaves out found by polypose's calibrated pipeline")
 
 
+def pose2sim_fit_data(demo: str = "Demo_MultiPerson", workers: int = 2) -> FitData:
+    """The Pose2Sim demo's BlazePose detections against the reprojection of polypose's reconstruction.
+
+    Detections come from the cache (BLAZEPOSE33 joints); the reconstruction uses the demo's Qualisys calibration.
+
+    The "truth" here is triangulated from these very detections, so the fitted errors are residuals: a lower bound
+    on the detector's real errors (4 cameras constrain each joint 2-fold over the minimum).
+    """
+    from ..datasets.pose2sim_demo import demo_dir
+    from ..detect import detect_session
+    from ..io.calibration import read_calibration
+    from ..io.video import open_session
+    from ..reconstruct import reconstruct_detections
+
+    session = open_session([demo_dir(demo)])
+    assert session.calibration is not None
+    rig = read_calibration(session.calibration)
+    dets = detect_session(session, workers=workers).to_detections2d()
+    recon = reconstruct_detections(dets, rig, session.sources[0].fps)
+    people = np.where(np.isin(recon.status, (1,))[..., None], recon.points_3d, np.nan)  # triangulated joints only
+    sel = np.isin(dets.frames, recon.frames)
+    return FitData(rig, people, np.zeros((len(recon.frames), 0) + people.shape[2:]), dets.keypoints[:, sel],
+                   dets.confidence[:, sel], dets.skeleton, 0.0)
+
+
+def fit_blazepose_pose2sim(workers: int = 2) -> tuple[DetectorModel, ErrorSamples]:
+    """Fit to polypose's embedded BlazePose on the Pose2Sim two-person demo (see ``pose2sim_fit_data``)."""
+    return fit_to(pose2sim_fit_data(workers=workers), "blazepose_pose2sim",
+                  "polypose's BlazePose (full, LiteRT) on the Pose2Sim Demo_MultiPerson videos against the "
+                  "reprojection "
+                  "of its own calibrated reconstruction (Qualisys calibration), BLAZEPOSE33 joints: residuals, a lower "
+                  "bound on the real errors")
+
+
 def _unannotated_people(dets: Detections2D, rig: Rig, sel: NDArray[np.bool_], people: FloatArray) -> FloatArray:
     """(T, Q, 14, 3) m: the people the calibrated pipeline reconstructs that no ground-truth person explains.
 

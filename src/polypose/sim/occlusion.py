@@ -35,7 +35,7 @@ BODY_CAPSULES: tuple[tuple[str, str, float], ...] = (
 )
 #: Fast-math without "nnan"/"ninf": NaN marks missing joints, and fast-math would fold the isfinite tests away.
 _FLAGS = {"contract", "arcp", "nsz"}
-_HEADS = (("head_bottom", "head_top", 0.053), ("neck", "nose", 0.053))
+_HEADS = (("head_bottom", "head_top", 0.053), ("neck", "nose", 0.053), ("left_ear", "right_ear", 0.053))
 
 
 class Visibility(IntEnum):
