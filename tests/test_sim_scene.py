@@ -209,7 +209,7 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
         r = runner.invoke(app, ["eval", "sim", str(out), "--json"])
         assert r.exit_code == 0, r.output
         scores.append(json.loads(r.output.strip().splitlines()[-1])["pcp"]["average"])
-    assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench/bench_sim.py: 94.7 over 8 seeds of 6 s, range 86-97
+    assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench_sim: 93.4 over 5 seeds of 6 s (90-96)
 
 
 @pytest.mark.data

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .camera import Camera, Rig, look_at
 from .conventions import FloatArray
+from .sim.rigs import synthetic_dome as dome_rig  # noqa: F401 (one dome for tests, benches and the simulator)
 
 
 def random_rig(
