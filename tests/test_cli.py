@@ -68,3 +68,12 @@ def test_triangulate_missing_camera_folder(tmp_path, rng):
     (tmp_path / "pose" / "cam00_json").mkdir(parents=True)
     out = run("triangulate", str(tmp_path / "pose"), "--calibration", str(tmp_path / "calib.toml"), "--out", "x.json")
     assert out.returncode == 2 and "cam01" in out.stderr
+
+
+def test_sim_bad_input_is_one_line_exit_2(tmp_path):
+    out = run("eval", "sim", str(tmp_path))
+    assert out.returncode == 2 and "scene.json" in out.stderr and "polypose sim" in out.stderr
+    out = run("sim", "--out", str(tmp_path / "s"), "--rig", "cube7")
+    assert out.returncode == 2 and "unknown rig" in out.stderr and "Traceback" not in out.stderr
+    out = run("sim", "--out", str(tmp_path / "s"), "--rig", "ring4", "--people", "12")
+    assert out.returncode == 2 and "1-8" in out.stderr

@@ -209,6 +209,12 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
         r = runner.invoke(app, ["eval", "sim", str(out), "--json"])
         assert r.exit_code == 0, r.output
         scores.append(json.loads(r.output.strip().splitlines()[-1])["pcp"]["average"])
+    r = runner.invoke(app, ["reconstruct", str(out)])  # the rest of polypose reads the session too
+    assert r.exit_code == 0, r.output
+    from polypose.io.reconstruction import read_reconstruction
+
+    recon = read_reconstruction(out / "reconstruction" / "reconstruction.json")
+    assert len(recon.frames) == 100 and recon.present.sum(1).mean() >= 2.5
     assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench_sim: 93.4 over 5 seeds of 6 s (90-96)
 
 

@@ -237,6 +237,9 @@ def reconstruct(
     from .io.video import FrameRange, open_session
     from .reconstruct import reconstruct as run
 
+    if (session_dir / "scene.json").is_file() and not (session_dir / "videos").is_dir():
+        _reconstruct_simulated(session_dir, calibration, out)
+        return
     session = open_session([session_dir])
     rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
     if calibration is not None and str(calibration) == "auto":
@@ -251,6 +254,24 @@ def reconstruct(
         from .viz.report import write_report
 
         console.print(f"report: {write_report(recon, out / 'report.html', session)}")
+
+
+def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | None) -> None:
+    """``polypose reconstruct`` on a session written by ``polypose sim`` (detections, no videos)."""
+    from .io.calibration import read_calibration
+    from .io.reconstruction import write_reconstruction
+    from .io.sim_session import read_sim_session
+    from .reconstruct import reconstruct_detections
+
+    dets, rig, _, meta = read_sim_session(folder)
+    if calibration is not None:
+        if str(calibration) == "auto":
+            raise ValueError("--calibration auto needs videos; a simulated session has detections only")
+        rig = read_calibration(calibration)
+    recon = reconstruct_detections(dets, rig, float(meta["fps"]))  # type: ignore[arg-type]
+    recon.provenance.update({"session": str(folder), "simulated": True})
+    path = write_reconstruction(recon, (out or folder / "reconstruction") / "reconstruction.json")
+    console.print(_reconstruction_summary(recon) + f" → {path} (score it: polypose eval sim {folder})")
 
 
 def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig:
