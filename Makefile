@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active clean
 
 all: test
 
@@ -45,13 +45,16 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim
+bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
 
 bench-bundle: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_bundle.py --out bench/RESULTS_bundle.md
+
+bench-active: $(STAMP)
+	$(VENV)/bin/python bench/bench_active.py --out bench/RESULTS_active.md
 
 bench-sim: $(STAMP)
 	$(VENV)/bin/python bench/bench_sim.py --out bench/RESULTS_sim.md
