@@ -186,3 +186,11 @@ def test_active_cli_train_then_eval(tmp_path, data_dir):
     fixed = doc["methods"]["random"]["fixed"]
     assert fixed["10"]["error_mm"] < fixed["2"]["error_mm"]
     assert (tmp_path / "eval" / "fig2_error_vs_cameras.png").is_file()
+    sim = tmp_path / "sim"
+    r = runner.invoke(app, ["sim", "--out", str(sim), "--rig", "panoptic", "--people", "3", "--duration", "2",
+                            "--fps", "2", "--no-debug"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["active", "run", str(sim), "--policy", str(tmp_path / "agent" / "policy.pt")])
+    assert r.exit_code == 0, r.output
+    views = json.loads((sim / "active" / "views.json").read_text())
+    assert len(views["cameras"]) == 4 and all(2 <= len(v) <= 10 for v in views["cameras"])

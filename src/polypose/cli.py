@@ -570,6 +570,50 @@ def active_eval(
                       f"{out / 'fig3_error_vs_budget.png'}")
 
 
+@active_app.command("run")
+def active_run(
+    session: Annotated[Path, typer.Argument(help="a session written by polypose sim (e.g. --rig panoptic)")],
+    policy: Annotated[Path, typer.Option(help="policy.pt of a trained agent")],
+    budget: Annotated[int, typer.Option(help="cameras per time-freeze at most (B)")] = 10,
+    out: Annotated[Path | None, typer.Option(help="output folder (default <session>/active)")] = None,
+    seed: Annotated[int, typer.Option(help="seed of the initial camera and the simulated appearance")] = 0,
+) -> None:
+    """Reconstruct a session with a trained agent: the views it chose per time step and the fused 3D people."""
+    import numpy as np
+
+    from .active.env import errors_mm, run_sequence
+    from .active.episode import SKELETON, Truth, episode_from_detections
+    from .active.policy import PolicySelector
+    from .active.train import load_policy
+    from .io.atomic import atomic_write_bytes
+    from .io.reconstruction import write_reconstruction
+    from .io.sim_session import read_sim_session
+    from .reconstruction import JointStatus, Reconstruction
+    from .skeleton import convert_joints
+
+    dets, rig, truth, meta = read_sim_session(session)
+    person = np.load(session / "ground_truth" / "truth.npz")["person"]
+    D = dets.keypoints.shape[2]
+    person = np.pad(person, ((0, 0), (0, 0), (0, max(D - person.shape[2], 0))), constant_values=-1)[:, :, :D]
+    ep = episode_from_detections(np.random.default_rng(seed), dets, rig, person, len(truth.person_ids))
+    res = run_sequence(ep, PolicySelector(load_policy(policy)), budget=budget)
+    T, M, J = res.estimates.shape[:3]
+    recon = Reconstruction(SKELETON, dets.frames, float(meta["fps"]), np.arange(M), res.estimates,  # type: ignore[arg-type]
+                           np.ones((T, M, J)), np.full((T, M, J), JointStatus.TRIANGULATED, np.int8),
+                           np.full((T, M, J), np.nan), np.zeros((T, M, J), np.int32), rig,
+                           {"session": str(session), "policy": str(policy), "budget": budget})
+    folder = out or session / "active"
+    path = write_reconstruction(recon, folder / "reconstruction.json")
+    views = {"cameras": [[rig.names[c] for c in cams] for cams in res.cameras],
+             "completed": res.completed.tolist()}
+    atomic_write_bytes(folder / "views.json", json.dumps(views, indent=1).encode())
+    gt = convert_joints(truth.points_3d, truth.skeleton, SKELETON)[0]
+    err, hip = errors_mm(res.estimates, Truth(gt))
+    console.print(f"{T} time-freezes, {res.mean_cameras:.1f} cameras per time-freeze, "
+                  f"{res.completed.mean() * 100:.0f}% completed; error {err:.0f} mm ({hip:.0f} hip-aligned) → {path}, "
+                  f"{folder / 'views.json'}")
+
+
 @active_app.command("demo")
 def active_demo(
     out: Annotated[Path, typer.Option(help="output folder")] = Path("out/active-demo"),

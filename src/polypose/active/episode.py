@@ -22,6 +22,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..camera import Rig
 from ..conventions import FloatArray
+from ..io.detections import Detections2D
 from ..sim import SceneOptions, SimRig, make_scene
 from ..sim.detector import DetectorModel, simulate_detections
 from ..sim.motion import MotionClip
@@ -152,19 +153,43 @@ def episode_from_people(rng: np.random.Generator, rig: Rig, people: FloatArray, 
     n_people = people.shape[1]
     sim = simulate_detections(rng, rig, people, SKELETON, model, heights_m=heights_m)
     d = sim.detections
-    C, T, D = d.confidence.shape[:3]
+    C = d.confidence.shape[0]
     kp = rig.undistort_points(d.keypoints.reshape(C, -1, 2)).reshape(d.keypoints.shape)
-    models = rng.normal(size=(n_people, APPEARANCE_DIM))
-    models /= np.linalg.norm(models, axis=1, keepdims=True)
-    desc = np.where((sim.person >= 0)[..., None], models[np.maximum(sim.person, 0)],
-                    rng.normal(size=(C, T, D, APPEARANCE_DIM)) / np.sqrt(APPEARANCE_DIM))
-    desc = desc + rng.normal(0.0, appearance_noise, desc.shape)
-    desc[~(d.confidence > 0).any(-1)] = np.nan
-    identity = np.stack([np.stack([match_appearance(desc[c, t], models, 0.9) for t in range(T)]) for c in range(C)])
+    identity = _identities(rng, sim.person, d.confidence, n_people, appearance_noise)
     ep = Episode(kp, d.confidence, identity, n_people, RigGeometry.of(rig), int(rng.integers(C)))
     return ep, Truth(people)
+
+
+def _identities(rng: np.random.Generator, person: NDArray[np.int64], confidence: FloatArray, n_people: int,
+                appearance_noise: float) -> NDArray[np.int64]:
+    """(C, T, D) appearance-model index of every detection: simulated descriptors matched per view."""
+    C, T, D = person.shape
+    models = rng.normal(size=(n_people, APPEARANCE_DIM))
+    models /= np.linalg.norm(models, axis=1, keepdims=True)
+    desc = np.where((person >= 0)[..., None], models[np.maximum(person, 0)],
+                    rng.normal(size=(C, T, D, APPEARANCE_DIM)) / np.sqrt(APPEARANCE_DIM))
+    desc = desc + rng.normal(0.0, appearance_noise, desc.shape)
+    desc[~(confidence > 0).any(-1)] = np.nan
+    return np.stack([np.stack([match_appearance(desc[c, t], models, 0.9) for t in range(T)]) for c in range(C)])
 
 def training_episode(rng: np.random.Generator, rig: SimRig, clips: Sequence[MotionClip], n_people: int,
                      model: DetectorModel, n_steps: int = 10, seed: int = 0) -> Episode:
     """An episode for training: the truth is dropped here, before any training code can see it."""
     return make_episode(rng, rig, clips, n_people, model, n_steps, seed=seed)[0]
+
+
+def episode_from_detections(rng: np.random.Generator, detections: Detections2D, rig: Rig,
+                            person: NDArray[np.int64], n_people: int, appearance_noise: float = 0.12) -> Episode:
+    """An episode over recorded detections (e.g. a session written by ``polypose sim``) in their rig.
+
+    ``person`` (C, T, D) says which person each detection slot shows (-1: none), as the appearance models of the
+    sequence start would; descriptors and matching are then simulated as in ``episode_from_people``. Joints are
+    converted to PANOPTIC15 by name.
+    """
+    from ..skeleton import convert_joints
+
+    kp2d, conf = convert_joints(detections.keypoints, detections.skeleton, SKELETON, detections.confidence)
+    C = conf.shape[0]
+    kp = rig.undistort_points(kp2d.reshape(C, -1, 2)).reshape(kp2d.shape)
+    identity = _identities(rng, person, conf, n_people, appearance_noise)
+    return Episode(kp, conf, identity, n_people, RigGeometry.of(rig), int(rng.integers(C)))

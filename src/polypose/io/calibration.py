@@ -25,6 +25,7 @@ import tomli_w
 from ..camera import Camera, Rig
 from ..conventions import PANOPTIC_TO_ZUP
 from ..errors import CalibrationError, FileFormatError, MissingInputError, PolyposeError
+from .atomic import atomic_write_bytes
 
 FORMATS = ("panoptic", "shelf", "voxelpose", "qualisys", "toml")
 
@@ -214,6 +215,17 @@ def write_toml_calibration(rig: Rig, path: str | Path) -> None:
         }
     doc["metadata"] = {"adjusted": False, "error": 0.0}
     Path(path).write_text(tomli_w.dumps(doc))
+
+
+def write_panoptic_calibration(rig: Rig, path: str | Path, camera_type: str = "hd") -> Path:
+    """Write ``rig`` as a CMU Panoptic ``calibration_<seq>.json`` (cm, y down; every camera of ``camera_type``).
+
+    The inverse of :func:`read_panoptic_calibration`: ``R_p = R @ PANOPTIC_TO_ZUP``, ``t_p = 100 t``.
+    """
+    cams = [{"name": c.name, "type": camera_type, "resolution": list(c.image_size), "K": c.K.tolist(),
+             "distCoef": c.dist.tolist(), "R": (c.R_cam_from_world @ PANOPTIC_TO_ZUP).tolist(),
+             "t": (100.0 * c.t_cam_from_world).reshape(3, 1).tolist()} for c in rig]
+    return atomic_write_bytes(path, json.dumps({"cameras": cams}, indent=1).encode())
 
 
 # --- dispatch ------------------------------------------------------------------------------------------

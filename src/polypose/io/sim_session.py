@@ -2,10 +2,12 @@
 
 ``<out>/``::
 
-    calibration.toml            the rig (aniposelib/Pose2Sim TOML)
+    calibration.toml            the rig (aniposelib/Pose2Sim TOML; calibration.json in Panoptic's format when a
+                                lens has k3, which TOML cannot hold)
     detections/<camera>/        OpenPose JSON per frame (the simulated detector's output)
     ground_truth/people.json    the true 3D people as a Reconstruction file (+ .npz)
-    ground_truth/truth.npz      visibility (C, T, P, J) codes, pixels (C, T, P, J, 2), person (C, T, D) per slot
+    ground_truth/truth.npz      visibility (C, T, P, J) codes, pixels (C, T, P, J, 2), person (C, T, D): the true
+                                person of the k-th person of each detection file (-1: a false positive)
     scene.json                  how it was made (rig, options, clips, statures, detector model)
     debug/                      a picture per camera of the middle frame and a sheet of every camera
 """
@@ -17,6 +19,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..errors import FileFormatError, MissingInputError
@@ -24,7 +27,7 @@ from ..reconstruction import JointStatus, Reconstruction
 from ..sim import Simulation
 from ..skeleton import get_skeleton
 from .atomic import atomic_write, atomic_write_bytes
-from .calibration import read_calibration, write_toml_calibration
+from .calibration import read_calibration, write_panoptic_calibration, write_toml_calibration
 from .detections import Detections2D, read_openpose_cameras, write_openpose_folder
 from .reconstruction import read_reconstruction, write_reconstruction
 
@@ -53,15 +56,32 @@ def write_sim_session(sim: Simulation, out: str | Path, debug_images: bool = Tru
         write_openpose_folder(out / "detections" / name, d.frames, d.keypoints[c], d.confidence[c])
     write_reconstruction(ground_truth_reconstruction(sim), out / "ground_truth" / "people.json")
     atomic_write(out / "ground_truth" / "truth.npz", lambda f: np.savez_compressed(
-        f, visibility=sim.detections.visibility, pixels=sim.detections.pixels, person=sim.detections.person))
+        f, visibility=sim.detections.visibility, pixels=sim.detections.pixels, person=_file_order(sim)))
     meta = {"format": "polypose-sim-session", "version": 1, "rig": sim.rig.name, "skeleton": sim.skeleton.name,
             "fps": sim.scene.fps, "frames": len(d.frames), "options": asdict(sim.scene.options),
             "clips": list(sim.scene.clips), "start_s": sim.scene.start_s.round(3).tolist(),
             "heights_m": sim.scene.heights_m.round(3).tolist(), "detector_model": sim.model.name}
     atomic_write_bytes(out / "scene.json", (json.dumps(meta, indent=1) + "\n").encode())
-    write_toml_calibration(sim.rig.rig, out / "calibration.toml")
+    if any(abs(c.dist[4]) > 0 for c in sim.rig.rig):  # TOML has no k3 (the Panoptic lenses need it)
+        write_panoptic_calibration(sim.rig.rig, out / "calibration.json")
+    else:
+        write_toml_calibration(sim.rig.rig, out / "calibration.toml")
     if debug_images:
         _debug_images(sim, out / "debug")
+    return out
+
+
+def _file_order(sim: Simulation) -> NDArray[np.int64]:
+    """(C, T, D') the true person of every detection in the order the OpenPose files list them.
+
+    Empty slots are not written, so a file's k-th person is the k-th non-empty slot.
+    """
+    d = sim.detections
+    filled = (d.detections.confidence > 0).any(-1)  # (C, T, D)
+    out = np.full(d.person.shape[:2] + (max(int(filled.sum(-1).max()), 1),), -1, np.int64)
+    for c, t in np.ndindex(*d.person.shape[:2]):
+        who = d.person[c, t][filled[c, t]]
+        out[c, t, :len(who)] = who
     return out
 
 
@@ -89,7 +109,8 @@ def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruct
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise FileFormatError(f"scene.json is not valid JSON ({exc})", meta_path, "rewrite the session") from exc
-    rig = read_calibration(folder / "calibration.toml")
+    cal = folder / "calibration.toml"
+    rig = read_calibration(cal if cal.is_file() else folder / "calibration.json")
     dets = read_openpose_cameras([folder / "detections" / n for n in rig.names], rig.names,
                                  get_skeleton(str(meta["skeleton"])))
     truth = read_reconstruction(folder / "ground_truth" / "people.json")
