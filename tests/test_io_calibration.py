@@ -9,6 +9,7 @@ from polypose.io.calibration import (
     read_qualisys_calibration,
     read_toml_calibration,
     read_voxelpose_calibration,
+    write_panoptic_calibration,
     write_toml_calibration,
 )
 from polypose.testing import random_points, random_rig
@@ -25,6 +26,16 @@ def test_toml_round_trip(tmp_path, rng):
     X = random_points(rng, 100)
     np.testing.assert_allclose(back.project(X), rig.project(X), atol=1e-8)
     assert detect_calibration_format(path) == "toml"
+
+
+def test_panoptic_round_trip_keeps_k3(tmp_path, rng):
+    rig = random_rig(rng, n_cameras=3, distortion=True)  # k3 != 0, which TOML cannot hold
+    path = write_panoptic_calibration(rig, tmp_path / "calibration_x.json")
+    assert detect_calibration_format(path) == "panoptic"
+    back = read_calibration(path)
+    X = random_points(rng, 100)
+    np.testing.assert_allclose(back.project(X), rig.project(X), atol=1e-6)
+    assert back.names == rig.names
 
 
 def test_errors_name_the_file(tmp_path):
