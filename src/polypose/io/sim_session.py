@@ -77,7 +77,7 @@ def _file_order(sim: Simulation) -> NDArray[np.int64]:
     Empty slots are not written, so a file's k-th person is the k-th non-empty slot.
     """
     d = sim.detections
-    filled = (d.detections.confidence > 0).any(-1)  # (C, T, D)
+    filled = np.asarray((d.detections.confidence > 0).any(-1))  # (C, T, D)
     out = np.full(d.person.shape[:2] + (max(int(filled.sum(-1).max()), 1),), -1, np.int64)
     for c, t in np.ndindex(*d.person.shape[:2]):
         who = d.person[c, t][filled[c, t]]
