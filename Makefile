@@ -15,6 +15,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade "pip==26.0.1" "setuptools==80.9.0"
 	$(VENV)/bin/python -m pip install -q --no-build-isolation -e ".[dev]"
+	# aniposelib reads our TOML in a test; --no-deps: it pins opencv-contrib, which would replace opencv-headless
+	$(VENV)/bin/python -m pip install -q --no-deps "aniposelib==0.8.0"
 	touch $@
 
 venv: $(STAMP)

@@ -458,6 +458,71 @@ def eval_sim(
                   f"{result['people_per_frame']} people per frame over {result['frames']} frames")
 
 
+@app.command()
+def export(
+    reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],
+    fmt: Annotated[str, typer.Option("--format", help="trc, c3d, csv or json (bvh: after the body model)")],
+    out: Annotated[Path, typer.Option(help="output file (TRC of several people: <stem>_p<id>.trc beside it)")],
+    person: Annotated[int | None, typer.Option(help="only this person id")] = None,
+    axes: Annotated[str, typer.Option(help="yup (OpenSim, default for TRC/C3D) or zup (polypose's world)")] = "yup",
+) -> None:
+    """Write a reconstruction in a format other tools open (OpenSim TRC, C3D, CSV, polypose JSON)."""
+    from .io.export import export as run
+    from .io.reconstruction import read_reconstruction
+
+    if axes not in ("yup", "zup"):
+        raise ValueError(f"--axes must be yup or zup, got {axes!r}")
+    paths = run(read_reconstruction(reconstruction), fmt, out, person, axes)  # type: ignore[arg-type]
+    console.print("wrote " + ", ".join(str(p) for p in paths))
+
+
+@app.command()
+def view(
+    reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],
+    out: Annotated[Path | None, typer.Option(help=".rrd file (default: beside the reconstruction, or the viewer "
+                                                  "when a display exists)")] = None,
+    session_dir: Annotated[Path | None, typer.Option("--session", help="its session, for the videos")] = None,
+) -> None:
+    """A rerun recording of the rig, the people and the videos (needs rerun-sdk)."""
+    import os
+
+    from .io.reconstruction import read_reconstruction
+    from .io.rerun_view import write_rerun
+    from .io.video import VideoSource, open_session
+
+    recon = read_reconstruction(reconstruction)
+    folder = session_dir or (Path(recon.provenance["session"]) if recon.provenance.get("session") else None)
+    videos = {}
+    if folder is not None and (folder / "videos").is_dir():
+        videos = {s.name: s.path for s in open_session([folder]).sources if isinstance(s, VideoSource)}
+    spawn = out is None and bool(os.environ.get("DISPLAY"))
+    path = write_rerun(recon, None if spawn else (out or reconstruction.with_suffix(".rrd")), videos, spawn)
+    console.print("sent to the rerun viewer" if spawn else f"rerun recording → {path} (open it with: rerun {path})")
+
+
+@app.command("convert-calibration")
+def convert_calibration(
+    calibration: Annotated[Path, typer.Argument(help="any calibration polypose reads")],
+    to: Annotated[str, typer.Option(help="toml (Pose2Sim/aniposelib), opencv (EasyMocap intri/extri.yml) or "
+                                         "panoptic (JSON)")],
+    out: Annotated[Path, typer.Option(help="output file (opencv: a folder)")],
+) -> None:
+    """Write a calibration for another tool."""
+    from .io.calibration import write_opencv_calibration, write_panoptic_calibration, write_toml_calibration
+
+    rig = read_calibration(calibration)
+    if to == "toml":
+        write_toml_calibration(rig, out)
+        paths: list[Path] = [out]
+    elif to == "opencv":
+        paths = list(write_opencv_calibration(rig, out))
+    elif to == "panoptic":
+        paths = [write_panoptic_calibration(rig, out)]
+    else:
+        raise ValueError(f"--to must be toml, opencv or panoptic, got {to!r}")
+    console.print(f"{len(rig)} cameras → " + ", ".join(str(p) for p in paths))
+
+
 active_app = typer.Typer(no_args_is_help=True, help="Active view selection (ACTOR): train, evaluate, demo.")
 app.add_typer(active_app, name="active")
 
@@ -639,6 +704,7 @@ def demo(
 ) -> None:
     """Fetch the Pose2Sim two-person demo, detect, reconstruct with its calibration, write the report into OUT."""
     from .datasets.pose2sim_demo import demo_dir
+    from .io.export import write_c3d, write_trc
     from .io.reconstruction import write_reconstruction
     from .io.video import open_session
     from .reconstruct import reconstruct as run
@@ -651,8 +717,10 @@ def demo(
         recon = run(session, workers=workers, progress=progress)
     path = write_reconstruction(recon, out / "reconstruction.json")
     html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")
+    exports = write_trc(recon, out / "demo.trc") + [write_c3d(recon, out / "demo.c3d")]
     console.print(_reconstruction_summary(recon))
-    console.print(f"reconstruction: {path}\nreport: {html_path}")
+    console.print(f"reconstruction: {path}\nreport: {html_path}\nexports (OpenSim, y up): "
+                  + ", ".join(str(p) for p in exports) + " (BVH waits for the body model)")
     _demo_self_calibration(session, out, workers)
 
 

@@ -79,3 +79,10 @@ class Reconstruction:
         if not len(hits):
             raise KeyError(f"no person {person_id}; ids are {self.person_ids.tolist()}")
         return int(hits[0])
+
+    def select_people(self, person_ids: list[int]) -> Reconstruction:
+        """The same reconstruction with only these people (in this order)."""
+        slots = [self.person(p) for p in person_ids]
+        return Reconstruction(self.skeleton, self.frames, self.fps, self.person_ids[slots], self.points_3d[:, slots],
+                              self.confidence[:, slots], self.status[:, slots], self.reproj_error_px[:, slots],
+                              self.n_views[:, slots], self.rig, dict(self.provenance))

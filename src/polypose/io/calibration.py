@@ -11,6 +11,7 @@ when the content does not fit the format.
 from __future__ import annotations
 
 import json
+import tempfile
 import tomllib
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterator
@@ -27,7 +28,7 @@ from ..conventions import PANOPTIC_TO_ZUP
 from ..errors import CalibrationError, FileFormatError, MissingInputError, PolyposeError
 from .atomic import atomic_write_bytes
 
-FORMATS = ("panoptic", "shelf", "voxelpose", "qualisys", "toml")
+FORMATS = ("panoptic", "shelf", "voxelpose", "qualisys", "toml", "opencv")
 
 
 @contextmanager
@@ -214,7 +215,7 @@ def write_toml_calibration(rig: Rig, path: str | Path) -> None:
             "fisheye": False,
         }
     doc["metadata"] = {"adjusted": False, "error": 0.0}
-    Path(path).write_text(tomli_w.dumps(doc))
+    atomic_write_bytes(path, tomli_w.dumps(doc).encode())
 
 
 def write_panoptic_calibration(rig: Rig, path: str | Path, camera_type: str = "hd") -> Path:
@@ -228,6 +229,71 @@ def write_panoptic_calibration(rig: Rig, path: str | Path, camera_type: str = "h
     return atomic_write_bytes(path, json.dumps({"cameras": cams}, indent=1).encode())
 
 
+# --- OpenCV YAML (EasyMocap's intri.yml / extri.yml) ---------------------------------------------------
+def write_opencv_calibration(rig: Rig, folder: str | Path) -> tuple[Path, Path]:
+    """Write the rig as EasyMocap's ``intri.yml`` and ``extri.yml`` (OpenCV FileStorage YAML).
+
+    ``intri.yml``: ``names``, ``K_<cam>``, ``dist_<cam>`` (1x5), ``H_<cam>``, ``W_<cam>``; ``extri.yml``: ``names``,
+    ``R_<cam>`` (Rodrigues 3x1), ``Rot_<cam>`` (3x3), ``T_<cam>`` (3x1, m).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = (folder / "intri.yml", folder / "extri.yml")
+    for path, kind in zip(paths, ("intri", "extri"), strict=True):
+        with tempfile.TemporaryDirectory() as tmp:
+            f = Path(tmp) / path.name
+            fs = cv2.FileStorage(str(f), cv2.FILE_STORAGE_WRITE)
+            fs.startWriteStruct("names", cv2.FileNode_SEQ)
+            for cam in rig:
+                fs.write("", cam.name)
+            fs.endWriteStruct()
+            for cam in rig:
+                if kind == "intri":
+                    fs.write(f"K_{cam.name}", np.asarray(cam.K))
+                    fs.write(f"dist_{cam.name}", np.asarray(cam.dist).reshape(1, 5))
+                    fs.write(f"H_{cam.name}", int(cam.image_size[1]))
+                    fs.write(f"W_{cam.name}", int(cam.image_size[0]))
+                else:
+                    R = np.asarray(cam.R_cam_from_world)
+                    fs.write(f"R_{cam.name}", cv2.Rodrigues(R)[0])
+                    fs.write(f"Rot_{cam.name}", R)
+                    fs.write(f"T_{cam.name}", np.asarray(cam.t_cam_from_world).reshape(3, 1))
+            fs.release()
+            atomic_write_bytes(path, f.read_bytes())
+    return paths
+
+
+def read_opencv_calibration(intri: str | Path, extri: str | Path | None = None,
+                            image_size: tuple[int, int] | None = None) -> Rig:
+    """Read EasyMocap's ``intri.yml`` + ``extri.yml`` (default: ``extri.yml`` beside ``intri``).
+
+    The image size comes from ``H_``/``W_`` when the file has them, else from ``image_size``.
+    """
+    ip = _existing(Path(intri))
+    ep = _existing(Path(extri) if extri is not None else ip.with_name("extri.yml"))
+    fi, fe = cv2.FileStorage(str(ip), cv2.FILE_STORAGE_READ), cv2.FileStorage(str(ep), cv2.FILE_STORAGE_READ)
+    with _reading(ip, "OpenCV YAML"):
+        node = fi.getNode("names")
+        if node.empty():
+            raise ValueError("no 'names' list")
+        names = [node.at(i).string() for i in range(node.size())]
+        cams = {}
+        for n in names:
+            K, dist = fi.getNode(f"K_{n}").mat(), fi.getNode(f"dist_{n}").mat()
+            Rot, T = fe.getNode(f"Rot_{n}").mat(), fe.getNode(f"T_{n}").mat()
+            if Rot is None:
+                rvec = fe.getNode(f"R_{n}").mat()
+                Rot = None if rvec is None else cv2.Rodrigues(rvec)[0]
+            if K is None or T is None or Rot is None:
+                raise ValueError(f"camera {n!r} lacks K_, T_ or Rot_/R_")
+            h, w = fi.getNode(f"H_{n}"), fi.getNode(f"W_{n}")
+            size = (int(w.real()), int(h.real())) if not (h.empty() or w.empty()) else image_size
+            if size is None:
+                raise FileFormatError(f"camera {n!r} has no H_/W_", ip, "pass image_size=(w, h)")
+            cams[n] = _camera(ip, n, K, np.zeros(5) if dist is None else dist.ravel(), Rot, T.ravel(), size)
+    return _select(ip, cams, None)
+
+
 # --- dispatch ------------------------------------------------------------------------------------------
 def detect_calibration_format(path: str | Path) -> str:
     """Guess a calibration file's format from its name and content."""
@@ -235,6 +301,8 @@ def detect_calibration_format(path: str | Path) -> str:
     name = path.name.lower()
     if name.endswith(".toml"):
         return "toml"
+    if name.endswith((".yml", ".yaml")):
+        return "opencv"
     if name.endswith((".qca.txt", ".qca", ".xml")):
         return "qualisys"
     if name.endswith(".json"):
@@ -253,7 +321,8 @@ def detect_calibration_format(path: str | Path) -> str:
 def read_calibration(path: str | Path, fmt: str | None = None, image_size: tuple[int, int] | None = None) -> Rig:
     """Read any supported calibration file; ``fmt`` overrides detection (one of ``FORMATS``).
 
-    ``image_size`` is used by the VoxelPose format only (see :func:`read_voxelpose_calibration`).
+    ``image_size`` is used by the VoxelPose format and by OpenCV YAML files without ``H_``/``W_``. An OpenCV
+    ``intri.yml`` is read with the ``extri.yml`` beside it.
     """
     path = Path(path)
     fmt = fmt or detect_calibration_format(path)
@@ -263,6 +332,7 @@ def read_calibration(path: str | Path, fmt: str | None = None, image_size: tuple
         "voxelpose": lambda: read_voxelpose_calibration(path, image_size),
         "qualisys": lambda: read_qualisys_calibration(path),
         "toml": lambda: read_toml_calibration(path),
+        "opencv": lambda: read_opencv_calibration(path, None, image_size),
     }
     if fmt not in readers:
         raise ValueError(f"fmt must be one of {FORMATS}, got {fmt!r}")
