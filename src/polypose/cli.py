@@ -461,7 +461,7 @@ def eval_sim(
 @app.command()
 def export(
     reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],
-    fmt: Annotated[str, typer.Option("--format", help="trc, c3d, csv or json (bvh: after the body model)")],
+    fmt: Annotated[str, typer.Option("--format", help="trc, c3d, csv, json or bvh (the body fitted to each person)")],
     out: Annotated[Path, typer.Option(help="output file (TRC of several people: <stem>_p<id>.trc beside it)")],
     person: Annotated[int | None, typer.Option(help="only this person id")] = None,
     axes: Annotated[str, typer.Option(help="yup (OpenSim, default for TRC/C3D) or zup (polypose's world)")] = "yup",
@@ -704,7 +704,7 @@ def demo(
 ) -> None:
     """Fetch the Pose2Sim two-person demo, detect, reconstruct with its calibration, write the report into OUT."""
     from .datasets.pose2sim_demo import demo_dir
-    from .io.export import write_c3d, write_trc
+    from .io.export import write_bvh_people, write_c3d, write_trc
     from .io.reconstruction import write_reconstruction
     from .io.video import open_session
     from .reconstruct import reconstruct as run
@@ -717,10 +717,11 @@ def demo(
         recon = run(session, workers=workers, progress=progress)
     path = write_reconstruction(recon, out / "reconstruction.json")
     html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")
-    exports = write_trc(recon, out / "demo.trc") + [write_c3d(recon, out / "demo.c3d")]
+    exports = write_trc(recon, out / "demo.trc") + [write_c3d(recon, out / "demo.c3d")] + write_bvh_people(
+        recon, out / "demo.bvh")
     console.print(_reconstruction_summary(recon))
     console.print(f"reconstruction: {path}\nreport: {html_path}\nexports (OpenSim, y up): "
-                  + ", ".join(str(p) for p in exports) + " (BVH waits for the body model)")
+                  + ", ".join(str(p) for p in exports))
     _demo_self_calibration(session, out, workers)
 
 

@@ -11,6 +11,7 @@ Axes: polypose's world is z up (metres). OpenSim is y up, so TRC and C3D are wri
   person), ``POINT:UNITS`` m, ``POINT:RATE`` = fps; residual = 1 - confidence (to 0.01: ``POINT:SCALE`` = -0.01), -1
   where missing (C3D's "invalid", which readers return as NaN).
 - **CSV**: ``frame,time_s,person,joint,x,y,z,confidence,status`` (world z up, m), one row per present joint.
+- **BVH** (``polypose.io.bvh``): the body fitted to each person (shared bone lengths, per-frame rotations).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from typing import Literal
 import numpy as np
 
 from ..conventions import FloatArray
-from ..errors import MissingInputError, PolyposeError
+from ..errors import PolyposeError
 from ..reconstruction import JointStatus, Reconstruction
 from .atomic import atomic_write_bytes
 
@@ -160,7 +161,24 @@ def write_csv(recon: Reconstruction, path: str | Path, person: int | None = None
     return atomic_write_bytes(path, csv_text(recon, _people(recon, person, path)).encode())
 
 
-FORMATS = ("trc", "c3d", "csv", "json")
+def write_bvh_people(recon: Reconstruction, path: str | Path, person: int | None = None) -> list[Path]:
+    """Fit the body to each exported person and write one BVH each.
+
+    The fit is ``polypose.body.fit.fit_to_joints``; several people go to ``<stem>_p<id>.bvh``.
+    """
+    from ..body.fit import fit_to_joints
+    from .bvh import write_bvh
+
+    path = _writable(Path(path))
+    slots = _people(recon, person, path)
+    out = []
+    for slot in slots:
+        p = path if len(slots) == 1 else path.with_name(f"{path.stem}_p{int(recon.person_ids[slot])}{path.suffix}")
+        out.append(write_bvh(fit_to_joints(recon.points_3d[:, slot], recon.skeleton), p, recon.fps))
+    return out
+
+
+FORMATS = ("trc", "c3d", "csv", "json", "bvh")
 
 
 def export(recon: Reconstruction, fmt: str, path: str | Path, person: int | None = None, axes: Axes = "yup"
@@ -182,6 +200,5 @@ def export(recon: Reconstruction, fmt: str, path: str | Path, person: int | None
         j = write_reconstruction(sub, p)
         return [j, j.with_suffix(".npz")]
     if fmt == "bvh":
-        raise MissingInputError("BVH needs joint rotations from the body model, which is not built yet (issue 8)",
-                                p, "export TRC or C3D for now")
+        return write_bvh_people(recon, p, person)
     raise ExportError(f"unknown format {fmt!r}", p, f"choose one of {', '.join(FORMATS)}")
