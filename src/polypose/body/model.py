@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ..conventions import FloatArray
 
@@ -171,6 +170,3 @@ def wahba(rest: FloatArray, target: FloatArray, weights: FloatArray) -> FloatArr
     D[..., 2, 2] = d
     return U @ D @ Vt
 
-
-def _children(j: int) -> NDArray[np.intp]:
-    return np.flatnonzero(np.equal(PARENTS, j))
