@@ -41,11 +41,13 @@ def overheads(source: SceneSource, net: PolicyNet) -> list[str]:
     sel = PolicySelector(net)
     for _ in range(20):
         sel.next_camera(view)
-    t0 = time.perf_counter()
     n = 1000
-    for _ in range(n):
-        sel.next_camera(view)
-    policy_ms = (time.perf_counter() - t0) / n * 1000
+    runs = []
+    for _ in range(3):  # this 2-core machine is shared: report the spread
+        t0 = time.perf_counter()
+        for _ in range(n):
+            sel.next_camera(view)
+        runs.append((time.perf_counter() - t0) / n * 1000)
     steps = 0
     t0 = time.perf_counter()
     for e in eps:
@@ -59,8 +61,8 @@ def overheads(source: SceneSource, net: PolicyNet) -> list[str]:
         steps += sum(len(p) for p in res.paths)
     agent_rate = steps / (time.perf_counter() - t0)
     return ["## Overheads (one torch thread)\n", "| | |", "|---|---|",
-            f"| policy per action (state encoding + network + camera choice) | {policy_ms:.2f} ms (target < 1 ms; "
-            "paper 5 ms on a GPU) |",
+            f"| policy per action (state encoding + network + camera choice), best / worst of 3 x 1000 | "
+            f"{min(runs):.2f} / {max(runs):.2f} ms (target < 1 ms; paper 5 ms on a GPU) |",
             f"| environment steps/s (Random selector; matching, coverage, triangulation, fusion) | {env_rate:.0f} |",
             f"| environment + ACTOR steps/s | {agent_rate:.0f} |",
             f"| new episode (scene + detections of 31 cameras x 10 time-freezes + appearance matching) | "
