@@ -15,6 +15,7 @@ import numpy as np
 
 from ..camera import Camera, Rig, look_at
 from ..conventions import FloatArray
+from ..errors import MissingInputError
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,8 +155,9 @@ def named_rig(name: str, data_dir: Path | None = None) -> SimRig:
     def data(rel: str) -> Path:
         from ..datasets import find_data_dir
 
-        root = data_dir if data_dir is not None else find_data_dir()
-        assert root is not None
+        root = data_dir if data_dir is not None else find_data_dir(required=True)
+        if root is None:
+            raise MissingInputError("no data folder", None, "set POLYPOSE_DATA to a folder holding panoptic/, shelf/")
         return root / rel
 
     if name.startswith("panoptic"):
