@@ -162,3 +162,40 @@ def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -
         cos = (np.trace(ref.R_cam_from_world.T @ R_aligned) - 1.0) / 2.0
         rot.append(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
     return CameraPoseErrors(np.asarray(rot), np.linalg.norm(centers - reference.centers_world, axis=-1), sim.scale)
+
+
+def nearest_people(pred: ArrayLike, gt: ArrayLike, person_ids: ArrayLike, actors: tuple[int, ...] | None = None
+                   ) -> tuple[FloatArray, int]:
+    """Per frame and true person, the predicted person with the smallest mean joint error, and the identity switches.
+
+    Parameters
+    ----------
+    pred : (T, P, J, 3) m, NaN rows are absent slots; gt : (T, A, J, 3) m (an actor counts where it is all finite)
+    person_ids : (P,) ids of the predicted slots (switches count changes of the matched id)
+    actors : which true persons to match (default all)
+
+    Returns
+    -------
+    nearest : (T, A, J, 3) m, the matched prediction (NaN where none)
+    switches : int, summed over the actors
+    """
+    from .match.tracking import identity_switches
+
+    P = check_shape("pred", pred, (None, None, None, 3))
+    G = check_shape("gt", gt, (P.shape[0], None, P.shape[2], 3))
+    ids = np.asarray(person_ids)
+    nearest = np.full_like(G, np.nan)
+    switches = 0
+    for a in actors if actors is not None else range(G.shape[1]):
+        matched = np.full(G.shape[0], -1, np.int64)
+        for t in range(G.shape[0]):
+            if not np.isfinite(G[t, a]).all() or P.shape[1] == 0:
+                continue
+            e = np.linalg.norm(P[t] - G[t, a][None], axis=-1)  # (P, J)
+            n = np.isfinite(e).sum(-1)
+            d = np.where(n > 0, np.nansum(e, -1) / np.maximum(n, 1), np.nan)
+            if np.isfinite(d).any():
+                k = int(np.nanargmin(d))
+                matched[t], nearest[t, a] = ids[k], P[t, k]
+        switches += identity_switches(matched)
+    return nearest, switches

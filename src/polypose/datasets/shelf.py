@@ -149,8 +149,7 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     import time
 
     from ..io.calibration import read_calibration
-    from ..match.tracking import identity_switches
-    from ..metrics import mpjpe, pcp
+    from ..metrics import mpjpe, nearest_people, pcp
     from ..reconstruct import reconstruct_detections
     from ..skeleton import BODY25, SHELF14, convert_joints
 
@@ -193,18 +192,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     points = recon.points_3d if sim is None else sim.apply(recon.points_3d)
     pred, _ = convert_joints(points, BODY25, SHELF14)
     score = pcp(pred, gt.points_3d)
-    switches = 0
-    nearest = np.full_like(gt.points_3d, np.nan)  # (T, A, 14, 3): the prediction PCP matched to each actor
-    for a in range(3):
-        matched = np.full(len(gt.frames), -1, np.int64)
-        for t in np.nonzero(gt.present[:, a])[0]:
-            e = np.linalg.norm(pred[t] - gt.points_3d[t, a][None], axis=-1)  # (P, 14)
-            n = np.isfinite(e).sum(-1)
-            d = np.where(n > 0, np.nansum(e, -1) / np.maximum(n, 1), np.nan)
-            if np.isfinite(d).any():
-                k = int(np.nanargmin(d))
-                matched[t], nearest[t, a] = recon.person_ids[k], pred[t, k]
-        switches += identity_switches(matched)
+    # (T, A, 14, 3): the prediction PCP matched to each actor
+    nearest, switches = nearest_people(pred, gt.points_3d, recon.person_ids, actors=(0, 1, 2))
     present = [a for a in range(3) if gt.present[:, a].any()]
     pcp_doc = {f"actor{a + 1}": (round(float(score.per_actor[a]), 2) if a in present else None) for a in range(3)}
     pcp_doc["average"] = round(float(score.mean), 2)

@@ -55,6 +55,5 @@ def simulate(rig: SimRig, clips: Sequence[MotionClip], options: SceneOptions | N
     scene = make_scene(rig, [c if abs(c.fps - opt.fps) < 1e-6 else c.resampled(opt.fps) for c in clips], opt)
     people = scene.in_skeleton(skeleton)
     rng = np.random.default_rng([opt.seed, 1])
-    heights = np.broadcast_to(scene.heights_m, people.shape[:2])
-    dets = simulate_detections(rng, rig.rig, people, skeleton, model, heights_m=heights)
+    dets = simulate_detections(rng, rig.rig, people, skeleton, model, heights_m=scene.heights_m)
     return Simulation(rig, scene, skeleton, people, dets, model)

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
 
-from ..match.tracking import identity_switches
-from ..metrics import mpjpe, pcp
+from ..metrics import mpjpe, nearest_people, pcp
 from ..reconstruction import Reconstruction
 from ..skeleton import SHELF14, convert_joints
 
@@ -24,20 +22,7 @@ def evaluate_against_truth(recon: Reconstruction, truth: Reconstruction) -> dict
     gt = convert_joints(truth.points_3d[np.isin(truth.frames, frames)], truth.skeleton, SHELF14)[0]
     A = gt.shape[1]
     score = pcp(pred, gt, actors=tuple(range(A)))
-    nearest = np.full_like(gt, np.nan)
-    switches = 0
-    for a in range(A):
-        matched = np.full(len(frames), -1, np.int64)
-        for t in range(len(frames)):
-            if not np.isfinite(gt[t, a]).all() or pred.shape[1] == 0:
-                continue
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                d = np.nanmean(np.linalg.norm(pred[t] - gt[t, a][None], axis=-1), axis=-1)
-            if np.isfinite(d).any():
-                k = int(np.nanargmin(d))
-                matched[t], nearest[t, a] = recon.person_ids[k], pred[t, k]
-        switches += identity_switches(matched)
+    nearest, switches = nearest_people(pred, gt, recon.person_ids)
     return {"pcp": {f"person{a}": round(float(score.per_actor[a]), 2) for a in range(A)} |
             {"average": round(float(score.mean), 2)},
             "mpjpe_mm": round(mpjpe(nearest, gt) * 1000, 1), "identity_switches": int(switches),

@@ -24,7 +24,7 @@ from ..camera import Rig
 from ..conventions import FloatArray
 from ..io.detections import Detections2D
 from ..skeleton import Skeleton
-from .detector import _ARM, _LEG, ERROR_LEVELS, STATES, DetectorModel, JointError, joint_type
+from .detector import _ARM, _LEG, ERROR_LEVELS, STATES, DetectorModel, JointError, _image_height, joint_type
 from .occlusion import Visibility, joint_visibility, stature
 
 _QUANTILES = np.linspace(0.0, 1.0, 11)
@@ -115,9 +115,7 @@ def fit_detector_model(rig: Rig, people: FloatArray, detections: FloatArray, con
     P = people.shape[1]
     everyone = people if others is None else np.concatenate([people, others], axis=1)
     vis, px = joint_visibility(rig, everyone, skeleton, stature(everyone, floor_z_m))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        scale = np.maximum(np.nanmax(px[..., 1], -1) - np.nanmin(px[..., 1], -1), 1.0)  # (C, T, P)
+    scale = _image_height(px)  # (C, T, P): the person-height unit the simulation uses too
     match_all = match_to_truth(detections, px, scale, max_match)
     # occlusion by the left-out people counts; their own joints are not measured
     vis, px, scale, match = vis[:, :, :P], px[:, :, :P], scale[:, :, :P], match_all[:, :, :P]
