@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from ..conventions import FloatArray
 from ..skeleton import Skeleton, _sym, convert_joints
-from .model import JOINTS, PARENTS, TO_CANONICAL, BodyModel, forward_kinematics, rotation_aligning, wahba
+from .model import JOINTS, PARENTS, TO_CANONICAL, BodyModel, Shape, forward_kinematics, rotation_aligning, wahba
 
 #: What fitting reads of a skeleton (canonical names).
 #: Pull of the refinement towards the analytic rotations, per radian (what the joints leave free).
@@ -62,15 +62,34 @@ class BodyFit:
         return convert_joints(canon, TARGETS, skeleton)[0]
 
 
-def body_targets(points: FloatArray, skeleton: Skeleton, rest: BodyModel) -> FloatArray:
-    """(T, 25, 3) m: a target for every body joint (and the head top) from a skeleton's joints, NaN where unknown."""
-    canon = convert_joints(points, skeleton, TARGETS)[0]
-    T = canon.shape[0]
-    out = np.full((T, 25, 3), np.nan)
+def body_points(points: FloatArray, skeleton: Skeleton, confidence: FloatArray | None = None
+                ) -> FloatArray:
+    """The body joints (..., 25, D) a skeleton's joints (..., J, D) give.
+
+    (..., 25, D): the body joints a skeleton's joints (..., J, D) give by name or derive directly (neck, pelvis,
+    head bottom and top), NaN for the others (spine, collars, hands).
+    """
+    return body_points_confidence(points, skeleton, confidence)[0]
+
+
+def body_points_confidence(points: FloatArray, skeleton: Skeleton, confidence: FloatArray | None = None
+                           ) -> tuple[FloatArray, FloatArray]:
+    """:func:`body_points` and their confidence (..., 25) (derived joints: the lowest of their sources')."""
+    canon, conf = convert_joints(points, skeleton, TARGETS, confidence)
+    out = np.full(canon.shape[:-2] + (25, canon.shape[-1]), np.nan)
+    c = np.zeros(canon.shape[:-2] + (25,))
     for j, name in enumerate(JOINTS):
         if name in TO_CANONICAL:
-            out[:, j] = canon[:, TARGETS.index(TO_CANONICAL[name])]
-    out[:, 24] = canon[:, TARGETS.index("head_top")]
+            out[..., j, :] = canon[..., TARGETS.index(TO_CANONICAL[name]), :]
+            c[..., j] = conf[..., TARGETS.index(TO_CANONICAL[name])]
+    out[..., 24, :] = canon[..., TARGETS.index("head_top"), :]
+    c[..., 24] = conf[..., TARGETS.index("head_top")]
+    return out, c
+
+
+def body_targets(points: FloatArray, skeleton: Skeleton, rest: BodyModel) -> FloatArray:
+    """(T, 25, 3) m: a target for every body joint (and the head top) from a skeleton's joints, NaN where unknown."""
+    out = body_points(points, skeleton)
     pelvis, neck = out[:, 0], out[:, JOINTS.index("neck")]
     for k, name in enumerate(("spine1", "spine2", "spine3"), start=1):
         out[:, JOINTS.index(name)] = pelvis + (neck - pelvis) * k / 4
@@ -100,21 +119,24 @@ def _lengths(targets: FloatArray, rest: BodyModel) -> FloatArray:
     return lengths if not np.isfinite(head_top) else np.r_[lengths, head_top]
 
 
-def fit_to_joints(points: FloatArray, skeleton: Skeleton, rest: BodyModel | None = None, refine: bool = True
-                  ) -> BodyFit:
+def fit_to_joints(points: FloatArray, skeleton: Skeleton, rest: BodyModel | None = None, refine: bool = True,
+                  fixed_model: bool = False) -> BodyFit:
     """Fit the body to (T, J, 3) m joints of ``skeleton`` (NaN = missing).
 
     ``refine``: after the analytic pass, per frame, least squares over all rotations and the root position of the
     distances between the body's joints and the joints the skeleton really has (not the derived spine, collars,
     hands), with a weak pull (``REG`` per radian) towards the analytic rotations for what the joints leave free.
+    ``fixed_model``: keep ``rest``'s bone lengths (e.g. a body from :func:`fit_shape`) instead of measuring each bone.
     """
     rest = rest or BodyModel.from_shape()
     targets = body_targets(np.asarray(points, float), skeleton, rest)
-    lengths = _lengths(targets, rest)
-    model = rest.with_bone_lengths(lengths[:24])
-    if len(lengths) == 25:
-        model = BodyModel(model.offsets, rest.head_top_offset / np.linalg.norm(rest.head_top_offset) * lengths[24],
-                          rest.shape)
+    model = rest
+    if not fixed_model:
+        lengths = _lengths(targets, rest)
+        model = rest.with_bone_lengths(lengths[:24])
+        if len(lengths) == 25:
+            model = BodyModel(model.offsets, rest.head_top_offset / np.linalg.norm(rest.head_top_offset)
+                              * lengths[24], rest.shape)
     T = targets.shape[0]
     local = np.broadcast_to(np.eye(3), (T, 24, 3, 3)).copy()
     glob = np.empty((T, 24, 3, 3))
@@ -136,6 +158,53 @@ def fit_to_joints(points: FloatArray, skeleton: Skeleton, rest: BodyModel | None
     fitted = canon_fit.to_skeleton(skeleton)
     err = np.linalg.norm(fitted - np.asarray(points, float), axis=-1)
     return BodyFit(model, local, root, pos, err)
+
+
+#: Distances the shape fit matches (body point pairs): hip width, leg bones, trunk, shoulder width, arm bones, neck.
+#: Not the head top: skeletons derive it below the crown, which the stature (``height_m``) reaches.
+SHAPE_MEASURES = tuple((JOINTS.index(a), JOINTS.index(b)) for a, b in (
+    ("left_hip", "right_hip"), ("left_hip", "left_knee"), ("right_hip", "right_knee"), ("left_knee", "left_ankle"),
+    ("right_knee", "right_ankle"), ("left_ankle", "left_foot"), ("right_ankle", "right_foot"), ("pelvis", "neck"),
+    ("left_shoulder", "right_shoulder"), ("left_shoulder", "left_elbow"), ("right_shoulder", "right_elbow"),
+    ("left_elbow", "left_wrist"), ("right_elbow", "right_wrist"), ("neck", "head")))
+
+
+#: How much a limb / torso scale of 1 ± 1 costs in the shape fit, as metres of measure error: the scales and the
+#: height overlap (height x scale), so without a pull the fit trades one for the other.
+SHAPE_PRIOR_M = 0.3
+
+
+def _rest_distances(shape: Shape) -> FloatArray:
+    pos, _ = forward_kinematics(BodyModel.from_shape(shape), np.eye(3)[None, None].repeat(24, 1), np.zeros((1, 3)))
+    a, b = np.array(SHAPE_MEASURES).T
+    return np.linalg.norm(pos[0, a] - pos[0, b], axis=-1)
+
+
+def fit_shape(points: FloatArray, skeleton: Skeleton) -> Shape:
+    """The semantic shape fitted to a sequence's joints.
+
+    The semantic shape (height, leg/arm/torso scales, shoulder and hip width) whose T-pose best matches the
+    sequence's median distances (``SHAPE_MEASURES``) between the joints of (T, J, 3) m ``points``.
+    """
+    bp = body_points(np.asarray(points, float), skeleton)
+    a, b = np.array(SHAPE_MEASURES).T
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # measures never seen
+        seen = np.nanmedian(np.linalg.norm(bp[:, a] - bp[:, b], axis=-1), axis=0)
+    ok = np.isfinite(seen)
+    if ok.sum() < 6:
+        raise ValueError(f"fit_shape: {int(ok.sum())} of {len(seen)} body measures seen; at least 6 needed")
+
+    def shape(x: FloatArray) -> Shape:
+        return Shape(float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
+
+    def residual(x: FloatArray) -> FloatArray:  # the scales are pulled to 1 (SHAPE_PRIOR_M per unit of scale)
+        return np.concatenate([(_rest_distances(shape(x)) - seen)[ok], SHAPE_PRIOR_M * (x[1:4] - 1.0)])
+
+    d = Shape()
+    x0 = np.array([d.height_m, 1.0, 1.0, 1.0, 0.21 * d.height_m, 0.11 * d.height_m])
+    sol = least_squares(residual, x0, bounds=([1.0, 0.6, 0.6, 0.6, 0.1, 0.05], [2.4, 1.5, 1.5, 1.5, 0.7, 0.5]))
+    return shape(sol.x)
 
 
 def _observed_joints(skeleton: Skeleton) -> NDArray[np.intp]:
@@ -211,3 +280,25 @@ def _joint_rotation(targets: FloatArray, j: int, model: BodyModel, parent_R: Flo
     if len(rd) == 1:  # one direction: the smallest turn from the parent's frame
         return rotation_aligning(parent_R @ rd[0], od[0]) @ parent_R
     return wahba(rd, od, w[ok])
+
+
+def fit_weak_camera(positions: FloatArray, px: FloatArray, weights: FloatArray, image_width: int) -> FloatArray:
+    """IPose's weak-perspective camera per frame (paper §3): ``(t_x, t_y, s_x, s_y)`` (T, 4).
+
+    Per frame and axis, weighted linear least squares of ``u = x 2 / w - 1 = s X + s t`` over the joints seen
+    (``positions`` (T, K, 3) model frame — x right, y down —, ``px`` (T, K, 2), ``weights`` (T, K) ≥ 0, NaN or 0 =
+    unseen). Frames with fewer than 2 joints seen get NaN.
+    """
+    X = np.asarray(positions, float)[..., :2]
+    u = np.asarray(px, float) * (2.0 / image_width) - 1.0
+    w = np.where(np.isfinite(u).all(-1) & np.isfinite(X).all(-1), np.nan_to_num(np.asarray(weights, float)), 0.0)
+    X, u = np.nan_to_num(X), np.nan_to_num(u)
+    out = np.full((X.shape[0], 4), np.nan)
+    for t in range(X.shape[0]):
+        if (w[t] > 0).sum() < 2:
+            continue
+        for axis in range(2):
+            A = np.stack([X[t, :, axis], np.ones(X.shape[1])], axis=-1) * np.sqrt(w[t])[:, None]
+            (s, st), *_ = np.linalg.lstsq(A, u[t, :, axis] * np.sqrt(w[t]), rcond=None)
+            out[t, axis], out[t, 2 + axis] = st / s, s
+    return out

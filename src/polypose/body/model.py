@@ -10,9 +10,11 @@ an axis: legs and spine along ±z, arms along ±x, feet along +y.
 Shape → bone lengths (fractions of stature H, Drillis–Contini / Winter's anthropometric table): hip joint to
 knee 0.245 H, knee to ankle 0.246 H, ankle height 0.039 H, foot 0.152 H (we put the toes 0.11 H forward), hips to
 shoulders 0.288 H (three spine segments + neck), neck to head 0.052 H, head (to its top) 0.130 H, shoulder width
-0.259 H, hip width 0.191 H, upper arm 0.186 H, forearm 0.146 H, hand 0.108 H. The semantic parameters scale
+0.21 H, hip width 0.11 H, upper arm 0.186 H, forearm 0.146 H, hand 0.108 H. The semantic parameters scale
 groups of them: ``height_m``, ``leg_scale`` (thigh, shank), ``arm_scale`` (arm), ``torso_scale`` (spine, neck),
-``shoulder_width_m``, ``hip_width_m``.
+``shoulder_width_m``, ``hip_width_m``. Widths and the head are between joint *centres* as polypose's skeletons place
+them (shoulder and hip joint centres), not the anthropometric breadths (0.259 H
+biacromial, 0.191 H bi-iliac), which put the joints outside the body.
 """
 
 from __future__ import annotations
@@ -44,8 +46,8 @@ class Shape:
     leg_scale: float = 1.0
     arm_scale: float = 1.0
     torso_scale: float = 1.0
-    shoulder_width_m: float | None = None  # default 0.259 H
-    hip_width_m: float | None = None  # default 0.191 H
+    shoulder_width_m: float | None = None  # default 0.21 H
+    hip_width_m: float | None = None  # default 0.11 H
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,8 +67,8 @@ class BodyModel:
         """Bone lengths from the semantic parameters (see the module docstring for the fractions)."""
         s = shape or Shape()
         H = s.height_m
-        hip_w = s.hip_width_m if s.hip_width_m is not None else 0.191 * H
-        sh_w = s.shoulder_width_m if s.shoulder_width_m is not None else 0.259 * H
+        hip_w = s.hip_width_m if s.hip_width_m is not None else 0.11 * H
+        sh_w = s.shoulder_width_m if s.shoulder_width_m is not None else 0.21 * H
         thigh, shank = 0.245 * H * s.leg_scale, 0.246 * H * s.leg_scale
         spine = 0.288 * H * s.torso_scale
         ua, fa, hand = 0.186 * H * s.arm_scale, 0.146 * H * s.arm_scale, 0.108 * H * s.arm_scale
