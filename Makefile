@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit clean
 
 all: test
 
@@ -47,7 +47,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active
+bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -69,3 +69,6 @@ bench-detect: $(STAMP) $(MP_STAMP)
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) $(MP_VENV) out
+
+bench-edit: $(STAMP)
+	$(VENV)/bin/python bench/bench_edit.py --out bench/RESULTS_edit.md

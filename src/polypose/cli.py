@@ -458,6 +458,40 @@ def eval_sim(
                   f"{result['people_per_frame']} people per frame over {result['frames']} frames")
 
 
+@eval_app.command("edit")
+def eval_edit(
+    camera: Annotated[str, typer.Option(help="the camera whose monocular reconstruction is edited")] = "cam01",
+    projection: Annotated[str, typer.Option(help="weak (iPose's weak perspective) or pinhole (known intrinsics)")]
+    = "weak",
+    keyframe_every: Annotated[int, typer.Option(help="frames between keyframes (propagation spans them)")] = 10,
+    drags: Annotated[int, typer.Option(help="drags per keyframe at most")] = 6,
+    snap: Annotated[bool, typer.Option(help="snap each dragged part to the person mask")] = True,
+    propagate: Annotated[bool, typer.Option(help="propagate each keyframe to the frames up to the next")] = True,
+    tracker: Annotated[str, typer.Option(help="propagation's point tracker: lk (Lucas-Kanade) or detections")]
+    = "lk",
+    lambda_theta: Annotated[float, typer.Option(help="propagation's pull of each rotation to its value (0: paper)")]
+    = 0.0,
+    work: Annotated[Path, typer.Option(help="folder for the edit log")] = Path("out/eval_edit"),
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
+) -> None:
+    """The editing engine's scripted user on the Pose2Sim single-person demo (reference: the 4-camera rig)."""
+    from .edit.propagate import PropagateOptions
+    from .edit.scripted_user import ScriptedUserOptions, pose2sim_scripted_user
+
+    opts = ScriptedUserOptions(keyframe_every=keyframe_every, drags_per_keyframe=drags, snap=snap, propagate=propagate)
+    report = pose2sim_scripted_user(work, camera, opts, projection, PropagateOptions(lambda_theta=lambda_theta),
+                                    tracker).as_json()
+    if as_json:
+        print(json.dumps(report))
+        return
+    console.print(f"{camera} ({projection}): MPJPE {report['mpjpe_before_mm']} → {report['mpjpe_after_mm']} mm, "
+                  f"PA-MPJPE {report['pa_mpjpe_before_mm']} → {report['pa_mpjpe_after_mm']} mm, 2D "
+                  f"{report['error_2d_before_px']} → {report['error_2d_after_px']} px; "
+                  f"{report['edits_per_100_frames']} keyframes and {report['drags_per_100_frames']} drags per 100 "
+                  f"frames; {report['ms_per_drag']} ms per drag, {report['ms_per_snap']} ms per snap, "
+                  f"{report['ms_per_propagation']} ms per propagation")
+
+
 @app.command()
 def export(
     reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],

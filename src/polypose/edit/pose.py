@@ -22,6 +22,7 @@ its start pose and its target alone.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
@@ -158,8 +159,8 @@ def ring_point(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: f
         phi = np.asarray(phi, float)[..., None]
         return c + r * (np.cos(phi) * e1 + np.sin(phi) * e2)
 
-    def dist(phi: float) -> float:
-        return float(np.linalg.norm(view.project(point(phi)) - target_px))
+    def dist2(phi: float) -> float:  # squared: smooth at an exact hit, where Brent's search converges fast
+        return float(np.sum((view.project(point(phi)) - target_px) ** 2))
 
     phis = np.linspace(0, 2 * np.pi, samples, endpoint=False)
     dd = np.linalg.norm(view.project(point(phis)) - target_px, axis=-1)
@@ -167,10 +168,27 @@ def ring_point(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: f
     step = 2 * np.pi / samples
     cands = []
     for k in minima:
-        res = minimize_scalar(dist, bounds=(phis[k] - step, phis[k] + step), method="bounded",
+        res = minimize_scalar(dist2, bounds=(phis[k] - step, phis[k] + step), method="bounded",
                               options={"xatol": 1e-12})
-        cands.append((float(res.fun), point(float(res.x))))
+        phi = _gauss_newton_angle(lambda a: view.project(point(a)) - target_px, float(res.x))
+        cands.append((float(np.sqrt(dist2(phi))), point(phi)))
     return _pick_side(view, cands, base, start_rel_depth, tol_px)
+
+
+def _gauss_newton_angle(residual: Callable[[float], FloatArray], phi: float, steps: int = 4) -> float:
+    """Polish an angle minimising |residual(φ)|² (2,) with Gauss–Newton steps (central-difference derivative)."""
+    h = 1e-7
+    for _ in range(steps):
+        r = residual(phi)
+        J = (residual(phi + h) - residual(phi - h)) / (2 * h)
+        jj = float(J @ J)
+        if jj < 1e-18:
+            break
+        new = phi - float(J @ r) / jj
+        if np.sum(residual(new) ** 2) >= np.sum(r ** 2):
+            break
+        phi = new
+    return phi
 
 
 def sphere_point(view: View, centre: FloatArray, radius: float, target_px: FloatArray, start_rel_depth: float

@@ -83,6 +83,24 @@ class LucasKanadeTracker:
 
 
 @dataclass
+class DetectionOffsetTracker:
+    """The user's correction carried along the detector's own 2D joints: ``x_p = d_p + (x_tf − d_tf)``.
+
+    ``detections_px`` (T, N, 2) are the detector's positions of the same N handle joints (NaN where it has none).
+    On the Pose2Sim demo this drifts half as much as Lucas–Kanade on joint centres (bench/RESULTS_edit.md), which
+    has no texture of its own to follow.
+    """
+
+    detections_px: FloatArray
+
+    def track(self, start: int, points_px: FloatArray, n_frames: int) -> tuple[FloatArray, np.ndarray]:
+        """The detections of the following frames, shifted by the correction at ``start``."""
+        d = np.asarray(self.detections_px, float)
+        p = d[start + 1:start + 1 + n_frames] + (np.asarray(points_px, float) - d[start])
+        return p, np.isfinite(p).all(-1)
+
+
+@dataclass
 class FixedTracks:
     """A tracker that returns known positions (n_frames_total, N, 2) (tests, and the scripted user's checks)."""
 
@@ -101,7 +119,7 @@ class PropagateOptions:
     lambda_smooth: float = 100.0
     lambda_s: float = 100.0
     lambda_t: float = 100.0
-    lambda_theta: float = 0.0
+    lambda_theta: float = 0.0  # not in the paper: a pull of each Δθ to 0 (see bench/RESULTS_edit.md)
     link_after: bool = False
     iterations: int = 10
     step: float = 1e-6
@@ -141,16 +159,17 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
         J = problem.jacobian(x)
         A = (J.T @ J).tocsc()
         g = J.T @ r
+        cost = float(r @ r)
         while True:
             dx = spsolve(A + mu * sp.diags(A.diagonal() + 1e-9), -g)
             r_new = problem.residual(x + dx)
-            if r_new @ r_new < r @ r:
+            if r_new @ r_new < cost:
                 x, r, mu = x + dx, r_new, mu * 0.3
                 break
             mu *= 10
             if mu > 1e8:
                 break
-        if mu > 1e8 or np.linalg.norm(dx) < 1e-8:
+        if mu > 1e8 or np.linalg.norm(dx) < 1e-8 or cost - float(r @ r) < 1e-4 * cost:
             break
     idx = np.arange(t_f + 1, t_f + 1 + tau)
     local, root, weak = problem.unpack(x)
@@ -178,6 +197,7 @@ class _Problem:
         self.k = 72 + self.nc
         self.n = tau * self.k
         self.idx = idx
+        self.J_prior = self._prior_jacobian()  # the smoothness and magnitude terms are linear: built once
 
     def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         X = x.reshape(self.tau, self.k)
@@ -237,20 +257,20 @@ class _Problem:
         d = (proj[:, 1:] - proj[:, :1]) / h * self.valid[:, None, :, None]  # (τ, k, N, 2)
         blocks = [d[p].reshape(self.k, -1).T for p in range(self.tau)]
         J_data = sp.block_diag(blocks, format="csr")
-        return sp.vstack([J_data, self._prior_jacobian()], format="csr")
+        return sp.vstack([J_data, self.J_prior], format="csr")
 
     def _prior_jacobian(self) -> sp.csr_matrix:
         tau, k = self.tau, self.k
         n_pairs = tau + (1 if self.theta_after is not None else 0)
-        D = sp.lil_matrix((n_pairs * 72, self.n))
-        eye = np.eye(72)
+        rows, cols, vals = [], [], []
         for q in range(n_pairs):  # pair q: θ'_{q} − θ'_{q-1} in window indices (q = 0: against the edited frame)
-            rows = slice(q * 72, (q + 1) * 72)
+            r = q * 72 + np.arange(72)
             if q < tau:
-                D[rows, q * k:q * k + 72] = eye
+                rows.append(r), cols.append(q * k + np.arange(72)), vals.append(np.ones(72))
             if q >= 1:
-                D[rows, (q - 1) * k:(q - 1) * k + 72] = -eye
-        D = D.tocsr() * np.sqrt(self.opts.lambda_smooth)
+                rows.append(r), cols.append((q - 1) * k + np.arange(72)), vals.append(-np.ones(72))
+        D = sp.csr_matrix((np.concatenate(vals) * np.sqrt(self.opts.lambda_smooth),
+                           (np.concatenate(rows), np.concatenate(cols))), shape=(n_pairs * 72, self.n))
         if self.weak is not None:
             wts = np.r_[np.full(2, np.sqrt(self.opts.lambda_t)), np.full(2, np.sqrt(self.opts.lambda_s))]
         else:

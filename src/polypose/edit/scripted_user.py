@@ -28,7 +28,7 @@ from ..body.model import JOINTS
 from ..conventions import FloatArray
 from ..metrics import pa_mpjpe
 from .pose import HANDLES
-from .propagate import PointTracker
+from .propagate import PointTracker, PropagateOptions
 from .session import EditSession
 
 #: Body points compared (the skeleton joints both sides have): hips, knees, ankles, shoulders, elbows, wrists,
@@ -47,7 +47,7 @@ class ScriptedUserOptions:
     stop_px: float = 10.0
     snap: bool = True
     propagate: bool = True
-    align_box: bool = True
+    align_box: bool = True  # weak-perspective sessions only (camera mode)
 
 
 @dataclass
@@ -69,6 +69,8 @@ class ScriptedUserReport:
     ms_per_propagation: float
     error_2d_before_px: float
     error_2d_after_px: float
+    keyframe_error_2d_before_px: float
+    keyframe_error_2d_after_px: float
     extra: dict[str, Any] = field(default_factory=dict)
 
     def as_json(self) -> dict[str, Any]:
@@ -82,7 +84,10 @@ class ScriptedUserReport:
                 "ms_per_snap": round(self.ms_per_snap, 1), "ms_per_propagation": round(self.ms_per_propagation, 1),
                 "snaps_applied": self.snaps_applied, "snaps_declined": self.snaps_declined,
                 "error_2d_before_px": round(self.error_2d_before_px, 1),
-                "error_2d_after_px": round(self.error_2d_after_px, 1), "frames": self.n_frames, **self.extra}
+                "error_2d_after_px": round(self.error_2d_after_px, 1),
+                "keyframe_error_2d_before_px": round(self.keyframe_error_2d_before_px, 1),
+                "keyframe_error_2d_after_px": round(self.keyframe_error_2d_after_px, 1), "frames": self.n_frames,
+                **self.extra}
 
 
 def pose_errors_mm(pred_cam: FloatArray, ref_cam: FloatArray) -> tuple[float, float]:
@@ -151,7 +156,9 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
     m0, pa0, e0 = errors()
     t_drag, t_rec, t_snap, t_prop = [], [], [], []
     drags = applied = declined = keyframes = 0
+    key_before, key_after = [], []
     for key in range(0, T, opts.keyframe_every):
+        key_before.append(float(np.nanmean(_handle_errors(session, key, reference_px))))
         edited = False
         if opts.align_box and session.track.weak is not None:
             edited |= _align_box(session, key, reference_px)
@@ -174,6 +181,7 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
                 applied += int(res.applied)
                 declined += int(not res.applied)
         keyframes += int(edited)
+        key_after.append(float(np.nanmean(_handle_errors(session, key, reference_px))))
         if edited and opts.propagate:
             tau = min(opts.keyframe_every - 1, T - 1 - key)
             if tau > 0:
@@ -184,26 +192,52 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
         return statistics.median(x) if x else float("nan")
 
     return ScriptedUserReport(m0, m1, pa0, pa1, keyframes, drags, applied, declined, T, med(t_drag), med(t_rec),
-                              med(t_snap), med(t_prop), e0, e1)
+                              med(t_snap), med(t_prop), e0, e1, float(np.mean(key_before)), float(np.mean(key_after)))
 
 
-def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: ScriptedUserOptions | None = None
-                           ) -> ScriptedUserReport:
-    """The issue's experiment on the Pose2Sim single-person demo.
+@dataclass(frozen=True, eq=False)
+class EditCase:
+    """A monocular video with its detections and a reference: what the scripted user edits.
 
-    The issue's experiment on the Pose2Sim single-person demo: edit ``camera``'s monocular reconstruction with
-    the 4-camera calibrated reconstruction as the reference. ``work_dir`` receives the edit log.
+    Attributes
+    ----------
+    source : the video (FrameSource); detections : its BlazePose output with masks (CameraDetections)
+    camera : the calibrated camera of that video (Camera)
+    reference_px : (T, 25, 2) px and reference_cam : (T, 25, 3) m (camera frame) body points of the reference
+    fps : float
     """
+
+    source: Any
+    detections: Any
+    camera: Any
+    reference_px: FloatArray
+    reference_cam: FloatArray
+    fps: float
+
+    def handle_detections_px(self) -> FloatArray:
+        """(T, 15, 2) px the detector's own positions of the handle joints (NaN where it has none)."""
+        from ..body.fit import body_points
+        from ..skeleton import BLAZEPOSE33
+        from .init import person_slots
+
+        slot = person_slots(self.detections)
+        T = len(slot)
+        kp = self.detections.keypoints[np.arange(T), np.maximum(slot, 0)].astype(float)
+        kp[slot < 0] = np.nan
+        return body_points(kp, BLAZEPOSE33)[:, list(HANDLES)]
+
+
+def load_pose2sim_case(camera: str = "cam01") -> EditCase:
+    """The Pose2Sim single-person demo: ``camera``'s video and detections, the 4-camera reconstruction as reference."""
     from ..body.fit import body_points
     from ..datasets.pose2sim_demo import demo_dir
     from ..detect.run import detect_camera
     from ..io.video import open_session
     from ..reconstruct import reconstruct
-    from .init import monocular_track
-    from .log import EditLog
-    from .session import VideoMedia
 
     session = open_session([demo_dir("Demo_SinglePerson")])
+    if camera not in session.camera_names:
+        raise ValueError(f"camera {camera!r} is not in the demo (cameras: {session.camera_names})")
     recon = reconstruct(session)
     assert recon.rig is not None
     cam = recon.rig[camera]
@@ -212,15 +246,40 @@ def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: Scrip
     if len(det.frames) != len(recon.frames) or not np.array_equal(det.frames, recon.frames):
         raise ValueError(f"{camera}: detections and reconstruction cover different frames")
     ref_world = body_points(recon.points_3d[:, 0], recon.skeleton)
-    ref_px, ref_cam = cam.project(ref_world), cam.world_to_cam(ref_world)
-    track = monocular_track(det, fps=recon.fps)
+    return EditCase(src, det, cam, cam.project(ref_world), cam.world_to_cam(ref_world), recon.fps)
+
+
+def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: ScriptedUserOptions | None = None,
+                           projection: str = "weak", propagate_options: PropagateOptions | None = None,
+                           tracker: str = "lk", case: EditCase | None = None) -> ScriptedUserReport:
+    """The issue's experiment on the Pose2Sim single-person demo.
+
+    Edit ``camera``'s monocular reconstruction with the 4-camera calibrated reconstruction as the reference;
+    ``work_dir`` receives the edit log. ``projection``: ``weak`` (iPose's weak-perspective camera, the default)
+    or ``pinhole`` (the camera's calibrated intrinsics, the body placed in its frame). ``tracker``: ``lk``
+    (Lucas–Kanade on the video) or ``detections`` (:class:`~polypose.edit.propagate.DetectionOffsetTracker`).
+    """
+    from .init import monocular_pinhole_track, monocular_track
+    from .log import EditLog
+    from .propagate import DetectionOffsetTracker
+    from .session import VideoMedia
+
+    if projection not in ("weak", "pinhole"):
+        raise ValueError(f"projection must be weak or pinhole, got {projection!r}")
+    if tracker not in ("lk", "detections"):
+        raise ValueError(f"tracker must be lk or detections, got {tracker!r}")
+    case = case or load_pose2sim_case(camera)
+    track = (monocular_track(case.detections, fps=case.fps) if projection == "weak"
+             else monocular_pinhole_track(case.detections, case.camera, fps=case.fps))
     work_dir.mkdir(parents=True, exist_ok=True)
     db = work_dir / f"edit_{camera}.sqlite"
     if db.exists():
         db.unlink()
-    log = EditLog(db, track, {"source": str(src.path.name), "camera": camera})
-    edit = EditSession(log, VideoMedia(src, det))
-    report = run_scripted_user(edit, ref_px, ref_cam, options=options)
-    report.extra.update(camera=camera, edit_log=db.name, versions=edit.version)
+    log = EditLog(db, track, {"source": str(case.source.path.name), "camera": camera})
+    edit = EditSession(log, VideoMedia(case.source, case.detections), propagate_options=propagate_options)
+    trk = DetectionOffsetTracker(case.handle_detections_px()) if tracker == "detections" else None
+    report = run_scripted_user(edit, case.reference_px, case.reference_cam, options=options, tracker=trk)
+    report.extra.update(camera=camera, projection=projection, tracker=tracker, edit_log=db.name,
+                        versions=edit.version)
     log.close()
     return report

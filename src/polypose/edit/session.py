@@ -48,7 +48,7 @@ class VideoMedia:
     """One video and its BlazePose detections (with masks) for one person; decoded frames kept in an LRU cache."""
 
     def __init__(self, source: FrameSource, detections: CameraDetections, track: int | None = None,
-                 cache_frames: int = 32) -> None:
+                 cache_frames: int = 48) -> None:
         self.source, self.det = source, detections
         self.slot = person_slots(detections, track)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
@@ -58,7 +58,7 @@ class VideoMedia:
         """(h, w) uint8 frame index t (decoded with a few frames of read-ahead)."""
         if t not in self._cache:
             frame = int(self.det.frames[t])
-            for idx, rgb in self.source.frames(range(frame, frame + 8)):  # read ahead: propagation walks forwards
+            for idx, rgb in self.source.frames(range(frame, frame + 16)):  # read ahead: propagation walks forwards
                 ti = int(np.searchsorted(self.det.frames, idx))
                 if ti < len(self.det.frames) and self.det.frames[ti] == idx:
                     self._cache[ti] = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)

@@ -1,0 +1,74 @@
+"""The editing engine on the Pose2Sim single-person demo: initialisation, snapping, the scripted user."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from polypose.body.fit import body_points_confidence
+from polypose.edit.init import monocular_pinhole_track, monocular_track, person_slots
+from polypose.edit.log import EditLog
+from polypose.edit.pose import HANDLES
+from polypose.edit.scripted_user import ScriptedUserOptions, load_pose2sim_case, run_scripted_user
+from polypose.edit.session import EditSession, VideoMedia
+from polypose.skeleton import BLAZEPOSE33
+
+
+@pytest.fixture(scope="module")
+def case(pose2sim_demo, blazepose_models):
+    return load_pose2sim_case("cam01")
+
+
+def _detector_px(case):
+    det = case.detections
+    slot = person_slots(det)
+    T = len(slot)
+    s = np.maximum(slot, 0)
+    return body_points_confidence(det.keypoints[np.arange(T), s].astype(float), BLAZEPOSE33,
+                                  det.visibility[np.arange(T), s].astype(float))
+
+
+@pytest.mark.parametrize("projection", ["weak", "pinhole"])
+def test_initialisation_puts_the_body_on_the_detections(case, projection):
+    track = (monocular_track(case.detections, fps=case.fps) if projection == "weak"
+             else monocular_pinhole_track(case.detections, case.camera, fps=case.fps))
+    assert 1.4 < track.shape.height_m < 2.1
+    px, conf = _detector_px(case)
+    P = track.positions()
+    proj = np.stack([track.view(t).project(P[t]) for t in range(track.n_frames)])
+    err = np.linalg.norm(proj - px, axis=-1)[conf > 0.5]
+    assert np.median(err) < 20.0  # measured: 9-10 px; the model's own 3D is not exactly its 2D
+    if projection == "pinhole":  # the root lands at the person's distance (the reference says 3.2 m)
+        assert abs(np.median(track.root[:, 2]) - np.nanmedian(case.reference_cam[:, 0, 2])) < 0.5
+
+
+def test_masks_and_snapping_on_real_frames(case, tmp_path):
+    track = monocular_track(case.detections, fps=case.fps)
+    session = EditSession(EditLog(tmp_path / "e.sqlite", track), VideoMedia(case.source, case.detections))
+    mask = session.media.mask(50)
+    assert mask is not None and mask.shape == (1920, 1080)
+    px = session.handles_px(50)
+    inside = mask[np.clip(px[:, 1].astype(int), 0, 1919), np.clip(px[:, 0].astype(int), 0, 1079)] >= 128
+    assert inside.mean() > 0.7  # the projected joints fall on the person's mask
+    applied = 0
+    for j in HANDLES:
+        out, res = session.snap(50, j)
+        applied += int(res.applied)
+        assert (out is not None) == res.applied
+    assert applied >= 8  # measured 13 of 15
+    assert session.undo()
+
+
+def test_scripted_user_drags_reduce_keyframe_error_and_the_log_replays(case, tmp_path):
+    track = monocular_track(case.detections, fps=case.fps)
+    path = tmp_path / "edit.sqlite"
+    session = EditSession(EditLog(path, track), VideoMedia(case.source, case.detections))
+    opts = ScriptedUserOptions(keyframe_every=25, drags_per_keyframe=4)
+    report = run_scripted_user(session, case.reference_px, case.reference_cam, options=opts)
+    j = report.as_json()
+    assert j["edits_per_100_frames"] <= 10
+    assert report.keyframe_error_2d_after_px < 0.8 * report.keyframe_error_2d_before_px
+    assert np.isfinite([report.mpjpe_after_mm, report.pa_mpjpe_after_mm, report.ms_per_drag]).all()
+    again = EditLog(path).current()
+    np.testing.assert_allclose(again.local, session.track.local, atol=1e-12)
+    np.testing.assert_allclose(again.weak, session.track.weak, atol=1e-12)
