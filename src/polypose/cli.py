@@ -458,6 +458,38 @@ def eval_sim(
                   f"{result['people_per_frame']} people per frame over {result['frames']} frames")
 
 
+@app.command()
+def edit(
+    input_path: Annotated[Path, typer.Argument(metavar="INPUT",
+                                               help="a video, or a session folder (videos + calibration)")],
+    host: Annotated[str, typer.Option(help="interface to serve on; other than loopback, a token is required")]
+    = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="port")] = 8765,
+    session_dir: Annotated[Path | None, typer.Option(help="where the editing session lives (default: beside the "
+                                                           "video, or SESSION/edit)")] = None,
+    open_browser: Annotated[bool, typer.Option("--open", help="open a browser tab")] = False,
+) -> None:
+    """The browser editor: correct the 3D poses over the video frames; every edit is saved as it is made."""
+    import ipaddress
+    import secrets
+
+    from .app.server import serve
+    from .app.sessions import open_editing_session
+
+    opened = open_editing_session(input_path, session_dir)
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host == "localhost"
+    token = None if loopback else secrets.token_urlsafe(18)
+    url = f"http://{host}:{port}/" + (f"?token={token}" if token else "")
+    console.print(f"{opened.description}\nediting session: {opened.folder}\neditor: {url}")
+    if token:
+        console.print("[bold]this editor is reachable from other machines: share the URL above (with its token) "
+                      "only with people who may edit[/bold]")
+    serve(opened, host, port, token, open_browser)
+
+
 @eval_app.command("edit")
 def eval_edit(
     camera: Annotated[str, typer.Option(help="the camera whose monocular reconstruction is edited")] = "cam01",

@@ -54,12 +54,17 @@ class BodyFit:
 
     def to_skeleton(self, skeleton: Skeleton) -> FloatArray:
         """(T, J, 3) m: the fitted joints in a polypose skeleton (by name; NaN for joints the body lacks)."""
-        canon = np.full(self.positions.shape[:1] + (len(TARGETS), 3), np.nan)
-        for j, name in enumerate(JOINTS):
-            if name in TO_CANONICAL:
-                canon[:, TARGETS.index(TO_CANONICAL[name])] = self.positions[:, j]
-        canon[:, TARGETS.index("head_top")] = self.positions[:, 24]
-        return convert_joints(canon, TARGETS, skeleton)[0]
+        return skeleton_from_body(self.positions, skeleton)
+
+
+def skeleton_from_body(positions: FloatArray, skeleton: Skeleton) -> FloatArray:
+    """(T, J, 3) m: body points (T, 25, 3) as a polypose skeleton's joints (by name; NaN for those the body lacks)."""
+    canon = np.full(positions.shape[:1] + (len(TARGETS), 3), np.nan)
+    for j, name in enumerate(JOINTS):
+        if name in TO_CANONICAL:
+            canon[:, TARGETS.index(TO_CANONICAL[name])] = positions[:, j]
+    canon[:, TARGETS.index("head_top")] = positions[:, 24]
+    return convert_joints(canon, TARGETS, skeleton)[0]
 
 
 def body_points(points: FloatArray, skeleton: Skeleton, confidence: FloatArray | None = None

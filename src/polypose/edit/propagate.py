@@ -262,21 +262,24 @@ class _Problem:
     def _prior_jacobian(self) -> sp.csr_matrix:
         tau, k = self.tau, self.k
         n_pairs = tau + (1 if self.theta_after is not None else 0)
-        rows, cols, vals = [], [], []
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
         for q in range(n_pairs):  # pair q: θ'_{q} − θ'_{q-1} in window indices (q = 0: against the edited frame)
             r = q * 72 + np.arange(72)
-            if q < tau:
-                rows.append(r), cols.append(q * k + np.arange(72)), vals.append(np.ones(72))
-            if q >= 1:
-                rows.append(r), cols.append((q - 1) * k + np.arange(72)), vals.append(-np.ones(72))
+            for frame, sign in ((q, 1.0), (q - 1, -1.0)):
+                if 0 <= frame < tau:
+                    rows.append(r)
+                    cols.append(frame * k + np.arange(72))
+                    vals.append(np.full(72, sign))
         D = sp.csr_matrix((np.concatenate(vals) * np.sqrt(self.opts.lambda_smooth),
                            (np.concatenate(rows), np.concatenate(cols))), shape=(n_pairs * 72, self.n))
         if self.weak is not None:
             wts = np.r_[np.full(2, np.sqrt(self.opts.lambda_t)), np.full(2, np.sqrt(self.opts.lambda_s))]
         else:
             wts = np.full(3, np.sqrt(self.opts.lambda_t))
-        cols = (np.arange(tau)[:, None] * k + 72 + np.arange(self.nc)).ravel()
-        M = sp.csr_matrix((np.tile(wts, tau), (np.arange(tau * self.nc), cols)), shape=(tau * self.nc, self.n))
+        cam_cols = (np.arange(tau)[:, None] * k + 72 + np.arange(self.nc)).ravel()
+        M = sp.csr_matrix((np.tile(wts, tau), (np.arange(tau * self.nc), cam_cols)), shape=(tau * self.nc, self.n))
         cols_t = (np.arange(tau)[:, None] * k + np.arange(72)).ravel()
         K = sp.csr_matrix((np.full(tau * 72, np.sqrt(self.opts.lambda_theta)), (np.arange(tau * 72), cols_t)),
                           shape=(tau * 72, self.n))

@@ -8,14 +8,17 @@ camera of the rig projects it (``views``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..body.fit import skeleton_from_body
 from ..body.model import BodyModel, Shape, forward_kinematics
 from ..camera import Rig, WeakPerspectiveCamera
 from ..conventions import FloatArray
+from ..reconstruction import JointStatus, Reconstruction
+from ..skeleton import SHELF14, Skeleton
 from .pose import Pose
 from .views import PinholeView, View, WeakView
 
@@ -93,6 +96,22 @@ class BodyTrack:
     def positions(self) -> FloatArray:
         """(T, 25, 3) m body points of every frame (24 joints + head top)."""
         return forward_kinematics(self.model, self.local, self.root)[0]
+
+    def to_reconstruction(self, skeleton: Skeleton = SHELF14) -> Reconstruction:
+        """The edited body as a Reconstruction (one person, id 0).
+
+        ``skeleton``: default SHELF14, every joint of which is a body point. Monocular tracks are in the
+        camera-aligned model frame (x right, y down, z away, pelvis at the origin; ``provenance['frame']`` says so);
+        multi-view tracks in the rig's world frame.
+        """
+        pts = skeleton_from_body(self.positions(), skeleton)[:, None]  # (T, 1, J, 3)
+        T, J = pts.shape[0], pts.shape[2]
+        ok = np.isfinite(pts).all(-1)
+        frame = "world (z up)" if self.rig is not None else "camera-aligned model frame (x right, y down, z away)"
+        return Reconstruction(skeleton, self.frames.astype(np.int64), self.fps, np.array([0], np.int64), pts,
+                              ok.astype(float), np.where(ok, JointStatus.TRIANGULATED, JointStatus.MISSING).astype(
+                                  np.int8), np.full((T, 1, J), np.nan), np.zeros((T, 1, J), np.int32), self.rig,
+                              {"edited": True, "frame": frame, "shape": asdict(self.shape)})
 
     def with_frames(self, idx: NDArray[np.intp], local: FloatArray, root: FloatArray, weak: FloatArray | None
                     ) -> BodyTrack:

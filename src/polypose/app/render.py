@@ -1,0 +1,94 @@
+"""What the editor draws: SVG overlays of the projected body over a frame, and the fixed side/top views.
+
+Pure functions from arrays to SVG text (no UI imports), so they are tested without a browser. Coordinates are
+display pixels: image pixels times the display ``scale``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..body.model import JOINTS, PARENTS
+from ..conventions import FloatArray
+from ..edit.pose import HANDLES, JOINT_CLASS, JointClass
+
+#: Handle colours by joint class (fixed-based joints have no handle).
+CLASS_COLOURS = {JointClass.FIRST_LEVEL: "#ff9800", JointClass.SECOND_LEVEL: "#e53935",
+                 JointClass.END_EFFECTOR: "#1e88e5"}
+HANDLE_RADIUS_PX = 9
+
+
+def _bones(P2: FloatArray) -> list[tuple[FloatArray, FloatArray]]:
+    out = [(P2[int(PARENTS[j])], P2[j]) for j in range(1, 24)]
+    out.append((P2[JOINTS.index("head")], P2[24]))
+    return [(a, b) for a, b in out if np.isfinite(a).all() and np.isfinite(b).all()]
+
+
+def overlay_svg(points_px: FloatArray, cloud_px: FloatArray | None, scale: float, selected: int | None = None,
+                box_px: FloatArray | None = None, handles: bool = True, colour: str = "#00e676") -> str:
+    """The projected body: a grey point cloud, bones, the 15 handles (ids ``h-<joint name>``), the camera box.
+
+    ``points_px`` (25, 2) body points, ``cloud_px`` (M, 2) surface samples, both in image pixels.
+    """
+    P = np.asarray(points_px, float) * scale
+    parts = []
+    if cloud_px is not None:
+        C = np.asarray(cloud_px, float) * scale
+        C = C[np.isfinite(C).all(-1)]
+        parts.append('<g fill="#bdbdbd" fill-opacity="0.35">' + "".join(
+            f'<circle cx="{x:.1f}" cy="{y:.1f}" r="1.6"/>' for x, y in C) + "</g>")
+    parts.append(f'<g stroke="{colour}" stroke-width="2.5" stroke-linecap="round">' + "".join(
+        f'<line x1="{a[0]:.1f}" y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}"/>' for a, b in _bones(P)) + "</g>")
+    if box_px is not None:
+        x0, y0, x1, y1 = np.asarray(box_px, float) * scale
+        parts.append(f'<rect id="camera-box" x="{x0:.1f}" y="{y0:.1f}" width="{x1 - x0:.1f}" height="{y1 - y0:.1f}" '
+                     'fill="none" stroke="#ffeb3b" stroke-width="2" stroke-dasharray="6 4"/>')
+        parts.append("".join(f'<rect x="{x - 5:.1f}" y="{y - 5:.1f}" width="10" height="10" fill="#ffeb3b"/>'
+                             for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1))))
+    if handles:
+        for j in HANDLES:
+            x, y = P[j]
+            if not (np.isfinite(x) and np.isfinite(y)):
+                continue
+            ring = ' stroke="white" stroke-width="3"' if j == selected else ' stroke="black" stroke-width="1"'
+            parts.append(f'<circle id="h-{JOINTS[j]}" cx="{x:.1f}" cy="{y:.1f}" r="{HANDLE_RADIUS_PX}" '
+                         f'fill="{CLASS_COLOURS[JOINT_CLASS[j]]}"{ring}><title>{JOINTS[j]}</title></circle>')
+    return "".join(parts)
+
+
+def nearest_handle(points_px: FloatArray, x_px: float, y_px: float, max_px: float) -> int | None:
+    """The handle joint whose projection (image px, points (25, 2)) is nearest (x, y), within ``max_px``."""
+    P = np.asarray(points_px, float)[list(HANDLES)]
+    d = np.linalg.norm(P - [x_px, y_px], axis=-1)
+    if not np.isfinite(d).any():
+        return None
+    k = int(np.nanargmin(d))
+    return HANDLES[k] if d[k] <= max_px else None
+
+
+def box_corner(box_px: FloatArray, x_px: float, y_px: float, max_px: float) -> str | None:
+    """``tl``/``tr``/``bl``/``br`` when (x, y) is within ``max_px`` of that corner of the box, else None."""
+    x0, y0, x1, y1 = np.asarray(box_px, float)
+    for name, (cx, cy) in {"tl": (x0, y0), "tr": (x1, y0), "bl": (x0, y1), "br": (x1, y1)}.items():
+        if np.hypot(x_px - cx, y_px - cy) <= max_px:
+            return name
+    return None
+
+
+def ortho_view_svg(positions: FloatArray, axes: tuple[int, int], size_px: int = 220, flip: tuple[bool, bool]
+                   = (False, False), extent_m: float = 2.2, title: str = "") -> str:
+    """A fixed orthographic view of the body points (25, 3) about the pelvis, as a standalone SVG.
+
+    ``axes``: the (horizontal, vertical) axes of the body's frame; ``extent_m`` metres across.
+    """
+    P = np.asarray(positions, float)
+    c = P[0]
+    s = size_px / extent_m
+    uv = np.stack([(P[:, axes[0]] - c[axes[0]]) * (-1 if flip[0] else 1),
+                   (P[:, axes[1]] - c[axes[1]]) * (-1 if flip[1] else 1)], axis=-1) * s + size_px / 2
+    lines = "".join(f'<line x1="{a[0]:.1f}" y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}"/>'
+                    for a, b in _bones(uv))
+    dots = "".join(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3"/>' for x, y in uv[list(HANDLES)])
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{size_px}" height="{size_px}" '
+            f'style="background:#263238"><text x="6" y="16" fill="#eceff1" font-size="12">{title}</text>'
+            f'<g stroke="#80cbc4" stroke-width="2">{lines}</g><g fill="#ffcc80">{dots}</g></svg>')

@@ -1,0 +1,205 @@
+"""The browser editor in a real browser: Debian's chromium driven by Playwright, the server a real `polypose edit`.
+
+Open a session, drag a joint handle with the mouse, check the 3D pose changed and the bone lengths did not, undo,
+redo, reload the page, restart the server, check the edit is still there, export and read the files back.
+Screenshots land in the test's temporary folder (the path is printed with ``pytest -s``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    """`polypose edit VIDEO` in a subprocess."""
+
+    def __init__(self, video: Path, folder: Path, port: int, host: str = "127.0.0.1") -> None:
+        self.video, self.folder, self.port, self.host = video, folder, port, host
+        self.proc: subprocess.Popen[str] | None = None
+        self.output = ""
+
+    def start(self, timeout_s: float = 240.0) -> None:
+        cmd = [sys.executable, "-m", "polypose.cli", "edit", str(self.video), "--session-dir", str(self.folder),
+               "--port", str(self.port), "--host", self.host]
+        log = self.folder.parent / f"server_{self.port}_{time.time_ns()}.log"
+        self.log = log
+        with open(log, "w") as out:
+            # a plain process: NiceGUI changes its behaviour when it sees pytest's variable
+            env = {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
+            self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                         env={**env, "PYTHONUNBUFFERED": "1"})
+        deadline = time.time() + timeout_s
+        while time.time() < deadline:
+            self.output = log.read_text()
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the editor exited: {self.output}")
+            if "ready" in self.output:
+                try:
+                    with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
+                        return
+                except OSError:
+                    pass
+            time.sleep(0.3)
+        raise TimeoutError(f"the editor did not start: {self.output}")
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.proc = None
+
+    def url(self, path: str = "/") -> str:
+        return f"http://127.0.0.1:{self.port}{path}"
+
+    def state(self, t: int = 0) -> dict:
+        with urllib.request.urlopen(self.url(f"/polypose/api/state?t={t}"), timeout=10) as r:
+            return json.loads(r.read())
+
+
+@pytest.fixture(scope="module")
+def video(pose2sim_demo, blazepose_models) -> Path:
+    return pose2sim_demo / "videos" / "cam01.mp4"
+
+
+@pytest.fixture
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield b
+        b.close()
+
+
+def _wait(pred, timeout_s: float = 15.0, what: str = "condition") -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if pred():
+            return
+        time.sleep(0.1)
+    raise TimeoutError(f"timed out waiting for {what}")
+
+
+def _handle_centre(page, joint: str) -> tuple[float, float]:
+    box = page.locator(f"#h-{joint}").bounding_box()
+    assert box is not None, joint
+    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+
+def _drag(page, joint: str, dx: float, dy: float, steps: int = 8) -> list[float]:
+    """Drag a handle with the mouse; the round-trip ms of each move (until the handle is redrawn there)."""
+    x, y = _handle_centre(page, joint)
+    page.mouse.move(x, y)
+    page.mouse.down()
+    trips = []
+    for k in range(1, steps + 1):
+        old = page.locator(f"#h-{joint}").get_attribute("cx")
+        t0 = time.perf_counter()
+        page.mouse.move(x + dx * k / steps, y + dy * k / steps)
+        try:
+            page.wait_for_function(f"document.querySelector('#h-{joint}') && "
+                                   f"document.querySelector('#h-{joint}').getAttribute('cx') !== '{old}'",
+                                   timeout=3000)
+            trips.append((time.perf_counter() - t0) * 1e3)
+        except Exception:  # the constraint may keep the handle where it was for a step
+            pass
+    page.mouse.up()
+    return trips
+
+
+def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browser):
+    port = _free_port()
+    server = Server(video, tmp_path / "edit", port)
+    server.start()
+    shots = tmp_path / "screenshots"
+    shots.mkdir()
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(server.url())
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        page.screenshot(path=str(shots / "1_opened.png"))
+        page.locator("#auto-snap").click()  # the edit below is the drag alone (snapping: engine tests)
+        before = server.state(0)
+        trips = _drag(page, "left_wrist", 45, -35)
+        _wait(lambda: server.state(0)["version"] > before["version"], what="the drag to be recorded")
+        after = server.state(0)
+        page.screenshot(path=str(shots / "2_dragged.png"))
+        P0, P1 = np.array(before["positions_m"]), np.array(after["positions_m"])
+        wrist = after["joints"].index("left_wrist")
+        assert np.linalg.norm(P1[wrist] - P0[wrist]) > 0.02  # the 3D pose changed
+        np.testing.assert_allclose(after["bone_lengths_m"], before["bone_lengths_m"], atol=1e-9)  # bones did not
+        moved_px = np.array(after["handles_px"])[after["handles"].index("left_wrist")]
+        assert np.linalg.norm(moved_px - np.array(before["handles_px"])[before["handles"].index("left_wrist")]) > 30
+        print(f"\nscreenshots: {shots}; drag round trips (ms): median {statistics.median(trips):.0f}, "
+              f"max {max(trips):.0f} over {len(trips)} moves")
+
+        page.keyboard.press("Control+z")  # undo
+        _wait(lambda: server.state(0)["version"] > after["version"], what="undo")
+        np.testing.assert_allclose(server.state(0)["positions_m"], before["positions_m"], atol=1e-9)
+        page.locator("#redo").click()
+        _wait(lambda: np.allclose(server.state(0)["positions_m"], after["positions_m"], atol=1e-9), what="redo")
+
+        page.reload()  # a browser reload: the edit is still drawn where it was left
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        x, y = _handle_centre(page, "left_wrist")
+        img = page.locator("#frame-view img").first.bounding_box()
+        assert img is not None
+        scale = img["height"] / 1920
+        assert abs((x - img["x"]) / scale - moved_px[0]) < 3 and abs((y - img["y"]) / scale - moved_px[1]) < 3
+
+        server.stop(signal.SIGKILL)  # a crash, not a clean stop: the log has every acknowledged edit
+        server.start()
+        page.goto(server.url())
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        np.testing.assert_allclose(server.state(0)["positions_m"], after["positions_m"], atol=1e-9)
+        page.screenshot(path=str(shots / "3_after_restart.png"))
+
+        page.locator("#export").click()
+        exports = tmp_path / "edit" / "exports"
+        _wait(lambda: (exports / "reconstruction.json").is_file() and any(exports.glob("*.trc")), what="export")
+        from polypose.body.fit import skeleton_from_body
+        from polypose.io.reconstruction import read_reconstruction
+        from polypose.skeleton import SHELF14
+
+        recon = read_reconstruction(exports / "reconstruction.json")
+        want = skeleton_from_body(np.array(after["positions_m"])[None], SHELF14)[0]
+        np.testing.assert_allclose(recon.points_3d[0, 0], want, atol=1e-6)
+        trc = next(exports.glob("*.trc")).read_text().splitlines()
+        assert trc[0].startswith("PathFileType") and "left_wrist" in trc[3]
+    finally:
+        server.stop()
+
+
+def test_bad_input_gives_one_clear_line(tmp_path):
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not a video")
+    out = subprocess.run([sys.executable, "-m", "polypose.cli", "edit", str(bad)], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2
+    assert "notes.txt" in out.stderr + out.stdout and "Traceback" not in out.stderr + out.stdout
