@@ -16,6 +16,7 @@ import statistics
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -33,7 +34,7 @@ def _free_port() -> int:
 
 
 class Server:
-    """`polypose edit VIDEO` in a subprocess."""
+    """`polypose edit INPUT` (a video or a session folder) in a subprocess."""
 
     def __init__(self, video: Path, folder: Path, port: int, host: str = "127.0.0.1") -> None:
         self.video, self.folder, self.port, self.host = video, folder, port, host
@@ -192,6 +193,24 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         np.testing.assert_allclose(recon.points_3d[0, 0], want, atol=1e-6)
         trc = next(exports.glob("*.trc")).read_text().splitlines()
         assert trc[0].startswith("PathFileType") and "left_wrist" in trc[3]
+
+        # camera mode: dragging the box moves the projection by the drag (Eq. 1)
+        page.get_by_text("camera", exact=True).click()
+        page.wait_for_selector("#camera-box", timeout=10000)
+        box = page.locator("#camera-box").bounding_box()
+        assert box is not None
+        w0 = server.state(0)["weak"]
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        page.mouse.move(cx + 20, cy + 10, steps=4)
+        page.mouse.up()
+        _wait(lambda: server.state(0)["weak"] != w0, what="the camera-mode drag")
+        w1 = server.state(0)["weak"]
+        scale = img["height"] / 1920
+        dx_px = 20 / scale
+        assert (w1[0] - w0[0]) == pytest.approx(2 / 1080 * dx_px / w0[2], rel=0.05)
+        page.screenshot(path=str(shots / "4_camera_mode.png"))
     finally:
         server.stop()
 
@@ -203,3 +222,72 @@ def test_bad_input_gives_one_clear_line(tmp_path):
                          timeout=120)
     assert out.returncode == 2
     assert "notes.txt" in out.stderr + out.stdout and "Traceback" not in out.stderr + out.stdout
+
+
+def test_other_interfaces_need_the_token(video, tmp_path):
+    port = _free_port()
+    server = Server(video, tmp_path / "edit", port, host="0.0.0.0")
+    server.start()
+    try:
+        line = next(ln for ln in server.output.splitlines() if "token=" in ln)
+        token = line.split("token=")[1].strip()
+        for path in ("/", "/polypose/api/state?t=0", "/polypose/frame/0/0.jpg"):
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(server.url(path), timeout=10)
+            assert err.value.code == 401
+            with pytest.raises(urllib.error.HTTPError):
+                urllib.request.urlopen(server.url(path + ("&" if "?" in path else "?") + "token=wrong"), timeout=10)
+        with urllib.request.urlopen(server.url(f"/?token={token}"), timeout=10) as r:
+            assert r.status == 200
+            cookie = r.headers["set-cookie"].split(";")[0]
+        req = urllib.request.Request(server.url("/polypose/api/state?t=0"), headers={"Cookie": cookie})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            assert json.loads(r.read())["n_frames"] == 100
+        # nothing of the disk is served: paths out of the frame route are not found
+        for path in ("/polypose/frame/0/..%2F..%2Fedit.sqlite", "/polypose/frame/9/0.jpg", "/polypose/frame/0/999.jpg",
+                     "/edit.sqlite", "/../edit.sqlite"):
+            req = urllib.request.Request(server.url(path), headers={"Cookie": cookie})
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(req, timeout=10)
+            assert err.value.code in (404, 422), path
+        big = urllib.request.Request(server.url("/polypose/api/state"), data=b"x" * (2 << 20), method="POST",
+                                     headers={"Cookie": cookie})
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(big, timeout=10)
+        assert err.value.code == 413
+    finally:
+        server.stop()
+
+
+def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, tmp_path, browser):
+    port = _free_port()
+    server = Server(pose2sim_demo, tmp_path / "edit", port)
+    server.start()
+    try:
+        page = browser.new_page(viewport={"width": 1500, "height": 1000})
+        page.goto(server.url())
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        thumbs = page.locator("img[src*='thumb=1']")
+        _wait(lambda: thumbs.count() == 3, what="the three other cameras")
+        page.locator("#auto-snap").click()
+        before = {c: server.state(0) if c == 0 else _state(server, 0, c) for c in range(4)}
+        _drag(page, "right_elbow", 30, 25)
+        _wait(lambda: server.state(0)["version"] > before[0]["version"], what="the drag")
+        page.screenshot(path=str(tmp_path / "multiview.png"))
+        after = {c: _state(server, 0, c) for c in range(4)}
+        np.testing.assert_allclose(after[0]["bone_lengths_m"], before[0]["bone_lengths_m"], atol=1e-9)
+        k = after[0]["handles"].index("right_elbow")
+        for c in range(1, 4):  # the same 3D change, reprojected in the other views
+            moved = np.linalg.norm(np.array(after[c]["handles_px"][k]) - np.array(before[c]["handles_px"][k]))
+            assert moved > 2, f"camera {c}"
+        thumbs.first.click()  # edit in another view
+        _wait(lambda: "/frame/1/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
+              what="the main view to switch to camera 1")
+        print(f"\nmulti-view screenshot: {tmp_path / 'multiview.png'}")
+    finally:
+        server.stop()
+
+
+def _state(server: Server, t: int, camera: int) -> dict:
+    with urllib.request.urlopen(server.url(f"/polypose/api/state?t={t}&camera={camera}"), timeout=10) as r:
+        return json.loads(r.read())

@@ -461,12 +461,16 @@ def eval_sim(
 @app.command()
 def edit(
     input_path: Annotated[Path, typer.Argument(metavar="INPUT",
-                                               help="a video, or a session folder (videos + calibration)")],
+                                               help="a video, a session folder (videos + calibration) or a "
+                                                    "reconstruction.json")],
     host: Annotated[str, typer.Option(help="interface to serve on; other than loopback, a token is required")]
     = "127.0.0.1",
     port: Annotated[int, typer.Option(help="port")] = 8765,
     session_dir: Annotated[Path | None, typer.Option(help="where the editing session lives (default: beside the "
                                                            "video, or SESSION/edit)")] = None,
+    person: Annotated[int | None, typer.Option(help="person id to edit (multi-view; default the first)")] = None,
+    videos: Annotated[Path | None, typer.Option(help="a reconstruction's session folder, when not where it was")]
+    = None,
     open_browser: Annotated[bool, typer.Option("--open", help="open a browser tab")] = False,
 ) -> None:
     """The browser editor: correct the 3D poses over the video frames; every edit is saved as it is made."""
@@ -476,7 +480,7 @@ def edit(
     from .app.server import serve
     from .app.sessions import open_editing_session
 
-    opened = open_editing_session(input_path, session_dir)
+    opened = open_editing_session(input_path, session_dir, person, videos)
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:

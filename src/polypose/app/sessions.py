@@ -93,8 +93,13 @@ def session_folder(input_path: Path) -> Path:
     return input_path.with_name(input_path.stem + ".polypose-edit")
 
 
-def open_editing_session(input_path: str | Path, session_dir: Path | None = None) -> OpenedSession:
-    """Create (first time) or reopen the editing session of a video, a session folder or an edit folder."""
+def open_editing_session(input_path: str | Path, session_dir: Path | None = None, person: int | None = None,
+                         videos: Path | None = None) -> OpenedSession:
+    """Create (first time) or reopen the editing session of a video, a session folder or a reconstruction.
+
+    A reconstruction (``reconstruction.json``) is edited over the videos of the session it came from (its
+    provenance says which; ``videos`` overrides), one ``person`` (default: the first).
+    """
     path = Path(input_path)
     if not path.exists():
         raise MissingInputError("no such video or session folder", path,
@@ -102,13 +107,17 @@ def open_editing_session(input_path: str | Path, session_dir: Path | None = None
     if path.is_dir() and (path / "edit.sqlite").is_file():
         raise PolyposeError(f"{path} is an editing session folder; open the video or session it belongs to "
                             f"(polypose edit <video | session>)")
-    if path.is_file() and path.suffix.lower() not in VIDEO_SUFFIXES:
-        raise PolyposeError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}) nor a session folder")
+    is_recon = path.is_file() and path.suffix.lower() in (".json", ".npz")
+    if path.is_file() and not is_recon and path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise PolyposeError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}), a reconstruction "
+                            "(.json) nor a session folder")
     folder = session_dir or session_folder(path)
     folder.mkdir(parents=True, exist_ok=True)
+    if is_recon:
+        return _open_reconstruction(path, folder, person, videos)
     if path.is_file():
         return _open_video(path, folder)
-    return _open_calibrated(path, folder)
+    return _open_calibrated(path, folder, person)
 
 
 def _open_video(path: Path, folder: Path) -> OpenedSession:
@@ -125,21 +134,33 @@ def _open_video(path: Path, folder: Path) -> OpenedSession:
                          f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)")
 
 
-def _open_calibrated(path: Path, folder: Path) -> OpenedSession:
+def _open_reconstruction(path: Path, folder: Path, person: int | None, videos: Path | None) -> OpenedSession:
+    from ..io.reconstruction import read_reconstruction
+
+    recon = read_reconstruction(path)
+    root = videos or (Path(recon.provenance["session"]) if "session" in recon.provenance else None)
+    if root is None or not root.is_dir():
+        raise MissingInputError("the reconstruction's session folder (its videos) is not found", path,
+                                "give it with --videos SESSION_FOLDER")
+    return _open_calibrated(root, folder, person, recon)
+
+
+def _open_calibrated(path: Path, folder: Path, person: int | None, recon: object = None) -> OpenedSession:
     from ..edit.init import multiview_track
     from ..io.video import open_session
     from ..reconstruct import reconstruct
+    from ..reconstruction import Reconstruction
 
     session = open_session([path])
-    if session.calibration is None:
+    if session.calibration is None and recon is None:
         raise PolyposeError(f"{path}: a session folder for editing needs a calibration (calibration.toml or "
                             "another format polypose reads); for one video, give the video file")
     db = folder / "edit.sqlite"
     if db.exists():
         log = EditLog(db)
     else:
-        recon = reconstruct(session)
-        log = EditLog(db, multiview_track(recon), {"source": str(path.name), "kind": "calibrated"})
+        rec = recon if isinstance(recon, Reconstruction) else reconstruct(session)
+        log = EditLog(db, multiview_track(rec, person), {"source": str(path.name), "kind": "calibrated"})
     track = log.base()
     assert track.rig is not None
     missing = [n for n in track.rig.names if n not in session.camera_names]
