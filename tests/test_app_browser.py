@@ -7,6 +7,7 @@ Screenshots land in the test's temporary folder (the path is printed with ``pyte
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -113,25 +114,31 @@ def _handle_centre(page, joint: str) -> tuple[float, float]:
     return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
 
+TRIP_PROBE = """() => {
+  window.__trips = []; window.__pending = false;
+  const el = document.querySelector('#frame-view');
+  el.addEventListener('mousemove', () => { window.__last = performance.now(); window.__pending = true; }, true);
+  new MutationObserver(() => {
+    if (window.__pending) { window.__trips.push(performance.now() - window.__last); window.__pending = false; }
+  }).observe(el, {subtree: true, childList: true, attributes: true, characterData: true});
+}"""
+
+
 def _drag(page, joint: str, dx: float, dy: float, steps: int = 8) -> list[float]:
-    """Drag a handle with the mouse; the round-trip ms of each move (until the handle is redrawn there)."""
+    """Drag a handle with the mouse; the browser-side round trips in ms (mousemove event → overlay redrawn)."""
+    page.evaluate(TRIP_PROBE)
     x, y = _handle_centre(page, joint)
     page.mouse.move(x, y)
     page.mouse.down()
-    trips = []
     for k in range(1, steps + 1):
         old = page.locator(f"#h-{joint}").get_attribute("cx")
-        t0 = time.perf_counter()
         page.mouse.move(x + dx * k / steps, y + dy * k / steps)
-        try:
+        with contextlib.suppress(Exception):  # the constraint may keep the handle where it was for a step
             page.wait_for_function(f"document.querySelector('#h-{joint}') && "
                                    f"document.querySelector('#h-{joint}').getAttribute('cx') !== '{old}'",
                                    timeout=3000)
-            trips.append((time.perf_counter() - t0) * 1e3)
-        except Exception:  # the constraint may keep the handle where it was for a step
-            pass
     page.mouse.up()
-    return trips
+    return [float(v) for v in page.evaluate("window.__trips")]
 
 
 def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browser):

@@ -87,9 +87,11 @@ class OpenedSession:
 
 
 def session_folder(input_path: Path) -> Path:
-    """Where the editing session of a video or a session folder lives."""
+    """Where the editing session of a video, a session folder or a reconstruction lives."""
     if input_path.is_dir():
         return input_path / "edit"
+    if input_path.name == "reconstruction.json":
+        return input_path.parent / "edit"
     return input_path.with_name(input_path.stem + ".polypose-edit")
 
 
@@ -107,6 +109,8 @@ def open_editing_session(input_path: str | Path, session_dir: Path | None = None
     if path.is_dir() and (path / "edit.sqlite").is_file():
         raise PolyposeError(f"{path} is an editing session folder; open the video or session it belongs to "
                             f"(polypose edit <video | session>)")
+    if path.is_dir() and not (path / "videos").is_dir() and (path / "reconstruction.json").is_file():
+        path = path / "reconstruction.json"  # an output folder (make demo's out/demo): edit its reconstruction
     is_recon = path.is_file() and path.suffix.lower() in (".json", ".npz")
     if path.is_file() and not is_recon and path.suffix.lower() not in VIDEO_SUFFIXES:
         raise PolyposeError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}), a reconstruction "
