@@ -207,3 +207,17 @@ def test_make_demo_leaves_exports_that_read_back(tmp_path, pose2sim_multi, blaze
         # issue 10 asks 1 cm: measured median 6.5 mm, 66-68 % within 1 cm — the reconstruction's bone lengths vary
         # by 1-2.5 cm (sd) over the sequence and a body has one length per bone
         assert np.nanmedian(err) < 0.012 and JOINTS
+    # the new user's next step: `polypose edit OUT` opens the demo's reconstruction over its videos
+    from polypose.app.sessions import open_editing_session
+
+    opened = open_editing_session(tmp_path)
+    assert opened.folder == tmp_path / "edit" and len(opened.camera_names) == 4
+    track = opened.session.track
+    assert track.rig is not None and track.n_frames == len(recon.frames)
+    assert opened.frames_rgb.rgb(0, 2).shape == (1920, 1080, 3)
+    # the body sits on the reconstruction's first person (the body fit's error, not the edit's)
+    from polypose.body.fit import skeleton_from_body
+
+    fitted = skeleton_from_body(track.positions(), recon.skeleton)
+    err = np.linalg.norm(fitted - recon.points_3d[:, 0], axis=-1)
+    assert np.nanmedian(err) < 0.03

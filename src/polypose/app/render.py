@@ -35,8 +35,9 @@ def overlay_svg(points_px: FloatArray, cloud_px: FloatArray | None, scale: float
     if cloud_px is not None:
         C = np.asarray(cloud_px, float) * scale
         C = C[np.isfinite(C).all(-1)]
-        parts.append('<g fill="#bdbdbd" fill-opacity="0.35">' + "".join(
-            f'<circle cx="{x:.1f}" cy="{y:.1f}" r="1.6"/>' for x, y in C) + "</g>")
+        # one path of zero-length round-capped segments: dots, but a single element for the browser to redraw
+        parts.append('<path stroke="#bdbdbd" stroke-opacity="0.45" stroke-width="3.2" stroke-linecap="round" d="'
+                     + "".join(f"M{x:.1f} {y:.1f}h0" for x, y in C) + '"/>')
     parts.append(f'<g stroke="{colour}" stroke-width="2.5" stroke-linecap="round">' + "".join(
         f'<line x1="{a[0]:.1f}" y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}"/>' for a, b in _bones(P)) + "</g>")
     if box_px is not None:

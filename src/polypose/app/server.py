@@ -220,8 +220,11 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
 
     with ui.row().classes("w-full no-wrap items-start"):
         with ui.column():
+            # sanitize=False: the overlay is generated here from numbers and fixed names only (no user text);
+            # DOMPurify on every drag update would cost the round trip
             image = ui.interactive_image(frame_url(0, 0), events=["mousedown", "mousemove", "mouseup"],
-                                         cross=False).style(f"width: {editor.camera_size(0)[0] * sc():.0f}px")
+                                         cross=False, sanitize=False)
+            image.style(f"width: {editor.camera_size(0)[0] * sc():.0f}px")
             image.props("id=frame-view")
             with ui.row().classes("items-center w-full"):
                 play = ui.button(icon="play_arrow").props("id=play dense")
@@ -297,7 +300,7 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                     s = 0.25 * editor.scale(c)
                     p2, _ = editor.points_px(vs.t, c)
                     img = ui.interactive_image(frame_url(c, vs.t, thumb=True), content=overlay_svg(
-                        p2, None, s, handles=False), events=["click"]).style(
+                        p2, None, s, handles=False), events=["click"], sanitize=False).style(
                         f"width: {editor.camera_size(c)[0] * s:.0f}px")
                     img.on_mouse(lambda _e, c=c: switch_camera(c))
                     img.tooltip(f"{name} (click to edit in this view)")
