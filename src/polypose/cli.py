@@ -768,6 +768,47 @@ def active_demo(
 
 
 @app.command()
+def batch(
+    sessions: Annotated[list[Path], typer.Argument(help="session folders (videos/ or polypose sim output)")],
+    steps: Annotated[str, typer.Option(help="comma-separated: detect,calibrate,reconstruct,export")]
+    = "detect,reconstruct,export",
+    ray_address: Annotated[str | None, typer.Option(help="a running Ray cluster (ray start --head ...)")] = None,
+    workers: Annotated[int | None, typer.Option(help="CPUs when Ray starts on this machine (default: all)")] = None,
+    frames: Annotated[str | None, typer.Option(help="frame range a:b:s of recorded sessions")] = None,
+    detect_interval: Annotated[int, typer.Option(help="run the detector every N frames")] = 1,
+    local: Annotated[bool, typer.Option("--local", help="no Ray: the same steps in this process")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
+) -> None:
+    """Run the pipeline on many sessions with Ray: a task per camera for detection, per session for the rest."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .batch import BatchOptions, run_batch, summary_rows
+
+    opts = BatchOptions(tuple(s.strip() for s in steps.split(",") if s.strip()), frames, detect_interval,
+                        ray_address, workers, not local)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, disable=as_json) as bar:
+        task = bar.add_task("batch", total=None)
+
+        def progress(what: str, done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total, description=f"batch: {what} finished")
+
+        results = run_batch(sessions, opts, progress)
+    if as_json:
+        print(json.dumps({"sessions": summary_rows(results)}))
+    else:
+        table = Table(title=f"{len(results)} sessions")
+        for col in ("session", "status", "frames", "people", "steps run", "skipped", "s", "error"):
+            table.add_column(col)
+        for r in results:
+            table.add_row(Path(r.session).name, r.status, str(r.frames), str(r.people), ",".join(r.steps_run),
+                          ",".join(r.steps_skipped), f"{r.seconds:.1f}", r.error[:120])
+        console.print(table)
+    if any(r.status == "failed" for r in results):
+        raise typer.Exit(1)
+
+
+@app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="output folder")] = Path("out/demo"),
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 2,
