@@ -126,10 +126,11 @@ TRIP_PROBE = """() => {
 
 def _drag(page, joint: str, dx: float, dy: float, steps: int = 8) -> list[float]:
     """Drag a handle with the mouse; the browser-side round trips in ms (mousemove event → overlay redrawn)."""
-    page.evaluate(TRIP_PROBE)
     x, y = _handle_centre(page, joint)
     page.mouse.move(x, y)
     page.mouse.down()
+    page.wait_for_timeout(300)  # the press redraws the selection; measure the moves only
+    page.evaluate(TRIP_PROBE)
     for k in range(1, steps + 1):
         old = page.locator(f"#h-{joint}").get_attribute("cx")
         page.mouse.move(x + dx * k / steps, y + dy * k / steps)
@@ -164,6 +165,7 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         np.testing.assert_allclose(after["bone_lengths_m"], before["bone_lengths_m"], atol=1e-9)  # bones did not
         moved_px = np.array(after["handles_px"])[after["handles"].index("left_wrist")]
         assert np.linalg.norm(moved_px - np.array(before["handles_px"])[before["handles"].index("left_wrist")]) > 30
+        assert len(trips) >= 6  # every move came back redrawn (the latency itself is reported, not asserted)
         print(f"\nscreenshots: {shots}; drag round trips (ms): median {statistics.median(trips):.0f}, "
               f"max {max(trips):.0f} over {len(trips)} moves")
 
