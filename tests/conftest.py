@@ -63,3 +63,33 @@ def blazepose_models():
         return BlazePoseModels()
     except PolyposeError as exc:
         pytest.skip(f"BlazePose models unavailable: {exc}")
+
+
+def _ray_env() -> dict[str, str]:
+    return {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}, "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+@pytest.fixture(scope="session")
+def ray_cluster(tmp_path_factory):
+    """A real Ray cluster on this machine: a head node and a second node (1 CPU each) started with `ray start`
+    on free ports, stopped at the end. Yields its address."""
+    import socket
+    import subprocess
+    import sys
+
+    ray = Path(sys.executable).with_name("ray")
+    if not ray.exists():
+        pytest.skip("ray is not installed in this environment")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    common = ["--num-cpus", "1", "--disable-usage-stats"]
+    head = [str(ray), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
+            "--include-dashboard", "false", "--temp-dir", str(tmp_path_factory.mktemp("ray")), *common]
+    try:
+        subprocess.run(head, check=True, capture_output=True, text=True, timeout=120, env=_ray_env())
+        subprocess.run([str(ray), "start", "--address", f"127.0.0.1:{port}", "--node-ip-address", "127.0.0.1",
+                        *common], check=True, capture_output=True, text=True, timeout=120, env=_ray_env())
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120, env=_ray_env())

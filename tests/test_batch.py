@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -19,35 +18,9 @@ import pytest
 
 from conftest import link_session
 
-RAY = Path(sys.executable).with_name("ray")
-pytestmark = pytest.mark.skipif(not RAY.exists(), reason="ray is not installed in this environment")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 def _env() -> dict[str, str]:
     return {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}, "RAY_USAGE_STATS_ENABLED": "0"}
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    """A head node (1 CPU) and a worker node (1 CPU) on this machine, stopped afterwards."""
-    port = _free_port()
-    tmp = tmp_path_factory.mktemp("ray")
-    common = ["--num-cpus", "1", "--disable-usage-stats"]
-    head = [str(RAY), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
-            "--include-dashboard", "false", "--temp-dir", str(tmp), *common]
-    try:
-        subprocess.run(head, check=True, capture_output=True, text=True, timeout=120, env=_env())
-        subprocess.run([str(RAY), "start", "--address", f"127.0.0.1:{port}", "--node-ip-address", "127.0.0.1",
-                        *common], check=True, capture_output=True, text=True, timeout=120, env=_env())
-        yield f"127.0.0.1:{port}"
-    finally:
-        subprocess.run([str(RAY), "stop", "--force"], capture_output=True, timeout=120, env=_env())
 
 
 def _sim_session(root: Path, seed: int) -> Path:
@@ -96,11 +69,11 @@ def _batch(args: list[str]) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def test_batch_on_a_loopback_cluster_equals_a_local_run(cluster, sessions, tmp_path):
+def test_batch_on_a_loopback_cluster_equals_a_local_run(ray_cluster, sessions, tmp_path):
     on_ray = _copy(sessions, tmp_path / "ray")
     local = _copy(sessions, tmp_path / "local")
     steps = ["--steps", "detect,reconstruct,export"]
-    res_ray = _batch([*map(str, on_ray), *steps, "--ray-address", cluster])
+    res_ray = _batch([*map(str, on_ray), *steps, "--ray-address", ray_cluster])
     res_local = _batch([*map(str, local), *steps, "--local"])
     by_name = {Path(r["session"]).name: r for r in res_ray["sessions"]}
     assert [r["status"] for r in res_local["sessions"]] == [r["status"] for r in res_ray["sessions"]]
@@ -118,7 +91,7 @@ def test_batch_on_a_loopback_cluster_equals_a_local_run(cluster, sessions, tmp_p
         for f in sorted((a / "exports").glob("*.trc")):
             assert f.read_text() == (b / "exports" / f.name).read_text()
     assert len(list((on_ray[3] / "batch").glob("detect-cam*.json"))) == 4  # a task per camera
-    again = _batch([*map(str, on_ray), *steps, "--ray-address", cluster])  # a rerun skips what is done
+    again = _batch([*map(str, on_ray), *steps, "--ray-address", ray_cluster])  # a rerun skips what is done
     for r in again["sessions"]:
         if Path(r["session"]).name != "broken":
             assert r["status"] == "skipped" and not r["steps_run"], r

@@ -604,7 +604,8 @@ def _scene_source(data: Path | None, rig: str = "panoptic") -> Any:
     return SceneSource.load(data or find_data_dir(required=True) or Path("."), rig)
 
 
-def _train_agent(source: Any, out: Path, options: Any, label: str, init: Path | None = None) -> Any:
+def _train_agent(source: Any, out: Path, options: Any, label: str, init: Path | None = None,
+                 collector: Any = None) -> Any:
     import torch
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -623,7 +624,7 @@ def _train_agent(source: Any, out: Path, options: Any, label: str, init: Path | 
             bar.update(task, completed=state.update,
                        stats=f"return {ret:+.2f}, completed {done * 100:.0f}%, {state.curve[-1]['cameras']:.1f} cams")
 
-        net, state = train(source.training, val, out, options, report, init)
+        net, state = train(source.training, val, out, options, report, init, collector)
     plot_curve(state.curve, out / "curve.png")
     console.print(f"{label}: {state.update} updates in {state.elapsed_s / 60:.1f} min, best validation return "
                   f"{state.best_val_return:.2f} → {out / 'policy.pt'}, curve {out / 'curve.png'}")
@@ -642,14 +643,33 @@ def active_train(
     init: Annotated[Path | None, typer.Option(help="policy.pt to fine-tune (e.g. a dome policy on drone scenes)")
                     ] = None,
     data: Annotated[Path | None, typer.Option(help="data folder (default ../shared/data)")] = None,
+    workers: Annotated[int | None, typer.Option(help="episode-collecting workers (Ray actors; per-episode random "
+                                                     "streams: the result does not depend on N)")] = None,
+    ray_address: Annotated[str | None, typer.Option(help="a running Ray cluster for the workers")] = None,
+    no_ray: Annotated[bool, typer.Option("--no-ray", help="with --workers: the same collection in this process")]
+    = False,
 ) -> None:
     """Train ACTOR on simulated multi-person scenes in the Panoptic dome (annotation-free REINFORCE)."""
+    import functools
+
+    from .active.data import training_source
+    from .active.distributed import LocalCollector, RayCollector
     from .active.train import TrainOptions
+    from .datasets import find_data_dir
 
     if ablation not in ("", "ob"):
         raise ValueError(f"--ablation must be '' or 'ob', got {ablation!r}")
     opts = TrainOptions(updates=updates, learning_rate=learning_rate, only_blob=ablation == "ob", seed=seed)
-    _train_agent(_scene_source(data, rig), out, opts, "ACTOR-ob" if ablation else "ACTOR", init)
+    collector = None
+    if workers is not None or ray_address is not None:
+        factory = functools.partial(training_source, str(data or find_data_dir(required=True) or Path(".")), rig)
+        collector = (LocalCollector(factory) if no_ray
+                     else RayCollector(factory, workers or 1, ray_address, only_blob=opts.only_blob))
+    try:
+        _train_agent(_scene_source(data, rig), out, opts, "ACTOR-ob" if ablation else "ACTOR", init, collector)
+    finally:
+        if collector is not None:
+            collector.close()
 
 
 @active_app.command("eval")

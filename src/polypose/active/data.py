@@ -95,3 +95,8 @@ def panoptic_episodes(gt_dir: Path, calibration: Path, model: DetectorModel | No
         return episode_from_people(rng, rig.rig, chunk, detector)
 
     return n, get
+
+
+def training_source(data_dir: str | Path, rig: str = "panoptic") -> Callable[[np.random.Generator, int], Episode]:
+    """The training episode source of a data folder and rig (picklable by reference: what each worker loads)."""
+    return SceneSource.load(Path(data_dir), rig).training

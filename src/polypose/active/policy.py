@@ -89,21 +89,29 @@ class PolicySelector:
     """
 
     def __init__(self, net: PolicyNet, precision: Precision | None = None, sample: bool = False,
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None, keep_inputs: bool = False) -> None:
         self.net, self.precision, self.sample = net, precision or Precision(25.0, 50.0), sample
         self.rng = rng or np.random.default_rng(0)
         self.log_probs: list[torch.Tensor] = []
+        #: keep_inputs: every sampled step's network inputs and action, instead of a log-probability graph
+        #: (``polypose.active.distributed``: the learner recomputes the log-probabilities)
+        self.keep_inputs = keep_inputs
+        self.steps: list[tuple[tuple[np.ndarray, np.ndarray, np.ndarray], float, float]] = []
 
     def next_camera(self, view: ActiveView) -> int:
         """The camera nearest to the sampled (or mean) direction relative to the current camera."""
-        with torch.set_grad_enabled(self.sample):
-            mu_a, mu_e = self.net(*_tensors(view))
+        inputs = _tensors(view)
+        with torch.set_grad_enabled(self.sample and not self.keep_inputs):
+            mu_a, mu_e = self.net(*inputs)
         if self.sample:
             a = float(self.rng.vonmises(float(mu_a.detach()), self.precision.azimuth))
             e = float(self.rng.vonmises(float(mu_e.detach()), self.precision.elevation))
-            lp = von_mises_log_prob(torch.tensor(a), mu_a[0], self.precision.azimuth) + von_mises_log_prob(
-                torch.tensor(e), mu_e[0], self.precision.elevation)
-            self.log_probs.append(lp)
+            if self.keep_inputs:
+                self.steps.append((tuple(t.numpy() for t in inputs), a, e))  # type: ignore[arg-type]
+            else:
+                lp = von_mises_log_prob(torch.tensor(a), mu_a[0], self.precision.azimuth) + von_mises_log_prob(
+                    torch.tensor(e), mu_e[0], self.precision.elevation)
+                self.log_probs.append(lp)
             rel_a, rel_e = a, float(np.clip(e, -KAPPA, KAPPA))
         else:
             rel_a, rel_e = float(mu_a.detach()), float(mu_e.detach())

@@ -114,6 +114,20 @@ def collect(net: PolicyNet, episodes: Sequence[Episode], precision: Precision, b
                                 "cameras": float(np.mean(cams))}
 
 
+def _collect_with(collector: Any, net: PolicyNet, update: int, precision: Precision, opts: TrainOptions
+                  ) -> tuple[list[torch.Tensor], list[float], dict[str, float]]:
+    from .distributed import Job
+    from .distributed import log_probs as recompute
+
+    jobs = [Job(opts.seed, update, k, opts.batch_sequences) for k in range(opts.batch_sequences)]
+    rollouts = collector.collect(net, jobs, precision, opts.budget)
+    returns = [g for r in rollouts for view in r.rewards for g in returns_to_go(view)]
+    total = [float(np.sum(view)) for r in rollouts for view in r.rewards]
+    stats = {"return": float(np.mean(total)), "completed": float(np.mean([c for r in rollouts for c in r.completed])),
+             "cameras": float(np.mean([r.mean_cameras for r in rollouts]))}
+    return recompute(net, rollouts, precision), returns, stats
+
+
 def validate(net: PolicyNet, episodes: Sequence[Episode], budget: int) -> dict[str, float]:
     """Mean return, completion and cameras per active-view of the deterministic policy (no truth)."""
     total, done, cams = [], [], []
@@ -144,12 +158,13 @@ def load_policy(path: str | Path) -> PolicyNet:
 
 
 def train(source: EpisodeSource, validation: Sequence[Episode], out: str | Path, options: TrainOptions | None = None,
-          progress: Callable[[TrainState], None] | None = None, init: str | Path | None = None
-          ) -> tuple[PolicyNet, TrainState]:
+          progress: Callable[[TrainState], None] | None = None, init: str | Path | None = None,
+          collector: Any = None) -> tuple[PolicyNet, TrainState]:
     """Train (or resume) a policy; writes ``checkpoint.pt``, ``policy.pt`` (best on validation), ``curve.json``.
 
     ``init``: start from a trained policy (fine-tuning, e.g. a dome policy on drone scenes, §4.3) unless a checkpoint
-    of this run exists.
+    of this run exists. ``collector``: a ``polypose.active.distributed`` collector (local or Ray actors) that rolls
+    the episodes out with per-episode random streams; None = this process with one sequential stream (``source``).
     """
     opt_ = options or TrainOptions()
     out = Path(out)
@@ -175,8 +190,11 @@ def train(source: EpisodeSource, validation: Sequence[Episode], out: str | Path,
         frac = state.update / opt_.updates
         for g in optim.param_groups:
             g["lr"] = opt_.learning_rate * (0.5 if frac >= 0.4 else 1.0) * (0.5 if frac >= 0.8 else 1.0)
-        episodes = [source(rng, state.update * opt_.batch_sequences + k) for k in range(opt_.batch_sequences)]
-        log_probs, returns, stats = collect(net, episodes, Precision.annealed(frac), opt_.budget, rng)
+        if collector is None:
+            episodes = [source(rng, state.update * opt_.batch_sequences + k) for k in range(opt_.batch_sequences)]
+            log_probs, returns, stats = collect(net, episodes, Precision.annealed(frac), opt_.budget, rng)
+        else:
+            log_probs, returns, stats = _collect_with(collector, net, state.update, Precision.annealed(frac), opt_)
         if log_probs:
             loss = reinforce_loss(log_probs, returns)
             optim.zero_grad()
