@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale clean
 
 all: test
 
@@ -47,7 +47,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit
+bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -72,3 +72,6 @@ clean:
 
 bench-edit: $(STAMP)
 	$(VENV)/bin/python bench/bench_edit.py --out bench/RESULTS_edit.md
+
+bench-scale: $(STAMP)
+	$(VENV)/bin/python bench/bench_scale.py --out bench/RESULTS_scale.md

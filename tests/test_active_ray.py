@@ -32,3 +32,14 @@ def test_training_on_ray_actors_equals_the_local_run(ray_cluster, data_dir, tmp_
     start = PolicyNet()
     assert any(not torch.equal(a, b) for a, b in zip(net_a.state_dict().values(), start.state_dict().values(),
                                                        strict=True))
+
+
+def test_active_train_cli_with_workers(data_dir, tmp_path):
+    from typer.testing import CliRunner
+
+    from polypose.cli import app
+
+    r = CliRunner().invoke(app, ["active", "train", "--out", str(tmp_path), "--updates", "2", "--workers", "2",
+                                 "--no-ray", "--data", str(data_dir)])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "policy.pt").is_file() and (tmp_path / "checkpoint.pt").is_file()

@@ -133,7 +133,10 @@ class _Worker:
     """A Ray actor: its own episode source and network copy."""
 
     def __init__(self, factory: SourceFactory, only_blob: bool) -> None:
-        torch.set_num_threads(1)
+        import numba
+
+        torch.set_num_threads(1)  # one CPU per actor: the simulator's numba kernels and torch stay on it
+        numba.set_num_threads(1)
         self.source = factory()
         self.net = PolicyNet(only_blob=only_blob)
 
