@@ -226,22 +226,22 @@ class EditLog:
 
     def undo(self, expected_version: int | None = None) -> Diff | None:
         """Mark the last active edit undone; its diff (to apply backwards), or None when there is nothing to undo."""
-        with self._tx():
-            row = self.db.execute("SELECT seq, diff FROM edits WHERE undone = 0 ORDER BY seq DESC LIMIT 1").fetchone()
-            if row is None:
-                return None
-            self._bump(expected_version)
-            self.db.execute("UPDATE edits SET undone = 1 WHERE seq = ?", (row[0],))
-        return Diff.from_bytes(row[1])
+        return self._toggle(undone=False, expected_version=expected_version)
 
     def redo(self, expected_version: int | None = None) -> Diff | None:
         """Re-apply the first undone edit; its diff, or None when there is nothing to redo."""
+        return self._toggle(undone=True, expected_version=expected_version)
+
+    def _toggle(self, undone: bool, expected_version: int | None) -> Diff | None:
+        """Flip the undone flag of the last active edit (undo) or of the first undone one (redo)."""
+        order = "ASC" if undone else "DESC"
         with self._tx():
-            row = self.db.execute("SELECT seq, diff FROM edits WHERE undone = 1 ORDER BY seq LIMIT 1").fetchone()
+            row = self.db.execute(f"SELECT seq, diff FROM edits WHERE undone = ? ORDER BY seq {order} LIMIT 1",
+                                  (int(undone),)).fetchone()
             if row is None:
                 return None
             self._bump(expected_version)
-            self.db.execute("UPDATE edits SET undone = 0 WHERE seq = ?", (row[0],))
+            self.db.execute("UPDATE edits SET undone = ? WHERE seq = ?", (int(not undone), row[0]))
         return Diff.from_bytes(row[1])
 
     def close(self) -> None:

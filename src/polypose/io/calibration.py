@@ -57,7 +57,7 @@ def _camera(path: Path, name: str, K: Any, dist: Any, R: Any, t: Any, size: Any)
 def _load_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:  # a truncated export, or not text at all
         raise FileFormatError(f"not valid JSON ({exc})", path, "the file may be truncated; re-export it") from exc
 
 

@@ -100,8 +100,8 @@ def _euler(axes: str, angles_deg: FloatArray) -> FloatArray:
 def read_bvh(path: str | Path) -> MocapData:
     """Read a BVH file (hierarchy + motion)."""
     path = _existing(path)
-    tokens = path.read_text().split()
-    with _reading(path, "BVH"):
+    with _reading(path, "BVH"):  # (a binary file fails to decode: a ValueError too)
+        tokens = path.read_text().split()
         if not tokens or tokens[0] != "HIERARCHY":
             raise ValueError("it does not start with HIERARCHY")
         names, parents, offsets, channels, i = _bvh_hierarchy(tokens)
@@ -212,8 +212,8 @@ class AsfSkeleton:
 def read_asf(path: str | Path) -> AsfSkeleton:
     """Read an Acclaim ASF skeleton (CMU's mocap skeletons)."""
     path = _existing(path)
-    text = path.read_text()
     with _reading(path, "ASF"):
+        text = path.read_text()
         sections = {m.group(1): m.group(2) for m in re.finditer(r"^:(\w+)(.*?)(?=^:|\Z)", text, re.M | re.S)}
         units = dict(line.split()[:2] for line in sections.get("units", "").strip().splitlines() if line.strip())
         root_fields = _fields(sections["root"])

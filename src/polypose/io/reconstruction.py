@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..camera import Camera, Rig
-from ..errors import FileFormatError, MissingInputError
+from ..errors import FileFormatError, MissingInputError, PolyposeError
 from ..reconstruction import Reconstruction
 from ..skeleton import get_skeleton
 from .atomic import atomic_write, atomic_write_bytes
@@ -74,9 +74,11 @@ def read_reconstruction(path: str | Path) -> Reconstruction:
             raise FileFormatError(f"not a {FORMAT} file", path, "pass the .json written by polypose reconstruct")
         with np.load(path.with_name(doc["arrays"])) as z:
             arrays = {k: z[k] for k in ARRAYS}
-    except (OSError, KeyError, ValueError) as exc:
+        return Reconstruction(get_skeleton(doc["skeleton"]), np.asarray(doc["frames"], np.int64), float(doc["fps"]),
+                              np.asarray(doc["person_ids"], np.int64), arrays["points_3d"], arrays["confidence"],
+                              arrays["status"], arrays["reproj_error_px"], arrays["n_views"], _rig_from(doc["rig"]),
+                              doc.get("provenance", {}))
+    except PolyposeError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError) as exc:  # ValueError: also arrays of the wrong shapes
         raise FileFormatError(f"unreadable reconstruction ({exc})", path, "write it again") from exc
-    return Reconstruction(get_skeleton(doc["skeleton"]), np.asarray(doc["frames"], np.int64), float(doc["fps"]),
-                          np.asarray(doc["person_ids"], np.int64), arrays["points_3d"], arrays["confidence"],
-                          arrays["status"], arrays["reproj_error_px"], arrays["n_views"], _rig_from(doc["rig"]),
-                          doc.get("provenance", {}))

@@ -1,0 +1,180 @@
+"""The bad-input matrix (issue 11): every reader, every kind of broken file → one PolyposeError naming the file.
+
+Broken files are made from real ones (../shared/data, the Pose2Sim demo): empty, truncated to 40 %, another
+format's bytes, and, for calibrations, NaN numbers, a zero focal length and a non-orthonormal rotation.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from polypose.errors import PolyposeError
+
+PNG = b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4
+
+
+def _readers(data: Path, demo: Path) -> dict[str, tuple[Path, Callable[[Path], object]]]:
+    from polypose.io.calibration import read_calibration
+    from polypose.io.mocap import read_bvh
+    from polypose.io.reconstruction import read_reconstruction
+
+    bvh = sorted((data / "mocap" / "cmu_bvh").glob("*.bvh"))[0]
+    return {
+        "panoptic calibration": (data / "panoptic" / "calibration_160906.json", read_calibration),
+        "shelf calibration": (data / "shelf" / "calibration_metres.json", read_calibration),
+        "voxelpose calibration": (data / "campus" / "calibration_voxelpose.json", read_calibration),
+        "qualisys calibration": (demo / "calibration" / "Calib.qca.txt", read_calibration),
+        "toml calibration": (demo / "calibration.toml", read_calibration),
+        "bvh": (bvh, read_bvh),
+        "reconstruction": (Path(__file__).parent / "data" / "reconstruction_small.json", read_reconstruction),
+    }
+
+
+CORRUPTIONS: dict[str, Callable[[bytes], bytes]] = {
+    "empty": lambda b: b"",
+    "truncated": lambda b: b[: int(len(b) * 0.4)],
+    "other format": lambda b: PNG,
+    "text noise": lambda b: b"this is not the file you are looking for\n" * 20,
+}
+
+
+@pytest.fixture(scope="module")
+def readers(data_dir, pose2sim_demo):
+    return _readers(data_dir, pose2sim_demo)
+
+
+@pytest.mark.parametrize("corruption", list(CORRUPTIONS))
+@pytest.mark.parametrize("reader", ["panoptic calibration", "shelf calibration", "voxelpose calibration",
+                                    "qualisys calibration", "toml calibration", "bvh"])
+def test_broken_files_give_one_clear_error(readers, reader, corruption, tmp_path):
+    src, read = readers[reader]
+    bad = tmp_path / src.name
+    bad.write_bytes(CORRUPTIONS[corruption](src.read_bytes()))
+    with pytest.raises(PolyposeError) as err:
+        read(bad)
+    assert src.name in str(err.value), str(err.value)
+
+
+def _toml_variant(demo: Path, tmp: Path, edit: Callable[[dict], None]) -> Path:
+    import tomllib
+
+    import tomli_w
+
+    doc = tomllib.loads((demo / "calibration.toml").read_text())
+    edit(doc)
+    out = tmp / "calibration.toml"
+    out.write_text(tomli_w.dumps(doc))
+    return out
+
+
+@pytest.mark.parametrize("what", ["nan translation", "zero focal", "negative focal", "non-orthonormal rotation",
+                                  "inf distortion", "zero image size"])
+def test_impossible_calibration_values(pose2sim_demo, tmp_path, what):
+    from polypose.io.calibration import read_calibration
+
+    def edit(doc: dict) -> None:
+        cam = doc["cam_01"]
+        if what == "nan translation":
+            cam["translation"][0] = float("nan")
+        elif what == "zero focal":
+            cam["matrix"][0][0] = 0.0
+        elif what == "negative focal":
+            cam["matrix"][1][1] = -1200.0
+        elif what == "non-orthonormal rotation":
+            cam["rotation"] = [0.0, 0.0, 0.0]  # a valid Rodrigues vector; the matrix test is below
+        elif what == "inf distortion":
+            cam["distortions"][0] = float("inf")
+        else:
+            cam["size"] = [0.0, 0.0]
+
+    path = _toml_variant(pose2sim_demo, tmp_path, edit)
+    if what == "non-orthonormal rotation":  # TOML stores Rodrigues vectors: make the matrix form instead
+        from polypose.io.calibration import write_opencv_calibration
+
+        rig = read_calibration(path)
+        intri, extri = write_opencv_calibration(rig, tmp_path / "cv")
+        text = extri.read_text()
+        i = text.index("Rot_")
+        j = text.index("data: [", i) + len("data: [")
+        extri.write_text(text[:j] + "1.5" + text[j + text[j:].index(","):])  # Rot's first entry 1 → 1.5
+        path = intri
+    with pytest.raises(PolyposeError) as err:
+        read_calibration(path)
+    assert path.name in str(err.value) or "extri" in str(err.value), str(err.value)
+
+
+def test_reconstruction_files(tmp_path):
+    from polypose.io.reconstruction import read_reconstruction, write_reconstruction
+    from polypose.reconstruction import JointStatus, Reconstruction
+    from polypose.skeleton import SHELF14
+
+    T, J = 3, len(SHELF14)
+    rec = Reconstruction(SHELF14, np.arange(T), 30.0, np.array([0]), np.zeros((T, 1, J, 3)), np.ones((T, 1, J)),
+                         np.full((T, 1, J), JointStatus.TRIANGULATED, np.int8), np.zeros((T, 1, J)),
+                         np.ones((T, 1, J), np.int32))
+    good = write_reconstruction(rec, tmp_path / "ok" / "reconstruction.json")
+    for name, data in (("empty", b""), ("truncated", good.read_bytes()[:50]), ("png", PNG),
+                       ("wrong", json.dumps({"format": "something else"}).encode())):
+        bad = tmp_path / name / "reconstruction.json"
+        bad.parent.mkdir()
+        bad.write_bytes(data)
+        with pytest.raises(PolyposeError) as err:
+            read_reconstruction(bad)
+        assert "reconstruction.json" in str(err.value), (name, str(err.value))
+    npz = good.with_suffix(".npz")  # wrong shapes in the arrays beside the JSON
+    shutil.copytree(good.parent, tmp_path / "shapes")
+    z = dict(np.load(npz))
+    key = next(k for k in z if z[k].ndim == 4)
+    z[key] = z[key][:, :, :3]
+    np.savez(tmp_path / "shapes" / npz.name, **z)
+    with pytest.raises(PolyposeError):
+        read_reconstruction(tmp_path / "shapes" / good.name)
+
+
+def test_videos_and_sessions(tmp_path, pose2sim_demo):
+    from polypose.io.video import open_session, open_source
+
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(PNG)
+    with pytest.raises(PolyposeError) as err:
+        open_source(bad)
+    assert "broken.mp4" in str(err.value)
+    empty = tmp_path / "empty.mp4"
+    empty.write_bytes(b"")
+    with pytest.raises(PolyposeError):
+        open_source(empty)
+    with pytest.raises(PolyposeError):  # a folder with no videos
+        (tmp_path / "nothing").mkdir()
+        open_session([tmp_path / "nothing"])
+
+
+def test_openpose_detections(tmp_path):
+    from polypose.io.detections import read_openpose_folder
+
+    for name, data in (("empty", b""), ("truncated", b'{"people": [{"pose_keypoints_2d": [1, 2'), ("png", PNG),
+                       ("wrong shape", json.dumps({"people": [{"pose_keypoints_2d": [1.0, 2.0]}]}).encode())):
+        folder = tmp_path / name.replace(" ", "_")
+        folder.mkdir()
+        (folder / "cam_000000000000_keypoints.json").write_bytes(data)
+        with pytest.raises(PolyposeError) as err:
+            read_openpose_folder(folder)
+        assert "keypoints.json" in str(err.value) or folder.name in str(err.value), (name, str(err.value))
+
+
+def test_cli_prints_one_line_and_exits_2(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "calibration.toml"
+    bad.write_bytes(PNG)
+    r = subprocess.run([sys.executable, "-m", "polypose.cli", "info", str(bad)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
+    out = (r.stderr + r.stdout).strip().splitlines()
+    assert len(out) <= 2 and "calibration.toml" in out[0]
