@@ -86,10 +86,15 @@ def ray_cluster(tmp_path_factory):
     common = ["--num-cpus", "1", "--disable-usage-stats"]
     head = [str(ray), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port),
             "--include-dashboard", "false", "--temp-dir", str(tmp_path_factory.mktemp("ray")), *common]
+    # a HOME of its own: Ray 2.60 turns token authentication on for a head that finds ~/.ray/auth_token (a local
+    # ray.init() leaves one), and then refuses the second node; clients still connect from the real HOME
+    env = {**_ray_env(), "HOME": str(tmp_path_factory.mktemp("ray_home"))}
     try:
-        subprocess.run(head, check=True, capture_output=True, text=True, timeout=120, env=_ray_env())
-        subprocess.run([str(ray), "start", "--address", f"127.0.0.1:{port}", "--node-ip-address", "127.0.0.1",
-                        *common], check=True, capture_output=True, text=True, timeout=120, env=_ray_env())
+        for cmd in (head, [str(ray), "start", "--address", f"127.0.0.1:{port}", "--node-ip-address", "127.0.0.1",
+                           *common]):
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+            if r.returncode != 0:
+                raise RuntimeError(f"{' '.join(cmd[1:3])} failed: {r.stderr[-1500:]}")
         yield f"127.0.0.1:{port}"
     finally:
-        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120, env=_ray_env())
+        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120, env=env)

@@ -214,7 +214,8 @@ def test_make_demo_leaves_exports_that_read_back(tmp_path, pose2sim_multi, blaze
     assert opened.folder == tmp_path / "edit" and len(opened.camera_names) == 4
     track = opened.session.track
     assert track.rig is not None and track.n_frames == len(recon.frames)
-    assert opened.frames_rgb.rgb(0, 2).shape == (1920, 1080, 3)
+    w, h = track.rig[2].image_size
+    assert opened.frames_rgb.rgb(0, 2).shape == (h, w, 3)
     # the body sits on the reconstruction's first person (the body fit's error, not the edit's)
     from polypose.body.fit import skeleton_from_body
 
