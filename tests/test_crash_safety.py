@@ -1,0 +1,77 @@
+"""Crash safety of long jobs (issue 11): training killed with SIGKILL resumes from its checkpoint and ends where an
+uninterrupted run ends."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+RUNNER = '''
+import sys
+from pathlib import Path
+import numpy as np
+import torch
+from polypose.active.episode import episode_from_people
+from polypose.active.state import SKELETON
+from polypose.active.train import TrainOptions, train
+from polypose.sim import shipped_model
+from polypose.sim.rigs import ring
+from polypose.skeleton import COCO17, convert_joints
+from polypose.testing import random_people
+
+torch.set_num_threads(1)
+rig = ring(8)
+
+def episode(seed):
+    r = np.random.default_rng(seed)
+    people = np.stack([random_people(r, 2, half_extent_m=1.0, min_separation_m=0.8) for _ in range(3)])
+    return episode_from_people(r, rig, convert_joints(people, COCO17, SKELETON)[0], shipped_model())[0]
+
+train(lambda r, i: episode(i), [episode(99)], Path(sys.argv[1]),
+      TrainOptions(updates=int(sys.argv[2]), batch_sequences=2, checkpoint_every=1, validate_every=4, seed=3))
+'''
+
+
+def _run(script: Path, out: Path, updates: int) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, str(script), str(out), str(updates)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+
+
+def _checkpoint_update(out: Path) -> int:
+    try:
+        return int(torch.load(out / "checkpoint.pt", weights_only=False)["state"]["update"])
+    except Exception:  # not written yet
+        return 0
+
+
+def test_training_killed_resumes_and_equals_an_uninterrupted_run(tmp_path):
+    script = tmp_path / "runner.py"
+    script.write_text(RUNNER)
+    updates = 10
+    straight = _run(script, tmp_path / "straight", updates)
+    assert straight.wait(600) == 0, straight.stderr.read().decode()[-2000:] if straight.stderr else ""
+    victim = _run(script, tmp_path / "killed", updates)
+    deadline = time.time() + 600
+    while _checkpoint_update(tmp_path / "killed") < 3 and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert victim.poll() is None, "the run finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(60)
+    at_kill = _checkpoint_update(tmp_path / "killed")
+    assert 3 <= at_kill < updates
+    again = _run(script, tmp_path / "killed", updates)
+    assert again.wait(600) == 0, again.stderr.read().decode()[-2000:] if again.stderr else ""
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=False)
+    b = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    for k in a["net"]:
+        assert torch.equal(a["net"][k], b["net"][k]), k
+    strip = [{k: v for k, v in row.items() if k != "elapsed_s"} for row in a["state"]["curve"]]
+    assert strip == [{k: v for k, v in row.items() if k != "elapsed_s"} for row in b["state"]["curve"]]
+    curve = json.loads((tmp_path / "killed" / "curve.json").read_text())
+    assert [r["update"] for r in curve] == list(range(1, updates + 1))  # no update redone or lost
