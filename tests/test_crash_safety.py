@@ -75,3 +75,37 @@ def test_training_killed_resumes_and_equals_an_uninterrupted_run(tmp_path):
     assert strip == [{k: v for k, v in row.items() if k != "elapsed_s"} for row in b["state"]["curve"]]
     curve = json.loads((tmp_path / "killed" / "curve.json").read_text())
     assert [r["update"] for r in curve] == list(range(1, updates + 1))  # no update redone or lost
+
+
+def _detect(session: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "polypose.cli", "detect", str(session), "--cameras", "cam01",
+                             "--frames", "0:100"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def test_detection_killed_resumes_without_redoing_a_chunk(tmp_path, pose2sim_demo, blazepose_models):
+    import numpy as np
+
+    from conftest import link_session
+
+    a = link_session(pose2sim_demo, tmp_path / "straight", cameras=("cam01",))
+    b = link_session(pose2sim_demo, tmp_path / "killed", cameras=("cam01",))
+    assert _detect(a).wait(600) == 0
+    victim = _detect(b)
+    deadline = time.time() + 600
+    chunks = lambda: sorted((b / "detections").glob("cam01/*/frames_*.npz"))  # noqa: E731
+    while not chunks() and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert victim.poll() is None, "detection finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(60)
+    first = chunks()
+    assert len(first) == 1  # the first 50 frames were finished and stored; the rest was lost with the process
+    stamp = first[0].stat().st_mtime_ns
+    assert _detect(b).wait(600) == 0
+    assert first[0].stat().st_mtime_ns == stamp  # the finished chunk was not redone
+    za = [np.load(p) for p in sorted((a / "detections").glob("cam01/*/frames_*.npz"))]
+    zb = [np.load(p) for p in chunks()]
+    assert len(za) == len(zb) == 2
+    for x, y in zip(za, zb, strict=True):  # the resumed run's frames equal the uninterrupted run's
+        np.testing.assert_array_equal(x["frames"], y["frames"])
+        np.testing.assert_allclose(x["keypoints"], y["keypoints"], atol=1e-3, equal_nan=True)

@@ -124,8 +124,9 @@ def test_cache_resumes_after_an_interruption(pose2sim_multi, blazepose_models, t
     with pytest.raises(KeyboardInterrupt):
         detect_camera(src, FrameRange(0, 16), cache_dir=tmp_path, progress=crash_after_ten, chunk_frames=4)
     folder = next((tmp_path / "cam02").iterdir())
-    assert sorted(p.name for p in folder.iterdir()) == ["frames_000000_000003.npz", "frames_000004_000007.npz",
-                                                       "meta.json"]  # finished chunks only, no partial file
+    assert sorted(p.name for p in folder.iterdir()) == [  # finished chunks (with their tracking state), no partial
+        "frames_000000_000003.npz", "frames_000004_000007.npz", "meta.json", "tracker_after_000003.json",
+        "tracker_after_000007.json"]
     calls = []
     cam = detect_camera(src, FrameRange(0, 16), cache_dir=tmp_path, progress=lambda *a: calls.append(a[1]),
                         chunk_frames=4)

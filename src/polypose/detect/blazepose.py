@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -385,6 +386,18 @@ class BlazePoseTracker:
     def reset(self) -> None:
         """Forget all tracks (e.g. after a cut or a skipped range of frames)."""
         self._tracks, self._frame = [], 0
+
+    def state(self) -> dict[str, Any]:
+        """What the next frame depends on (tracks, their next ROIs, ids, the frame counter), as JSON values."""
+        return {"next_id": self._next_id, "frame": self._frame,
+                "tracks": [[t.track_id, t.roi.cx, t.roi.cy, t.roi.size, t.roi.angle, t.age, t.score]
+                           for t in self._tracks]}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continue from a :meth:`state` (a resumed run then equals an uninterrupted one)."""
+        self._next_id, self._frame = int(state["next_id"]), int(state["frame"])
+        self._tracks = [_Track(int(i), Roi(float(cx), float(cy), float(s), float(a)), int(age), float(score))
+                        for i, cx, cy, s, a, age, score in state["tracks"]]
 
     def detect_people(self, rgb: NDArray[np.uint8]) -> tuple[list[Roi], FloatArray, FloatArray]:
         """Person ROIs found by the detector (whole frame + tiles, one weighted NMS), their boxes (N, 4) and scores."""

@@ -2,8 +2,8 @@
 
 :func:`detect_session` is the entry point: it returns :class:`SessionDetections` (per camera arrays, and
 ``to_detections2d()`` for the rest of polypose). Finished chunks of frames are stored as they complete, so an
-interrupted run resumes where it stopped. Tracking restarts at a resumed chunk (the detector runs on its first
-frame), which is the only difference from an uninterrupted run.
+interrupted run resumes where it stopped; each chunk's tracking state is stored with it, so a resumed run
+continues the same tracks and equals an uninterrupted one (caches from before that restart tracking there).
 """
 
 from __future__ import annotations
@@ -130,6 +130,9 @@ def detect_camera(source: FrameSource, frames: FrameRange | None = None, options
     chunks: list[dict[str, NDArray[np.generic]]] = []
     if len(todo):
         tracker = BlazePoseTracker(options)
+        resume = key.tracker_state_after(int(todo[0]) - frames.step) if key is not None else None
+        if resume is not None:  # continue the interrupted run's tracks: the result equals an uninterrupted run
+            tracker.restore(resume)
         chunks = _run_frames(source, todo, tracker, key, masks, chunk_frames, timings, progress, len(wanted),
                              len(wanted) - len(todo), frames.step)
         timings.update(tracker.timings_s)
@@ -167,12 +170,16 @@ def _run_frames(source: FrameSource, todo: NDArray[np.int64], tracker: BlazePose
         found.append(people)
         frames.append(idx)
         if len(frames) == chunk_frames:
+            if key is not None:
+                key.write_tracker_state(frames[-1], tracker.state())
             chunks.append(_flush(frames, found, masks, key))
             frames, found = [], []
         if progress is not None:
             progress(source.name, already + sum(len(c["frames"]) for c in chunks) + len(frames), total)
         t0 = time.perf_counter()
     if frames:
+        if key is not None:
+            key.write_tracker_state(frames[-1], tracker.state())
         chunks.append(_flush(frames, found, masks, key))
     return chunks
 

@@ -11,7 +11,8 @@ A chunk ``.npz`` holds, for its n frames and P person slots (padded):
 ``presence`` (n, P) float32 (0 padding), ``track_id`` (n, P) int64 (-1 padding), ``world_m`` (n, P, 33, 3) float32,
 ``roi`` (n, P, 4) float32 (centre x, y px, side px, angle rad; continuous image coordinates), ``appearance``
 (n, P, 9, 28) float32 (part colour histograms, ``polypose.match.appearance``) and, when masks were asked for,
-``masks`` (n, P, 256, 256) uint8 (the crop of ``roi``).
+``masks`` (n, P, 256, 256) uint8 (the crop of ``roi``). Beside each chunk, ``tracker_after_<last frame>.json``
+holds the tracker's state after its last frame (the tracks' next ROIs, ids, ages), so a resumed run continues them.
 
 The key covers the source's content and every option that changes the output, so editing a video or changing
 an option starts a new folder; an interrupted run keeps its finished chunks and redoes only the missing frames.
@@ -82,6 +83,21 @@ class CacheKey:
         frames = arrays["frames"]
         path = self.folder / f"frames_{int(frames[0]):06d}_{int(frames[-1]):06d}.npz"
         return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
+
+    def write_tracker_state(self, last_frame: int, state: dict[str, object]) -> Path:
+        """Store the detector's tracking state after ``last_frame``.
+
+        Written before that chunk, so a chunk that exists has its state.
+        """
+        return atomic_write_bytes(self.folder / f"tracker_after_{last_frame:06d}.json", json.dumps(state).encode())
+
+    def tracker_state_after(self, frame: int) -> dict[str, object] | None:
+        """The tracking state stored after ``frame``, None when there is none (older caches, or not a chunk end)."""
+        p = self.folder / f"tracker_after_{frame:06d}.json"
+        try:
+            return dict(json.loads(p.read_text())) if p.is_file() else None
+        except (OSError, ValueError):
+            return None  # unreadable: tracking restarts, as it did before states were kept
 
     def load(self) -> dict[str, NDArray[np.generic]]:
         """All chunks merged and sorted by frame; person slots padded to the widest chunk."""
