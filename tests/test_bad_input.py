@@ -178,3 +178,29 @@ def test_cli_prints_one_line_and_exits_2(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout
     out = (r.stderr + r.stdout).strip().splitlines()
     assert len(out) <= 2 and "calibration.toml" in out[0]
+
+
+def _session_with(tmp: Path, demo: Path, cameras: tuple[str, ...], rename: str | None = None) -> Path:
+    import os
+
+    (tmp / "videos").mkdir(parents=True)
+    for c in cameras:
+        os.symlink(demo / "videos" / f"{c}.mp4", tmp / "videos" / f"{c}.mp4")
+    text = (demo / "calibration.toml").read_text()
+    (tmp / "calibration.toml").write_text(text.replace('name = "cam01"', f'name = "{rename}"') if rename else text)
+    return tmp
+
+
+@pytest.mark.parametrize("case", ["camera names differ", "one camera"])
+def test_sessions_that_cannot_be_reconstructed(case, tmp_path, pose2sim_demo, blazepose_models):
+    import subprocess
+    import sys
+
+    cams = ("cam01", "cam02") if case == "camera names differ" else ("cam01",)
+    root = _session_with(tmp_path / "s", pose2sim_demo, cams, "camA" if case == "camera names differ" else None)
+    r = subprocess.run([sys.executable, "-m", "polypose.cli", "reconstruct", str(root), "--frames", "0:2",
+                        "--no-report"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = (r.stderr + r.stdout).strip().splitlines()[-1]
+    assert "Traceback" not in r.stderr and ("calibration.toml" in err or str(root) in err), err
+    assert not (root / "reconstruction" / "reconstruction.json").exists()  # no partial output

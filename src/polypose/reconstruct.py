@@ -171,6 +171,9 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     if missing:
         raise CalibrationError(f"cameras {missing} are not in the calibration (it has {rig.names})",
                                session.calibration or session.root, "name the videos after the calibrated cameras")
+    if len(session.sources) < 2:
+        raise MissingInputError(f"one camera ({session.camera_names[0]}) cannot triangulate", session.root,
+                                "add the other cameras' videos, or correct a single video with polypose edit VIDEO")
     result = detect_session(session, frames, detect_options, workers=workers, progress=progress)
     fps = session.sources[0].fps / ((frames or FrameRange()).step)
     recon = reconstruct_detections(result.to_detections2d(), rig, fps, options, progress)
