@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale clean
+.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale fuzz clean
 
 all: test
 
@@ -75,3 +75,7 @@ bench-edit: $(STAMP)
 
 bench-scale: $(STAMP)
 	$(VENV)/bin/python bench/bench_scale.py --out bench/RESULTS_scale.md
+
+# The long fuzz campaign (make test runs 120 examples): mutated calibrations, BVH and reconstruction files.
+fuzz: $(STAMP)
+	POLYPOSE_FUZZ_EXAMPLES=5000 $(VENV)/bin/python -m pytest -q tests/test_bad_input.py -k mutated

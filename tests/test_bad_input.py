@@ -7,6 +7,7 @@ format's bytes, and, for calibrations, NaN numbers, a zero focal length and a no
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -204,3 +205,59 @@ def test_sessions_that_cannot_be_reconstructed(case, tmp_path, pose2sim_demo, bl
     err = (r.stderr + r.stdout).strip().splitlines()[-1]
     assert "Traceback" not in r.stderr and ("calibration.toml" in err or str(root) in err), err
     assert not (root / "reconstruction" / "reconstruction.json").exists()  # no partial output
+
+
+# --- fuzzing: readers raise PolyposeError or return, nothing else -----------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+FUZZ_FILES = ("calibration.toml", "Calib.qca.txt", "bvh", "reconstruction.json", "calibration_shelf.json")
+
+
+def _seed_bytes(kind: str, data: Path, demo: Path) -> tuple[str, bytes]:
+    if kind == "calibration.toml":
+        return "calibration.toml", (demo / "calibration.toml").read_bytes()
+    if kind == "Calib.qca.txt":
+        return "Calib.qca.txt", (demo / "calibration" / "Calib.qca.txt").read_bytes()[:6000]
+    if kind == "bvh":
+        return "clip.bvh", sorted((data / "mocap" / "cmu_bvh").glob("*.bvh"))[0].read_bytes()[:8000]
+    if kind == "calibration_shelf.json":
+        return "calibration_shelf.json", (data / "shelf" / "calibration_metres.json").read_bytes()
+    return "reconstruction.json", json.dumps({"format": "polypose-reconstruction", "version": 1,
+                                              "skeleton": "SHELF14", "frames": [0], "arrays": "r.npz"}).encode()
+
+
+def _read_any(path: Path) -> object:
+    from polypose.io.calibration import read_calibration
+    from polypose.io.mocap import read_bvh
+    from polypose.io.reconstruction import read_reconstruction
+
+    if path.suffix == ".bvh":
+        return read_bvh(path)
+    if path.name == "reconstruction.json":
+        return read_reconstruction(path)
+    return read_calibration(path)
+
+
+@settings(max_examples=int(os.environ.get("POLYPOSE_FUZZ_EXAMPLES", "120")), deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(FUZZ_FILES), edits=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255),
+                                                                  st.sampled_from(["set", "delete", "insert"])),
+                                                        min_size=1, max_size=8))
+def test_mutated_files_raise_only_polypose_errors(data_dir, pose2sim_demo, tmp_path, kind, edits):
+    name, seed = _seed_bytes(kind, data_dir, pose2sim_demo)
+    b = bytearray(seed)
+    for where, value, op in edits:
+        i = min(int(where * len(b)), max(len(b) - 1, 0))
+        if op == "set" and b:
+            b[i] = value
+        elif op == "delete" and b:
+            del b[i]
+        else:
+            b.insert(i, value)
+    path = tmp_path / name
+    path.write_bytes(bytes(b))
+    try:
+        _read_any(path)
+    except PolyposeError as exc:
+        assert name in str(exc) or path.parent.name in str(exc), str(exc)

@@ -38,7 +38,7 @@ def _reading(path: Path, fmt: str) -> Iterator[None]:
         yield
     except PolyposeError:
         raise
-    except (KeyError, IndexError, TypeError, ValueError, ET.ParseError, tomllib.TOMLDecodeError) as exc:
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, ET.ParseError, tomllib.TOMLDecodeError) as exc:
         detail = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
         raise FileFormatError(f"not a valid {fmt} calibration ({detail})", path,
                               f"check the file, or pass the right --format ({', '.join(FORMATS)})") from exc
