@@ -37,7 +37,7 @@ def test_initialisation_puts_the_body_on_the_detections(case, projection):
     P = track.positions()
     proj = np.stack([track.view(t).project(P[t]) for t in range(track.n_frames)])
     err = np.linalg.norm(proj - px, axis=-1)[conf > 0.5]
-    assert np.median(err) < 20.0  # measured: 9-10 px; the model's own 3D is not exactly its 2D
+X
     if projection == "pinhole":  # the root lands at the person's distance (the reference says 3.2 m)
         assert abs(np.median(track.root[:, 2]) - np.nanmedian(case.reference_cam[:, 0, 2])) < 0.5
 
@@ -49,13 +49,13 @@ def test_masks_and_snapping_on_real_frames(case, tmp_path):
     assert mask is not None and mask.shape == (1920, 1080)
     px = session.handles_px(50)
     inside = mask[np.clip(px[:, 1].astype(int), 0, 1919), np.clip(px[:, 0].astype(int), 0, 1079)] >= 128
-    assert inside.mean() > 0.7  # the projected joints fall on the person's mask
+    assert inside.mean() > 0.7  # the projected joints fall on the person's mask (measured 11 of 15)
     applied = 0
     for j in HANDLES:
         out, res = session.snap(50, j)
         applied += int(res.applied)
         assert (out is not None) == res.applied
-    assert applied >= 8  # measured 13 of 15
+    assert applied >= 8  # measured 9 of 15 (applied one after the other on frame 50)
     assert session.undo()
 
 
