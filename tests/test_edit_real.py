@@ -37,7 +37,7 @@ def test_initialisation_puts_the_body_on_the_detections(case, projection):
     P = track.positions()
     proj = np.stack([track.view(t).project(P[t]) for t in range(track.n_frames)])
     err = np.linalg.norm(proj - px, axis=-1)[conf > 0.5]
-X
+    assert np.median(err) < 20.0  # measured: 15.7 px weak, 14.6 px pinhole (BlazePose's 3D is not its 2D)
     if projection == "pinhole":  # the root lands at the person's distance (the reference says 3.2 m)
         assert abs(np.median(track.root[:, 2]) - np.nanmedian(case.reference_cam[:, 0, 2])) < 0.5
 
