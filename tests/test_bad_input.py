@@ -261,3 +261,33 @@ def test_mutated_files_raise_only_polypose_errors(data_dir, pose2sim_demo, tmp_p
         _read_any(path)
     except PolyposeError as exc:
         assert name in str(exc) or path.parent.name in str(exc), str(exc)
+
+
+@pytest.mark.parametrize("corruption", list(CORRUPTIONS))
+@pytest.mark.parametrize("reader", ["shelf detections", "asf", "amc"])
+def test_broken_detection_and_motion_files(data_dir, tmp_path, reader, corruption):
+    from polypose.io.detections import read_shelf_candidates
+    from polypose.io.mocap import read_amc, read_asf
+
+    if reader == "shelf detections":
+        src = data_dir / "shelf" / "detections" / "0.txt"
+        read: Callable[[Path], object] = lambda p: read_shelf_candidates(p, (1032, 776))  # noqa: E731
+    elif reader == "asf":
+        src = data_dir / "mocap" / "cmu_asfamc" / "01.asf"
+        read = read_asf
+    else:
+        src = data_dir / "mocap" / "cmu_asfamc" / "01_01.amc"
+        skel = read_asf(data_dir / "mocap" / "cmu_asfamc" / "01.asf")
+        read = lambda p: read_amc(p, skel)  # noqa: E731
+    bad = tmp_path / src.name
+    data = src.read_bytes()
+    bad.write_bytes(CORRUPTIONS[corruption](data))
+    if reader == "amc" and corruption == "truncated":  # a motion cut short reads as its complete frames
+        full, cut = read(src), read(bad)
+        assert 0 < cut.local_rotations.shape[0] < full.local_rotations.shape[0]  # type: ignore[attr-defined]
+        n = cut.local_rotations.shape[0]  # type: ignore[attr-defined]
+        np.testing.assert_allclose(cut.local_rotations, full.local_rotations[:n])  # type: ignore[attr-defined]
+        return
+    with pytest.raises(PolyposeError) as err:
+        read(bad)
+    assert src.name in str(err.value), str(err.value)

@@ -217,7 +217,10 @@ def read_shelf_candidates(path: str | Path, image_size: tuple[int, int], first_f
     path = Path(path)
     if not path.is_file():
         raise MissingInputError("file not found", path, "check the path")
-    tokens = path.read_text().split()
+    try:  # (inside: a binary file fails to decode, a ValueError too)
+        tokens = path.read_text().split()
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"not a text detection file ({exc})", path, "pass a 4D-Association .txt file") from exc
     scale = np.array([image_size[0] - 1, image_size[1] - 1, 1.0])
     try:
         if int(tokens[0]) != 4:

@@ -263,6 +263,13 @@ def read_amc(path: str | Path, skeleton: AsfSkeleton, fps: float = 120.0) -> Moc
                 frames[-1][words[0]] = [float(v) for v in words[1:]]
         if not frames:
             raise ValueError("no frames")
+        bones = set(frames[0])
+        if len(frames) > 1 and set(frames[-1]) != bones:
+            frames.pop()  # a file cut short (copy, download): its last frame is partial
+        bad = [k for k, f in enumerate(frames) if set(f) != bones]
+        if bad:
+            raise ValueError(f"frame {bad[0] + 1} has bones {sorted(set(frames[bad[0]]) ^ bones)} that the first "
+                             "frame has not, or lacks them")
     return _asf_tree(path, skeleton, frames, fps)
 
 
