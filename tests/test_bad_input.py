@@ -291,3 +291,29 @@ def test_broken_detection_and_motion_files(data_dir, tmp_path, reader, corruptio
     with pytest.raises(PolyposeError) as err:
         read(bad)
     assert src.name in str(err.value), str(err.value)
+
+
+def _grey_videos(root: Path, counts: dict[str, int], demo: Path) -> Path:
+    import cv2
+
+    (root / "videos").mkdir(parents=True)
+    for name, n in counts.items():
+        w = cv2.VideoWriter(str(root / "videos" / f"{name}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (320, 240))
+        for i in range(n):
+            w.write(np.full((240, 320, 3), 40 + 10 * i, np.uint8))
+        w.release()
+    shutil.copy(demo / "calibration.toml", root / "calibration.toml")
+    return root
+
+
+@pytest.mark.parametrize("case", ["different frame counts", "nobody in any frame"])
+def test_sessions_without_a_reconstruction_to_make(case, tmp_path, pose2sim_demo, blazepose_models):
+    from polypose.io.video import open_session
+    from polypose.reconstruct import reconstruct
+
+    counts = {"cam01": 5, "cam02": 9} if case == "different frame counts" else {"cam01": 4, "cam02": 4}
+    root = _grey_videos(tmp_path / "s", counts, pose2sim_demo)
+    with pytest.raises(PolyposeError) as err:
+        reconstruct(open_session([root]))
+    msg = str(err.value)
+    assert str(root) in msg and ("--frames 0:5" in msg if case == "different frame counts" else "nobody" in msg), msg

@@ -174,9 +174,18 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     if len(session.sources) < 2:
         raise MissingInputError(f"one camera ({session.camera_names[0]}) cannot triangulate", session.root,
                                 "add the other cameras' videos, or correct a single video with polypose edit VIDEO")
+    counts = {s.name: s.n_frames for s in session.sources}
+    if (frames or FrameRange()).stop is None and max(counts.values()) - min(counts.values()) > 2:  # (1-2: containers)
+        shortest = min(counts.values())
+        raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
+                                "same span", session.root, f"synchronise and trim them, or pass --frames 0:{shortest}")
     result = detect_session(session, frames, detect_options, workers=workers, progress=progress)
+    dets = result.to_detections2d()
+    if not (dets.confidence > 0).any():
+        raise MissingInputError(f"nobody was detected in any frame of the {len(session.sources)} cameras",
+                                session.root, "check that the videos show people (and the --frames range)")
     fps = session.sources[0].fps / ((frames or FrameRange()).step)
-    recon = reconstruct_detections(result.to_detections2d(), rig, fps, options, progress)
+    recon = reconstruct_detections(dets, rig, fps, options, progress)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": (detect_options or BlazePoseOptions()).key()})
     return recon
