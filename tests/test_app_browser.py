@@ -300,3 +300,36 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
 def _state(server: Server, t: int, camera: int) -> dict:
     with urllib.request.urlopen(server.url(f"/polypose/api/state?t={t}&camera={camera}"), timeout=10) as r:
         return json.loads(r.read())
+
+
+def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
+    port = _free_port()
+    server = Server(video, tmp_path / "edit", port)
+    server.start()
+    try:
+        tabs = [browser.new_page(viewport={"width": 1400, "height": 1000}) for _ in range(2)]
+        for tab in tabs:
+            tab.goto(server.url())
+            tab.wait_for_selector("#h-left_wrist", timeout=30000)
+            tab.locator("#auto-snap").click()
+        before = server.state(0)
+        _drag(tabs[0], "left_wrist", 40, -30)
+        _wait(lambda: server.state(0)["version"] == before["version"] + 1, what="tab 1's edit")
+        _drag(tabs[1], "right_elbow", -25, 20)  # tab 2 has not redrawn since tab 1's edit
+        _wait(lambda: server.state(0)["version"] == before["version"] + 2, what="tab 2's edit")
+        after = server.state(0)
+        P0, P1 = np.array(before["positions_m"]), np.array(after["positions_m"])
+        for joint in ("left_wrist", "right_elbow"):  # both edits are in the session
+            k = after["joints"].index(joint)
+            assert np.linalg.norm(P1[k] - P0[k]) > 0.01, joint
+        np.testing.assert_allclose(after["bone_lengths_m"], before["bone_lengths_m"], atol=1e-9)
+        tabs[0].reload()  # and tab 1 shows tab 2's edit after a reload
+        tabs[0].wait_for_selector("#h-right_elbow", timeout=30000)
+        x, y = _handle_centre(tabs[0], "right_elbow")
+        img = tabs[0].locator("#frame-view img").first.bounding_box()
+        assert img is not None
+        scale = img["height"] / 1920
+        want = np.array(after["handles_px"])[after["handles"].index("right_elbow")]
+        assert abs((x - img["x"]) / scale - want[0]) < 3 and abs((y - img["y"]) / scale - want[1]) < 3
+    finally:
+        server.stop()
