@@ -99,13 +99,9 @@ def _done(folder: Path, step: str) -> bool:
 
 
 def _mark(folder: Path, step: str, info: dict[str, Any]) -> None:
-    atomic_write_bytes(_mark_path(folder, step), json.dumps(info, indent=1).encode())
-
-
-def _mark_path(folder: Path, step: str) -> Path:
     p = _marker(folder, step)
     p.parent.mkdir(parents=True, exist_ok=True)
-    return p
+    atomic_write_bytes(p, json.dumps(info, indent=1).encode())
 
 
 # --- the tasks (plain functions; Ray wraps them) ----------------------------------------------------------

@@ -153,7 +153,7 @@ def fit_to_joints(points: FloatArray, skeleton: Skeleton, rest: BodyModel | None
                 R = parent_R @ (local[t - 1, j] if t else np.eye(3))
             glob[t, j] = R
             local[t, j] = parent_R.T @ R
-    root = _fill(np.where(np.isfinite(targets[:, 0]), targets[:, 0], np.nan))
+    root = fill_rows(np.where(np.isfinite(targets[:, 0]), targets[:, 0], np.nan))
     if refine:
         observed = _observed_joints(skeleton)
         for t in range(T):
@@ -245,17 +245,15 @@ def _refine(model: BodyModel, local: FloatArray, root: FloatArray, targets: Floa
     return Rotation.from_rotvec(sol.x[3:].reshape(24, 3)).as_matrix(), sol.x[:3]
 
 
-def _fill(x: FloatArray) -> FloatArray:
-    """Missing rows carried from the nearest earlier (else later) finite row; zeros if none."""
-    out = x.copy()
-    ok = np.isfinite(out).all(-1)
-    if not ok.any():
-        return np.zeros_like(out)
-    idx = np.where(ok, np.arange(len(out)), 0)
+def fill_rows(x: FloatArray, ok: NDArray[np.bool_] | None = None) -> FloatArray:
+    """Rows not ``ok`` (default: not all finite) copied from the nearest earlier (else later) ok row; zeros if none."""
+    good = np.asarray(np.isfinite(x).all(axis=tuple(range(1, x.ndim))) if ok is None else ok, bool)
+    if not good.any():
+        return np.zeros_like(x)
+    idx = np.where(good, np.arange(len(x)), 0)
     np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(ok))
-    idx[:first] = first
-    return out[idx]
+    idx[:int(np.argmax(good))] = int(np.argmax(good))
+    return x[idx]
 
 
 def _joint_rotation(targets: FloatArray, j: int, model: BodyModel, parent_R: FloatArray) -> FloatArray | None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..body.fit import body_points_confidence, fit_shape, fit_to_joints, fit_weak_camera
+from ..body.fit import body_points_confidence, fill_rows, fit_shape, fit_to_joints, fit_weak_camera
 from ..body.model import BodyModel, forward_kinematics
 from ..camera import Camera, Rig
 from ..detect.run import CameraDetections
@@ -26,16 +26,6 @@ from .state import BodyTrack
 
 #: z-up body-fit frame (x right, y away, z up) → the camera-aligned model frame (x right, y down, z away).
 Z_UP_TO_MODEL = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
-
-
-def _fill_rows(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """Rows where ``ok`` is False copied from the nearest earlier (else later) ok row."""
-    idx = np.where(ok, np.arange(len(ok)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    first = int(np.argmax(ok))
-    idx[: first] = first
-    idx[~ok & (np.arange(len(ok)) < first)] = first
-    return x[idx]
 
 
 def person_slots(det: CameraDetections, track: int | None = None) -> np.ndarray:
@@ -72,7 +62,7 @@ def monocular_track(det: CameraDetections, track: int | None = None, fps: float 
     ok = seen & np.isfinite(weak).all(-1)
     if not ok.any():
         raise PolyposeError(f"camera {det.name}: no frame with enough joints to place the body")
-    return BodyTrack(shape, _fill_rows(local, ok), root, det.frames.astype(np.int64), weak=_fill_rows(weak, ok),
+    return BodyTrack(shape, fill_rows(local, ok), root, det.frames.astype(np.int64), weak=fill_rows(weak, ok),
                      image_size=det.image_size, fps=fps)
 
 
@@ -90,7 +80,7 @@ def multiview_track(recon: Reconstruction, person_id: int | None = None) -> Body
     seen = np.isfinite(pts).all(-1).sum(-1) >= 6
     shape = fit_shape(pts[seen], recon.skeleton)
     fit = fit_to_joints(pts, recon.skeleton, BodyModel.from_shape(shape), fixed_model=True)
-    return BodyTrack(shape, _fill_rows(fit.local_rotations, seen), _fill_rows(fit.root_position, seen),
+    return BodyTrack(shape, fill_rows(fit.local_rotations, seen), fill_rows(fit.root_position, seen),
                      recon.frames.astype(np.int64), rig=recon.rig, fps=recon.fps)
 
 
@@ -140,5 +130,5 @@ def monocular_pinhole_track(det: CameraDetections, camera: Camera, track: int | 
     ok = np.isfinite(root).all(-1)
     if not ok.any():
         raise PolyposeError(f"camera {det.name}: no frame with enough joints to place the body")
-    return BodyTrack(weak_track.shape, weak_track.local, _fill_rows(root, ok), weak_track.frames,
+    return BodyTrack(weak_track.shape, weak_track.local, fill_rows(root, ok), weak_track.frames,
                      rig=Rig((cam,)), fps=fps)

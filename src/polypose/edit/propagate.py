@@ -196,7 +196,6 @@ class _Problem:
         self.nc = 4 if self.weak is not None else 3
         self.k = 72 + self.nc
         self.n = tau * self.k
-        self.idx = idx
         self.J_prior = self._prior_jacobian()  # the smoothness and magnitude terms are linear: built once
 
     def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
