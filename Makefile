@@ -76,6 +76,8 @@ bench-edit: $(STAMP)
 bench-scale: $(STAMP)
 	$(VENV)/bin/python bench/bench_scale.py --out bench/RESULTS_scale.md
 
-# The long fuzz campaign (make test runs 120 examples): mutated calibrations, BVH and reconstruction files.
+# The long fuzz campaign (make test runs 120 / 40 examples): mutated calibrations, BVH and reconstruction files,
+# then association and bundle adjustment on spoiled scenes.
 fuzz: $(STAMP)
-	POLYPOSE_FUZZ_EXAMPLES=5000 $(VENV)/bin/python -m pytest -q tests/test_bad_input.py -k mutated
+	POLYPOSE_FUZZ_EXAMPLES=5000 $(VENV)/bin/python -m pytest -q -p no:warnings tests/test_bad_input.py -k mutated
+	POLYPOSE_FUZZ_EXAMPLES=2000 $(VENV)/bin/python -m pytest -q -p no:warnings tests/test_fuzz_core.py

@@ -110,8 +110,14 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     opts = options or BundleAdjustOptions()
     X0 = check_shape("points_3d", points_3d, (None, 3))
     obs = check_shape("observations", observations, (len(rig), X0.shape[0], 2))
-    use_pt = np.isfinite(X0).all(-1) & (np.isfinite(obs).all(-1).sum(0) >= 2)
-    cam_idx, pt_idx = np.nonzero(np.isfinite(obs).all(-1) & use_pt[None])
+    seen = np.isfinite(obs).all(-1)
+    # An observation of a point that starts at or behind its camera has no finite reprojection: leave it out
+    # (the point is then adjusted from its other views, or dropped with fewer than two).
+    with np.errstate(invalid="ignore"):
+        depth = np.stack([cam.world_to_cam(np.nan_to_num(X0))[:, 2] for cam in rig]) if len(X0) else seen * 0.0
+    seen &= depth > 1e-6
+    use_pt = np.isfinite(X0).all(-1) & (seen.sum(0) >= 2)
+    cam_idx, pt_idx = np.nonzero(seen & use_pt[None])
     pts = np.nonzero(use_pt)[0]
     remap = np.full(len(X0), -1)
     remap[pts] = np.arange(len(pts))
@@ -126,7 +132,7 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         for c in free:
             cam = rig[c]
             p = [*Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), *cam.t_cam_from_world]
-            cams += p + ([1.0] if opts.refine_focal else [])
+            cams += p + ([0.0] if opts.refine_focal else [])  # log focal scale: the focal stays > 0
         return np.concatenate([np.asarray(cams, float), X0[pts].ravel()])
 
     def unpack(x: FloatArray) -> tuple[list[tuple[FloatArray, FloatArray, float]], FloatArray]:
@@ -134,7 +140,7 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         for c in range(C):
             if c in slot:
                 q = x[slot[c] * per_cam:(slot[c] + 1) * per_cam]
-                params.append((q[:3], q[3:6], float(q[6]) if opts.refine_focal else 1.0))
+                params.append((q[:3], q[3:6], float(np.exp(np.clip(q[6], -5, 5))) if opts.refine_focal else 1.0))
             else:
                 cam = rig[c]
                 params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, 1.0))
@@ -186,6 +192,9 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         for end in (0, 1):
             sparsity[2 * len(cam_idx) + np.arange(len(B)), len(free) * per_cam + 3 * B[:, end] + k] = 1
     x0 = pack()
+    if not len(cam_idx):
+        return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(C, np.nan), False,
+                                  "nothing to adjust: no point is seen in front of two or more cameras")
     r0 = reprojection(x0)
     # Plain least squares converges in a few steps from far; scipy's robust losses flatten the large initial
     # residuals into a tiny gradient and stall (200 evaluations on Shelf). So the robust loss is applied by
