@@ -1,5 +1,5 @@
-"""Crash safety of long jobs (issue 11): training killed with SIGKILL resumes from its checkpoint and ends where an
-uninterrupted run ends."""
+"""Crash safety of long jobs (issue 11): training, detection and reconstruction killed with SIGKILL resume from
+their checkpoints (training checkpoints, detection chunks) and end where an uninterrupted run ends."""
 
 from __future__ import annotations
 
@@ -10,11 +10,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 RUNNER = '''
 import sys
 from pathlib import Path
+import numpy as np
 import numpy as np
 import torch
 from polypose.active.episode import episode_from_people
@@ -83,8 +85,6 @@ def _detect(session: Path) -> subprocess.Popen[bytes]:
 
 
 def test_detection_killed_resumes_without_redoing_a_chunk(tmp_path, pose2sim_demo, blazepose_models):
-    import numpy as np
-
     from conftest import link_session
 
     a = link_session(pose2sim_demo, tmp_path / "straight", cameras=("cam01",))
@@ -109,3 +109,37 @@ def test_detection_killed_resumes_without_redoing_a_chunk(tmp_path, pose2sim_dem
     for x, y in zip(za, zb, strict=True):  # the resumed run's frames equal the uninterrupted run's
         np.testing.assert_array_equal(x["frames"], y["frames"])
         np.testing.assert_allclose(x["keypoints"], y["keypoints"], atol=1e-3, equal_nan=True)
+
+
+def _reconstruct(session: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "polypose.cli", "reconstruct", str(session), "--frames", "0:60",
+                             "--no-report"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def test_reconstruction_killed_leaves_no_partial_file_and_resumes(tmp_path, pose2sim_demo, blazepose_models):
+    """`polypose reconstruct` killed during detection: no reconstruction file, the finished chunks are kept, and
+    the rerun's reconstruction equals an uninterrupted run's."""
+    from conftest import link_session
+    from polypose.io.reconstruction import read_reconstruction
+
+    cams = ("cam01", "cam02")
+    a = link_session(pose2sim_demo, tmp_path / "straight", cameras=cams)
+    b = link_session(pose2sim_demo, tmp_path / "killed", cameras=cams)
+    assert _reconstruct(a).wait(600) == 0
+    victim = _reconstruct(b)
+    deadline = time.time() + 600
+    chunks = lambda: sorted((b / "detections").glob("cam*/*/frames_*.npz"))  # noqa: E731
+    while not chunks() and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert victim.poll() is None, "reconstruction finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(60)
+    assert not (b / "reconstruction").exists() or not list((b / "reconstruction").iterdir())
+    kept = {p: p.stat().st_mtime_ns for p in chunks()}
+    assert _reconstruct(b).wait(600) == 0
+    assert all(p.stat().st_mtime_ns == t for p, t in kept.items())  # finished chunks not redone
+    ra = read_reconstruction(a / "reconstruction" / "reconstruction.json")
+    rb = read_reconstruction(b / "reconstruction" / "reconstruction.json")
+    assert ra.points_3d.shape == rb.points_3d.shape and np.isfinite(ra.points_3d).any()
+    np.testing.assert_allclose(ra.points_3d, rb.points_3d, atol=1e-6, equal_nan=True)
+    np.testing.assert_array_equal(ra.person_ids, rb.person_ids)
