@@ -333,3 +333,38 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
         assert abs((x - img["x"]) / scale - want[0]) < 3 and abs((y - img["y"]) / scale - want[1]) < 3
     finally:
         server.stop()
+
+
+def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
+    """Propagation runs off the event loop: requests are answered while it works (issue 11, load)."""
+    port = _free_port()
+    server = Server(video, tmp_path / "edit", port)
+    server.start()
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(server.url())
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        page.locator("#auto-snap").click()
+        before = server.state(0)
+        _drag(page, "left_wrist", 40, -30)
+        _wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the drag")
+        v, frame30 = server.state(0)["version"], server.state(30)["positions_m"]
+        page.get_by_label("τ frames").fill("60")
+        page.locator("#propagate").click()
+        start, answered, latencies = time.perf_counter(), 0, []
+        while time.perf_counter() - start < 120:
+            t0 = time.perf_counter()
+            state = server.state(30)
+            latencies.append(time.perf_counter() - t0)
+            if state["version"] > v:  # the propagation's edit landed
+                break
+            answered += 1
+            time.sleep(0.02)
+        took = time.perf_counter() - start
+        assert state["version"] == v + 1, "the propagation did not finish"
+        assert not np.allclose(state["positions_m"], frame30)  # the edit reached frame 30 of the 60
+        print(f"\npropagation over 60 frames took {took:.1f} s; {answered} requests answered meanwhile, "
+              f"latency median {statistics.median(latencies) * 1e3:.0f} ms, max {max(latencies) * 1e3:.0f} ms")
+        assert answered >= 3  # the server kept answering while the propagation ran
+    finally:
+        server.stop()

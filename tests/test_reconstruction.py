@@ -90,6 +90,42 @@ def test_pipeline_on_a_synthetic_sequence_and_file_round_trip(tmp_path):
     assert json.loads(path.read_text())["provenance"]["options"]["smoothing"]["cutoff_hz"] == 6.0
 
 
+def test_streamed_in_chunks_equals_all_at_once(tmp_path):
+    """A session read a few frames at a time from OpenPose files (bounded memory for long sessions) gives the
+    reconstruction of the same detections held in memory."""
+    from polypose.io.detections import OpenPoseStream, write_openpose_folder
+
+    rng = np.random.default_rng(13)
+    rig, dets, _ = _synthetic_sequence(rng, T=40, n_people=2)
+    for c, name in enumerate(rig.names):
+        write_openpose_folder(tmp_path / name, dets.frames, dets.keypoints[c], dets.confidence[c])
+    stream = OpenPoseStream([tmp_path / n for n in rig.names], rig.names)
+    assert stream.skeleton is COCO17 and len(stream) == 40
+    whole = reconstruct_detections(stream.read_all(), rig, 30.0)  # (the files hold the pixels to 1e-3)
+    for chunk in (1, 7, 40):
+        part = reconstruct_detections(stream, rig, 30.0, chunk_frames=chunk)
+        for name in ("points_3d", "confidence", "status", "reproj_error_px", "n_views", "person_ids"):
+            np.testing.assert_allclose(getattr(part, name), getattr(whole, name), atol=1e-9, equal_nan=True,
+                                       err_msg=f"{name}, chunks of {chunk}")
+    np.testing.assert_allclose(whole.points_3d, reconstruct_detections(dets, rig, 30.0).points_3d, atol=1e-5,
+                               equal_nan=True)
+
+
+def test_gap_confidence_is_the_lower_neighbour():
+    from polypose.reconstruct import _neighbour_min
+
+    rng = np.random.default_rng(5)
+    conf, filled = rng.random((60, 4)), rng.random((60, 4)) < 0.4
+    got = _neighbour_min(conf, filled)
+    for t, j in np.ndindex(*conf.shape):  # the definition, sample by sample
+        if not filled[t, j]:
+            assert got[t, j] == conf[t, j]
+            continue
+        before = [conf[u, j] for u in range(t) if not filled[u, j]]
+        after = [conf[u, j] for u in range(t + 1, 60) if not filled[u, j]]
+        assert got[t, j] == min(before[-1] if before else 0.0, after[0] if after else 0.0)
+
+
 def test_interpolated_joints_are_marked_never_silent():
     rng = np.random.default_rng(12)
     rig, dets, _ = _synthetic_sequence(rng, T=30, n_people=1)

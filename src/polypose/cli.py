@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager as ContextManager
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -156,7 +156,7 @@ def detect(
     if cameras:
         session = session.subset([c.strip() for c in cameras.split(",") if c.strip()])
     options = BlazePoseOptions(max_people=max_people, detect_interval=detect_interval, tiles=tiles)
-    with _camera_progress(session, quiet=False) as report:
+    with _camera_progress(session.camera_names, quiet=False) as report:
         result = detect_session(session, FrameRange.parse(frames), options, masks=masks, workers=workers,
                                 progress=report, use_cache=cache)
     summary = result.summary()
@@ -174,7 +174,7 @@ def detect(
         _print_detection_summary(summary)
 
 
-def _camera_progress(session: Session, quiet: bool) -> ContextManager[Callable[[str, int, int], None]]:
+def _camera_progress(cameras: Sequence[str], quiet: bool) -> ContextManager[Callable[[str, int, int], None]]:
     """A rich progress display with one bar per camera, then per stage (on stderr); yields the callback."""
     from contextlib import contextmanager
 
@@ -185,7 +185,7 @@ def _camera_progress(session: Session, quiet: bool) -> ContextManager[Callable[[
         columns = (TextColumn("{task.description:>8}"), BarColumn(), MofNCompleteColumn(),
                    TextColumn("{task.fields[rate]}"), TimeRemainingColumn())
         with Progress(*columns, console=err_console, disable=quiet) as bar:
-            tasks = {c: bar.add_task(c, total=None, rate="") for c in session.camera_names}
+            tasks = {c: bar.add_task(c, total=None, rate="") for c in cameras}
 
             def report(camera: str, done: int, total: int) -> None:
                 if camera not in tasks:  # a later stage (e.g. association) gets its own bar
@@ -244,7 +244,7 @@ def reconstruct(
     rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
     if calibration is not None and str(calibration) == "auto":
         rig = _self_calibrate(session, workers, detect_interval)
-    with _camera_progress(session, quiet=False) as progress:
+    with _camera_progress(session.camera_names, quiet=False) as progress:
         recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                     frames=FrameRange.parse(frames), workers=workers, progress=progress)
     out = out or session.root / "reconstruction"
@@ -260,15 +260,16 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
     """``polypose reconstruct`` on a session written by ``polypose sim`` (detections, no videos)."""
     from .io.calibration import read_calibration
     from .io.reconstruction import write_reconstruction
-    from .io.sim_session import read_sim_session
+    from .io.sim_session import sim_session_stream
     from .reconstruct import reconstruct_detections
 
-    dets, rig, _, meta = read_sim_session(folder)
+    dets, rig, meta = sim_session_stream(folder)  # read a chunk at a time: long sessions in bounded memory
     if calibration is not None:
         if str(calibration) == "auto":
             raise ValueError("--calibration auto needs videos; a simulated session has detections only")
         rig = read_calibration(calibration)
-    recon = reconstruct_detections(dets, rig, float(meta["fps"]))  # type: ignore[arg-type]
+    with _camera_progress((), quiet=False) as progress:
+        recon = reconstruct_detections(dets, rig, float(meta["fps"]), progress=progress)  # type: ignore[arg-type]
     recon.provenance.update({"session": str(folder), "simulated": True})
     path = write_reconstruction(recon, (out or folder / "reconstruction") / "reconstruction.json")
     console.print(_reconstruction_summary(recon) + f" → {path} (score it: polypose eval sim {folder})")
@@ -282,7 +283,7 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig
     if session.calibration is None:
         raise MissingInputError("--calibration auto needs the cameras' intrinsics", session.root,
                                 "put a calibration file (its extrinsics are ignored) in the session")
-    with _camera_progress(session, quiet=False) as progress:
+    with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, options=BlazePoseOptions(detect_interval=detect_interval), workers=workers,
                               progress=progress).to_detections2d()
     cal = calibrate_from_people(dets, read_calibration(session.calibration))
@@ -342,7 +343,7 @@ def calibrate(
     if source is None:
         raise MissingInputError("no intrinsics", session.root, "pass --intrinsics FILE (any calibration format)")
     rig = read_calibration(source)
-    with _camera_progress(session, quiet=False) as progress:
+    with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
     cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height))
     path = out or session.root / "calibration_from_people.toml"
@@ -844,7 +845,7 @@ def demo(
     session = open_session([demo_dir("Demo_MultiPerson")])
     console.print(f"Pose2Sim Demo_MultiPerson: {len(session.sources)} cameras, {session.sources[0].n_frames} frames, "
                   f"calibration {session.calibration}")
-    with _camera_progress(session, quiet=False) as progress:
+    with _camera_progress(session.camera_names, quiet=False) as progress:
         recon = run(session, workers=workers, progress=progress)
     path = write_reconstruction(recon, out / "reconstruction.json")
     html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")

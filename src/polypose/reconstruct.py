@@ -9,11 +9,12 @@ bone-length outliers dropped, short gaps filled (marked ``INTERPOLATED``), a zer
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import __version__
 from .camera import Rig
@@ -23,9 +24,10 @@ from .errors import CalibrationError, MissingInputError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass
 from .io.detections import Detections2D
 from .io.video import FrameRange, Session
-from .match.calibrated import AssociationOptions, associate_frame
+from .match.calibrated import AssociationOptions, FrameAssociation, associate_frame
 from .match.tracking import PersonTracker, TrackingOptions
 from .reconstruction import JointStatus, Reconstruction
+from .skeleton import Skeleton
 
 StepFn = Callable[[str, int, int], None]
 """progress(stage, done, total)"""
@@ -51,18 +53,59 @@ class ReconstructOptions:
     prior_max_age_s: float = 0.5
 
 
-_TrackRows = dict[int, dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]]]
-"""track id → frame index → (points (J, 3), reproj (J,), n_views (J,), confidence (J,))"""
+class DetectionChunks(Protocol):
+    """What ``reconstruct_detections`` reads: a ``Detections2D`` or an ``OpenPoseStream``.
+
+    The stream parses its files a chunk at a time, so that a long session is reconstructed in memory bounded by
+    the chunk and the result.
+    """
+
+    @property
+    def skeleton(self) -> Skeleton: ...  # noqa: D102
+
+    @property
+    def camera_names(self) -> tuple[str, ...]: ...  # noqa: D102
+
+    @property
+    def frames(self) -> NDArray[np.int64]: ...  # noqa: D102
+
+    def chunks(self, size: int) -> Iterator[Detections2D]: ...  # noqa: D102
 
 
-def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, options: ReconstructOptions | None = None,
-                           progress: StepFn | None = None) -> Reconstruction:
+class _TrackRows:
+    """Per track, the frames it was seen in and its rows, gathered per chunk into compact blocks."""
+
+    def __init__(self) -> None:
+        self.blocks: dict[int, list[tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int32],
+                                          FloatArray]]] = {}
+        self._open: dict[int, list[tuple[int, int, FrameAssociation]]] = {}
+
+    def add(self, tid: int, t: int, k: int, a: FrameAssociation) -> None:
+        self._open.setdefault(tid, []).append((t, k, a))
+
+    def flush(self) -> None:
+        """Stack the rows added since the last flush (and let the chunk's associations go)."""
+        for tid, rows in self._open.items():
+            self.blocks.setdefault(tid, []).append((
+                np.array([t for t, _, _ in rows], np.int64), np.stack([a.points_3d[k] for _, k, a in rows]),
+                np.stack([a.reproj_error_px[k] for _, k, a in rows]),
+                np.stack([a.n_views[k] for _, k, a in rows]).astype(np.int32),
+                np.stack([a.confidence[k] for _, k, a in rows])))
+        self._open = {}
+
+    def n_frames(self, tid: int) -> int:
+        return sum(len(b[0]) for b in self.blocks[tid])
+
+
+def reconstruct_detections(detections: DetectionChunks, rig: Rig, fps: float, options: ReconstructOptions | None = None,
+                           progress: StepFn | None = None, chunk_frames: int = 500) -> Reconstruction:
     """3D people over time from per-view 2D detections of calibrated, synchronised cameras.
 
     Parameters
     ----------
-    detections : Detections2D
-        Its camera names must be in ``rig`` (the rig is reordered to match).
+    detections : Detections2D or OpenPoseStream
+        Its camera names must be in ``rig`` (the rig is reordered to match). It is read ``chunk_frames`` frames
+        at a time; the result (T, people, J) is the only thing that grows with the sequence.
     rig : Rig
     fps : float
         Frame rate of the detections' frames (for the tracker's gates and the filter's cutoff).
@@ -70,21 +113,23 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
     opts = options or ReconstructOptions()
     rig = rig.subset(list(detections.camera_names))
     tracker = PersonTracker(fps, opts.tracking)
-    acc: _TrackRows = {}
+    acc = _TrackRows()
     t0 = time.perf_counter()
     T = len(detections.frames)
-    for t in range(T):
-        priors = tracker.recent(t, opts.prior_max_age_s)
-        app = None if detections.appearance is None else detections.appearance[:, t]
-        a = associate_frame(rig, detections.keypoints[:, t], detections.confidence[:, t], detections.skeleton,
-                            priors, opts.association, app)
-        ids = tracker.update(t, a.points_3d)
-        for k, tid in enumerate(ids):
-            if tid >= 0:
-                acc.setdefault(int(tid), {})[t] = (a.points_3d[k], a.reproj_error_px[k], a.n_views[k],
-                                                        a.confidence[k])
-        if progress is not None:
-            progress("associate + triangulate + track", t + 1, T)
+    t = 0
+    for chunk in detections.chunks(chunk_frames):
+        for i in range(len(chunk.frames)):
+            priors = tracker.recent(t, opts.prior_max_age_s)
+            app = None if chunk.appearance is None else chunk.appearance[:, i]
+            a = associate_frame(rig, chunk.keypoints[:, i], chunk.confidence[:, i], chunk.skeleton, priors,
+                                opts.association, app)
+            for k, tid in enumerate(tracker.update(t, a.points_3d)):
+                if tid >= 0:
+                    acc.add(int(tid), t, k, a)
+            t += 1
+            if progress is not None:
+                progress("associate + triangulate + track", t, T)
+        acc.flush()
     elapsed = time.perf_counter() - t0
     recon = _assemble(detections, rig, fps, acc, opts)
     provenance = {"polypose": __version__, "cameras": list(detections.camera_names),
@@ -93,29 +138,31 @@ def reconstruct_detections(detections: Detections2D, rig: Rig, fps: float, optio
                           recon.status, recon.reproj_error_px, recon.n_views, rig, provenance)
 
 
-def _assemble(dets: Detections2D, rig: Rig, fps: float, acc: _TrackRows, opts: ReconstructOptions) -> Reconstruction:
+def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts: ReconstructOptions
+              ) -> Reconstruction:
     T, J = len(dets.frames), len(dets.skeleton)
-    ids = [tid for tid, rows in sorted(acc.items()) if len(rows) >= opts.min_track_frames]
+    ids = [tid for tid in sorted(acc.blocks) if acc.n_frames(tid) >= opts.min_track_frames]
     P = len(ids)
     X = np.full((T, P, J, 3), np.nan)
     err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
     nv = np.zeros((T, P, J), np.int32)
     for p, tid in enumerate(ids):
-        for t, (x, e, n, c) in acc[tid].items():
-            X[t, p], err[t, p], nv[t, p], conf[t, p] = x, e, n, c
+        for frames, x, e, n, c in acc.blocks.pop(tid):
+            X[frames, p], err[frames, p], nv[frames, p], conf[frames, p] = x, e, n, c
+    acc.blocks.clear()
     status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
-    X, status, conf = _temporal(X, status, conf, dets, fps, opts.smoothing)
-    err = np.where(status == JointStatus.TRIANGULATED, err, np.nan)
-    nv = np.where(status == JointStatus.TRIANGULATED, nv, 0).astype(np.int32)
+    _temporal(X, status, conf, dets.skeleton, fps, opts.smoothing)
+    measured = status == JointStatus.TRIANGULATED
+    err[~measured] = np.nan
+    nv[~measured] = 0
     return Reconstruction(dets.skeleton, dets.frames.astype(np.int64), fps, np.asarray(ids, np.int64), X, conf,
                           status, err, nv, rig)
 
 
-def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, dets: Detections2D, fps: float,
-              opts: SmoothingOptions) -> tuple[FloatArray, np.ndarray, FloatArray]:
-    """Per person: bone-length outliers out, short gaps filled and marked, zero-phase low-pass."""
-    X, status, conf = X.copy(), status.copy(), conf.copy()
-    bones = dets.skeleton.bone_indices
+def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Skeleton, fps: float,
+              opts: SmoothingOptions) -> None:
+    """In place, per person: bone-length outliers out, short gaps filled and marked, zero-phase low-pass."""
+    bones = skeleton.bone_indices
     for p in range(X.shape[1]):
         if opts.bone_tolerance is not None and len(bones):
             bad = bone_length_outliers(X[:, p], bones, opts.bone_tolerance)
@@ -126,19 +173,21 @@ def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, dets: Detecti
         conf[:, p] = np.where(mask, _neighbour_min(conf[:, p], mask), conf[:, p])
         if opts.cutoff_hz is not None and opts.cutoff_hz < fps / 2:
             X[:, p] = lowpass(X[:, p], fps, opts.cutoff_hz, opts.order)
-    return X, status, conf
 
 
 def _neighbour_min(conf: FloatArray, filled: np.ndarray) -> FloatArray:
-    """(T, J) for filled samples: the lower confidence of the measured samples either side of the gap."""
-    out = conf.copy()
+    """(T, J): for filled samples the lower confidence of the measured samples either side of the gap.
+
+    0 where a side has no measured sample; measured samples keep their own.
+    """
     T = conf.shape[0]
-    for j in range(conf.shape[1]):
-        for t in np.nonzero(filled[:, j])[0]:
-            before = conf[:t, j][~filled[:t, j]]
-            after = conf[t + 1:, j][~filled[t + 1:, j]]
-            out[t, j] = min(before[-1] if len(before) else 0.0, after[0] if len(after) else 0.0) if T else 0.0
-    return out
+    idx = np.arange(T)[:, None]
+    before = np.maximum.accumulate(np.where(~filled, idx, -1), axis=0)  # last measured sample at or before t
+    after = np.minimum.accumulate(np.where(~filled, idx, T)[::-1], axis=0)[::-1]  # first at or after t
+    cols = np.arange(conf.shape[1])[None]
+    left = np.where(before >= 0, conf[np.maximum(before, 0), cols], 0.0)
+    right = np.where(after < T, conf[np.minimum(after, T - 1), cols], 0.0)
+    return np.where(filled, np.minimum(left, right), conf)
 
 
 def _jsonable(x: Any) -> Any:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +66,14 @@ class Detections2D:
         """(C, T) number of non-empty person slots."""
         return np.asarray((self.confidence > 0).any(axis=-1).sum(axis=-1), dtype=np.int64)
 
+    def chunks(self, size: int) -> Iterator[Detections2D]:
+        """Consecutive views of at most ``size`` frames each (the interface ``OpenPoseStream`` shares)."""
+        for s in range(0, len(self.frames), max(size, 1)):
+            sl = slice(s, s + size)
+            yield Detections2D(self.skeleton, self.camera_names, self.frames[sl], self.keypoints[:, sl],
+                               self.confidence[:, sl], self.track_id[:, sl],
+                               None if self.appearance is None else self.appearance[:, sl])
+
     def camera_index(self, name: str) -> int:
         """Position of a camera by name."""
         if name not in self.camera_names:
@@ -92,25 +100,26 @@ def _frame_number(path: Path, fallback: int) -> int:
     return int(digits[-1]) if digits else fallback
 
 
-def read_openpose_folder(folder: str | Path, skeleton: Skeleton | None = None
-                         ) -> tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int64], Skeleton]:
-    """Read one camera's folder of OpenPose JSON files (sorted by the last number in the file name).
-
-    Returns
-    -------
-    frames (T,), keypoints (T, P, J, 2) px, confidence (T, P, J), person ids (T, P), skeleton
-    """
-    folder = Path(folder)
+def _openpose_files(folder: Path) -> list[Path]:
     files = sorted(folder.glob("*.json"), key=lambda f: (_frame_number(f, 0), f.name))
     if not files:
         raise MissingInputError("no OpenPose .json files", folder, "point to a folder of per-frame JSON files")
+    return files
+
+
+def _read_openpose_files(files: Sequence[Path], skeleton: Skeleton | None, first_index: int = 0
+                         ) -> tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int64], Skeleton | None]:
+    """Frames, keypoints (T, P, J, 2), confidence and ids of ``files``.
+
+    The skeleton is told by the first person when ``skeleton`` is None (None back when nobody is in them).
+    """
     per_frame, frames = [], []
     for i, f in enumerate(files):
         try:
             people = json.loads(f.read_text())["people"]
             flat = [np.asarray(p["pose_keypoints_2d"], float).reshape(-1, 3) for p in people]
             ids = [int((p.get("person_id") or [-1])[0]) for p in people]
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
             raise FileFormatError(f"not an OpenPose JSON file ({exc})", f,
                                   "expected people[].pose_keypoints_2d") from exc
         for arr in flat:
@@ -123,10 +132,21 @@ def read_openpose_folder(folder: str | Path, skeleton: Skeleton | None = None
                 raise FileFormatError(f"{len(arr)} keypoints per person, expected {len(skeleton)} ({skeleton.name})", f,
                                       "all files of a camera must use one layout")
         per_frame.append([(_xy(a), np.where(a[:, 2] > 0, a[:, 2], 0.0), pid) for a, pid in zip(flat, ids, strict=True)])
-        frames.append(_frame_number(f, i))
-    skel = skeleton or BODY25
-    kp, conf, ids_arr = stack_people(per_frame, len(skel))
-    return np.asarray(frames, dtype=np.int64), kp, conf, ids_arr, skel
+        frames.append(_frame_number(f, first_index + i))
+    kp, conf, ids_arr = stack_people(per_frame, len(skeleton or BODY25))
+    return np.asarray(frames, dtype=np.int64), kp, conf, ids_arr, skeleton
+
+
+def read_openpose_folder(folder: str | Path, skeleton: Skeleton | None = None
+                         ) -> tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int64], Skeleton]:
+    """Read one camera's folder of OpenPose JSON files (sorted by the last number in the file name).
+
+    Returns
+    -------
+    frames (T,), keypoints (T, P, J, 2) px, confidence (T, P, J), person ids (T, P), skeleton
+    """
+    frames, kp, conf, ids, skel = _read_openpose_files(_openpose_files(Path(folder)), skeleton)
+    return frames, kp, conf, ids, skel or BODY25
 
 
 def _xy(a: FloatArray) -> FloatArray:
@@ -135,29 +155,62 @@ def _xy(a: FloatArray) -> FloatArray:
     return xy
 
 
+class OpenPoseStream:
+    """Synchronised OpenPose JSON folders (one per camera), read a chunk of frames at a time.
+
+    Long sessions (tens of thousands of frames) are reconstructed from it in memory bounded by the chunk, not
+    the session (``reconstruct_detections`` takes it where it takes a ``Detections2D``). The file lists and
+    frame numbers are checked when it is made; the files themselves are parsed as the chunks are asked for.
+    """
+
+    def __init__(self, folders: Sequence[str | Path], camera_names: Sequence[str], skeleton: Skeleton | None = None):
+        if len(folders) != len(camera_names):
+            raise ValueError(f"{len(folders)} folders for {len(camera_names)} camera names")
+        self.camera_names = tuple(camera_names)
+        self._files = [_openpose_files(Path(f)) for f in folders]
+        self.frames = np.array([_frame_number(f, i) for i, f in enumerate(self._files[0])], np.int64)
+        for folder, files in zip(folders, self._files, strict=True):
+            numbers = np.array([_frame_number(f, i) for i, f in enumerate(files)], np.int64)
+            if not np.array_equal(numbers, self.frames):
+                raise FileFormatError(f"has {len(numbers)} frames, the first camera {len(self.frames)}", folder,
+                                      "every camera needs the same frames (synchronised videos)")
+        self.skeleton = skeleton or self._first_layout(folders)
+
+    def _first_layout(self, folders: Sequence[str | Path]) -> Skeleton:
+        """The layout of the first person in any file (BODY25 when nobody is anywhere)."""
+        for files in self._files:
+            for f in files:
+                skel = _read_openpose_files([f], None)[4]
+                if skel is not None:
+                    return skel
+        return BODY25
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def chunks(self, size: int) -> Iterator[Detections2D]:
+        """Consecutive Detections2D of at most ``size`` frames each, in order."""
+        for s in range(0, len(self.frames), max(size, 1)):
+            parts = [_read_openpose_files(files[s:s + size], self.skeleton, s) for files in self._files]
+            P = max(max(g[1].shape[1] for g in parts), 1)
+            n, J = len(parts[0][0]), len(self.skeleton)
+            kp = np.full((len(parts), n, P, J, 2), np.nan)
+            conf = np.zeros(kp.shape[:-1])
+            ids = np.full(kp.shape[:3], -1, dtype=np.int64)
+            for c, g in enumerate(parts):
+                p = g[1].shape[1]
+                kp[c, :, :p], conf[c, :, :p], ids[c, :, :p] = g[1], g[2], g[3]
+            yield Detections2D(self.skeleton, self.camera_names, self.frames[s:s + n], kp, conf, ids)
+
+    def read_all(self) -> Detections2D:
+        """Every frame in one Detections2D."""
+        return next(self.chunks(len(self.frames)))
+
+
 def read_openpose_cameras(folders: Sequence[str | Path], camera_names: Sequence[str],
                           skeleton: Skeleton | None = None) -> Detections2D:
     """Read one OpenPose JSON folder per camera into a Detections2D (frames must agree across cameras)."""
-    if len(folders) != len(camera_names):
-        raise ValueError(f"{len(folders)} folders for {len(camera_names)} camera names")
-    results = [read_openpose_folder(f, skeleton) for f in folders]
-    skel = results[0][4]
-    frames = results[0][0]
-    for folder, r in zip(folders, results, strict=True):
-        if r[4] is not skel:
-            raise FileFormatError(f"uses {r[4].name}, the first camera {skel.name}", folder,
-                                  "use one layout for all cameras")
-        if not np.array_equal(r[0], frames):
-            raise FileFormatError(f"has {len(r[0])} frames, the first camera {len(frames)}", folder,
-                                  "every camera needs the same frames (synchronised videos)")
-    P = max(r[1].shape[1] for r in results)
-    kp = np.full((len(results), len(frames), P, len(skel), 2), np.nan)
-    conf = np.zeros(kp.shape[:-1])
-    ids = np.full(kp.shape[:3], -1, dtype=np.int64)
-    for c, r in enumerate(results):
-        p = r[1].shape[1]
-        kp[c, :, :p], conf[c, :, :p], ids[c, :, :p] = r[1], r[2], r[3]
-    return Detections2D(skel, tuple(camera_names), frames, kp, conf, ids)
+    return OpenPoseStream(folders, camera_names, skeleton).read_all()
 
 
 def write_openpose_folder(folder: str | Path, frames: ArrayLike, keypoints: ArrayLike, confidence: ArrayLike,

@@ -28,7 +28,7 @@ from ..sim import Simulation
 from ..skeleton import get_skeleton
 from .atomic import atomic_write, atomic_write_bytes
 from .calibration import read_calibration, write_panoptic_calibration, write_toml_calibration
-from .detections import Detections2D, read_openpose_cameras, write_openpose_folder
+from .detections import Detections2D, OpenPoseStream, write_openpose_folder
 from .reconstruction import read_reconstruction, write_reconstruction
 
 
@@ -99,8 +99,8 @@ def _debug_images(sim: Simulation, folder: Path) -> None:
     save_png(folder / f"all_cameras_frame{t:06d}.png", contact_sheet(views, columns=min(len(views), 6)), max_side=1920)
 
 
-def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruction, dict[str, object]]:
-    """Detections, rig, ground truth and metadata of a session written by ``write_sim_session``."""
+def sim_session_stream(folder: str | Path) -> tuple[OpenPoseStream, Rig, dict[str, object]]:
+    """Detections (read a chunk at a time), rig and metadata of a session written by ``write_sim_session``."""
     folder = Path(folder)
     meta_path = folder / "scene.json"
     if not meta_path.is_file():
@@ -111,7 +111,13 @@ def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruct
         raise FileFormatError(f"scene.json is not valid JSON ({exc})", meta_path, "rewrite the session") from exc
     cal = folder / "calibration.toml"
     rig = read_calibration(cal if cal.is_file() else folder / "calibration.json")
-    dets = read_openpose_cameras([folder / "detections" / n for n in rig.names], rig.names,
-                                 get_skeleton(str(meta["skeleton"])))
-    truth = read_reconstruction(folder / "ground_truth" / "people.json")
-    return dets, rig, truth, meta
+    stream = OpenPoseStream([folder / "detections" / n for n in rig.names], rig.names,
+                            get_skeleton(str(meta["skeleton"])))
+    return stream, rig, meta
+
+
+def read_sim_session(folder: str | Path) -> tuple[Detections2D, Rig, Reconstruction, dict[str, object]]:
+    """Detections, rig, ground truth and metadata of a session written by ``write_sim_session``."""
+    stream, rig, meta = sim_session_stream(folder)
+    truth = read_reconstruction(Path(folder) / "ground_truth" / "people.json")
+    return stream.read_all(), rig, truth, meta
