@@ -7,17 +7,21 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale fuzz clean
+.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale bench-load fuzz clean
 
 all: test
 
-$(STAMP): pyproject.toml
+# Every package at its locked version and sha256 (scripts/lock.py writes the locks from pyproject's pins; aniposelib,
+# read by one test, is locked without its dependencies: it pins opencv-contrib, which would replace opencv-headless).
+$(STAMP): pyproject.toml requirements.lock requirements-bootstrap.lock
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install -q --upgrade "pip==26.0.1" "setuptools==80.9.0"
-	$(VENV)/bin/python -m pip install -q --no-build-isolation -e ".[dev]"
-	# aniposelib reads our TOML in a test; --no-deps: it pins opencv-contrib, which would replace opencv-headless
-	$(VENV)/bin/python -m pip install -q --no-deps "aniposelib==0.8.0"
+	$(VENV)/bin/python -m pip install -q --require-hashes -r requirements-bootstrap.lock
+	$(VENV)/bin/python -m pip install -q --require-hashes --no-deps -r requirements.lock
+	$(VENV)/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 	touch $@
+
+lock:
+	$(VENV)/bin/python scripts/lock.py
 
 venv: $(STAMP)
 
@@ -47,7 +51,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale
+bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale bench-load
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -75,6 +79,9 @@ bench-edit: $(STAMP)
 
 bench-scale: $(STAMP)
 	$(VENV)/bin/python bench/bench_scale.py --out bench/RESULTS_scale.md
+
+bench-load: $(STAMP)
+	$(VENV)/bin/python bench/bench_load.py --out bench/RESULTS_load.md
 
 # The long fuzz campaign (make test runs 120 / 40 examples): mutated calibrations, BVH and reconstruction files,
 # then association and bundle adjustment on spoiled scenes.
