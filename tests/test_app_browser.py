@@ -259,6 +259,20 @@ def test_other_interfaces_need_the_token(video, tmp_path):
             with pytest.raises(urllib.error.HTTPError) as err:
                 urllib.request.urlopen(req, timeout=10)
             assert err.value.code in (404, 422), path
+        # NiceGUI's own static routes do not reach out of their folders either (../, encoded, absolute)
+        secret = (tmp_path / "secret.txt")
+        secret.write_text("polypose-secret-4711")
+        for path in ("/_nicegui/static/..%2F..%2F..%2F..%2Fetc%2Fpasswd", "/_nicegui/static/../../../../etc/passwd",
+                     f"/_nicegui/static/{secret}", f"/_nicegui/static/..%2F{'..%2F' * 12}{str(secret)[1:]}",
+                     f"/_nicegui/components/{secret}", "/_nicegui/static/%2e%2e/%2e%2e/%2e%2e/etc/passwd"):
+            req = urllib.request.Request(server.url(path), headers={"Cookie": cookie})
+            try:
+                with urllib.request.urlopen(req, timeout=10) as r:
+                    body = r.read().decode(errors="replace")
+            except urllib.error.HTTPError as e:
+                assert e.code in (400, 404, 405), path
+                continue
+            assert "polypose-secret-4711" not in body and "root:x:" not in body, path
         big = urllib.request.Request(server.url("/polypose/api/state"), data=b"x" * (2 << 20), method="POST",
                                      headers={"Cookie": cookie})
         with pytest.raises(urllib.error.HTTPError) as err:
