@@ -198,15 +198,18 @@ def test_make_demo_leaves_exports_that_read_back(tmp_path, pose2sim_multi, blaze
     from polypose.body.model import JOINTS
     from polypose.sim.motion import forward_kinematics as mocap_fk
 
+    shared = [n for n in JOINTS if n in recon.skeleton.joints]  # hips, knees, ankles, shoulders, elbows, wrists
+    assert len(shared) == 12
+    bones = recon.skeleton.bone_indices
     for slot, pid in enumerate(recon.person_ids):  # BVH → forward kinematics → the reconstruction's joints
+        lengths = np.linalg.norm(recon.points_3d[:, slot, bones[:, 0]] - recon.points_3d[:, slot, bones[:, 1]], axis=-1)
+        assert np.nanmax(np.nanstd(lengths, axis=0)) < 1e-3  # one skeleton per person (rigid bones)
         m = read_bvh(tmp_path / f"demo_p{pid}.bvh")
         P = (mocap_fk(m)[0] * 0.01) @ ZUP_TO_YUP
-        names = {"left_knee": "left_knee", "right_elbow": "right_elbow", "left_wrist": "left_wrist"}
-        err = np.linalg.norm(P[:, [m.names.index(b) for b in names]]
-                             - recon.points_3d[:, slot, [recon.skeleton.index(n) for n in names.values()]], axis=-1)
-        # issue 10 asks 1 cm: measured median 6.5 mm, 66-68 % within 1 cm — the reconstruction's bone lengths vary
-        # by 1-2.5 cm (sd) over the sequence and a body has one length per bone
-        assert np.nanmedian(err) < 0.012 and JOINTS
+        err = np.linalg.norm(P[:, [m.names.index(n) for n in shared]]
+                             - recon.points_3d[:, slot, [recon.skeleton.index(n) for n in shared]], axis=-1)
+        # issue 10's 1 cm: measured median 0.3-0.7 mm, 99.6-100 % within 1 cm, worst 13 mm (a hip, 5 of 1200)
+        assert np.isfinite(err).mean() > 0.9 and np.nanmean(err < 0.01) >= 0.99 and np.nanmedian(err) < 0.002
     # the new user's next step: `polypose edit OUT` opens the demo's reconstruction over its videos
     from polypose.app.sessions import open_editing_session
 

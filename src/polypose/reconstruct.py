@@ -3,7 +3,8 @@
 ``reconstruct(session)`` detects (through the cache), then ``reconstruct_detections`` does, per frame, the
 cross-view association (``polypose.match.calibrated``, with the tracker's predictions as candidates), the robust
 triangulation of each person, the tracking (``polypose.match.tracking``); then over the sequence, per person:
-bone-length outliers dropped, short gaps filled (marked ``INTERPOLATED``), a zero-phase low-pass.
+bone-length outliers dropped, short gaps filled (marked ``INTERPOLATED``), a zero-phase low-pass, then every bone
+at the person's median length (one skeleton per person, as exports need).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from .camera import Rig
 from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
 from .errors import CalibrationError, MissingInputError
-from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass
+from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
 from .io.detections import Detections2D
 from .io.video import FrameRange, Session
 from .match.calibrated import AssociationOptions, FrameAssociation, associate_frame
@@ -42,6 +43,12 @@ class ReconstructOptions:
     association, tracking, smoothing : the stages' options
     min_track_frames : int
         Tracks seen in fewer frames are dropped as spurious (a false match that lived for a moment).
+    min_track_density, short_track_s : float
+        Tracks seen for less than ``short_track_s`` in all and in less than ``min_track_density`` of the frames
+        between their first and last are dropped too: a ghost (false detections matched across views now and
+        then) flickers for a few frames, a person is seen longer or most of the time. Over a long session ghosts
+        add up, and each would cost a full-length person slot in the result (simulated 10 000 frames: 8 tracks,
+        5 of them ghosts of 5-10 frames at densities 0.07-0.35; a real fragment of 41 frames had 0.49).
     prior_max_age_s : float
         Tracks seen within this time seed the next frame's association with their predicted skeletons.
     """
@@ -50,6 +57,8 @@ class ReconstructOptions:
     tracking: TrackingOptions = field(default_factory=TrackingOptions)
     smoothing: SmoothingOptions = field(default_factory=SmoothingOptions)
     min_track_frames: int = 5
+    min_track_density: float = 0.5
+    short_track_s: float = 1.0
     prior_max_age_s: float = 0.5
 
 
@@ -96,6 +105,10 @@ class _TrackRows:
     def n_frames(self, tid: int) -> int:
         return sum(len(b[0]) for b in self.blocks[tid])
 
+    def span(self, tid: int) -> int:
+        """Frames from the track's first to its last, both included."""
+        return int(self.blocks[tid][-1][0][-1] - self.blocks[tid][0][0][0]) + 1
+
 
 def reconstruct_detections(detections: DetectionChunks, rig: Rig, fps: float, options: ReconstructOptions | None = None,
                            progress: StepFn | None = None, chunk_frames: int = 500) -> Reconstruction:
@@ -141,7 +154,12 @@ def reconstruct_detections(detections: DetectionChunks, rig: Rig, fps: float, op
 def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts: ReconstructOptions
               ) -> Reconstruction:
     T, J = len(dets.frames), len(dets.skeleton)
-    ids = [tid for tid in sorted(acc.blocks) if acc.n_frames(tid) >= opts.min_track_frames]
+    def kept(tid: int) -> bool:
+        n = acc.n_frames(tid)
+        ghost = n < opts.short_track_s * fps and n < opts.min_track_density * acc.span(tid)
+        return n >= opts.min_track_frames and not ghost
+
+    ids = [tid for tid in sorted(acc.blocks) if kept(tid)]
     P = len(ids)
     X = np.full((T, P, J, 3), np.nan)
     err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
@@ -161,7 +179,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
 
 def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Skeleton, fps: float,
               opts: SmoothingOptions) -> None:
-    """In place, per person: bone-length outliers out, short gaps filled and marked, zero-phase low-pass."""
+    """In place, per person: bone outliers out, short gaps filled and marked, zero-phase low-pass, rigid bones."""
     bones = skeleton.bone_indices
     for p in range(X.shape[1]):
         if opts.bone_tolerance is not None and len(bones):
@@ -173,6 +191,8 @@ def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Ske
         conf[:, p] = np.where(mask, _neighbour_min(conf[:, p], mask), conf[:, p])
         if opts.cutoff_hz is not None and opts.cutoff_hz < fps / 2:
             X[:, p] = lowpass(X[:, p], fps, opts.cutoff_hz, opts.order)
+        if opts.rigid_bones and len(bones):
+            X[:, p] = rigid_bones(X[:, p], bones)
 
 
 def _neighbour_min(conf: FloatArray, filled: np.ndarray) -> FloatArray:

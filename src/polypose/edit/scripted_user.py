@@ -232,13 +232,16 @@ def load_pose2sim_case(camera: str = "cam01") -> EditCase:
     from ..body.fit import body_points
     from ..datasets.pose2sim_demo import demo_dir
     from ..detect.run import detect_camera
+    from ..geometry.temporal import SmoothingOptions
     from ..io.video import open_session
-    from ..reconstruct import reconstruct
+    from ..reconstruct import ReconstructOptions, reconstruct
 
     session = open_session([demo_dir("Demo_SinglePerson")])
     if camera not in session.camera_names:
         raise ValueError(f"camera {camera!r} is not in the demo (cameras: {session.camera_names})")
-    recon = reconstruct(session)
+    # The reference is the measurement: triangulated and filtered, without the pipeline's one-skeleton-per-person
+    # step (a body-model prior; against it the scripted user's keyframe error falls 21.2 → 17.3 px, not 20.3 → 15.1)
+    recon = reconstruct(session, ReconstructOptions(smoothing=SmoothingOptions(rigid_bones=False)))
     assert recon.rig is not None
     cam = recon.rig[camera]
     src = session.sources[session.camera_names.index(camera)]
