@@ -346,20 +346,24 @@ def calibrate(
     with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
     cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height))
+    from .viz.calibration_report import write_calibration_report
+
     path = out or session.root / "calibration_from_people.toml"
     write_toml_calibration(cal.rig, path)
-    doc: dict[str, Any] = {"status": cal.status.name, "calibration": str(path), "cameras": {}}
+    ref = read_calibration(session.calibration).subset(cal.rig.names) if session.calibration is not None else None
+    report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"), ref,
+                                      title=f"calibration of {session.root.name} from its people")
+    doc: dict[str, Any] = {"status": cal.status.name, "calibration": str(path), "report": str(report), "cameras": {}}
     if cal.bundle is not None:
         doc["median_reprojection_px"] = [round(float(v), 2) for v in cal.bundle.median_error_px]
-    if session.calibration is not None and cal.placed.any():
-        ref = read_calibration(session.calibration).subset(cal.rig.names)
+    if ref is not None and cal.placed.sum() >= 3:
         err = camera_pose_errors(cal.rig, ref)
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                           for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
     if as_json:
         print(json.dumps(doc))
         return
-    console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path}")
+    console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
     for name, e in doc["cameras"].items():
         console.print(f"  {name}: {e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
                       f"{session.calibration.name if session.calibration else ''} (after one similarity)")
@@ -869,6 +873,10 @@ def _demo_self_calibration(session: Session, out: Path, workers: int) -> None:
     dets = detect_session(session, workers=workers).to_detections2d()  # cached by the reconstruction above
     cal = calibrate_from_people(dets, ref)
     write_toml_calibration(cal.rig, out / "calibration_from_people.toml")
+    from .viz.calibration_report import write_calibration_report
+
+    write_calibration_report(cal, dets, out / "calibration_from_people_report.html", ref,
+                             title="polypose demo: the Pose2Sim rig calibrated from its two people")
     err = camera_pose_errors(cal.rig, ref)
     rows = ", ".join(f"{n} {r:.1f}° {c * 100:.0f} cm" for n, r, c in zip(cal.rig.names, err.rotation_deg,
                                                                         err.center_m, strict=True))

@@ -70,6 +70,11 @@ class SelfCalibrationOptions:
         are ~10 px off (OpenPose on Shelf: 13 px median from the projected ground truth); on Shelf 4 px gave
         PCP 95.2, 8 px 97.3, 12 px 98.3.
     bundle : BundleAdjustOptions
+    refine_rounds : int
+        After the first bundle adjustment, rounds of: each detection's left and right joints exchanged where the
+        exchange reprojects better (a detector flips a person seen from behind), observations farther than
+        ``outlier_px`` (or 3x their camera's median) from their reprojection left out, bundle adjustment again.
+    outlier_px : float
     """
 
     min_confidence: float = 0.5
@@ -78,6 +83,8 @@ class SelfCalibrationOptions:
     max_error_px: float = 4.0
     match_error_px: float = 12.0
     bundle: BundleAdjustOptions = field(default_factory=BundleAdjustOptions)
+    refine_rounds: int = 2
+    outlier_px: float = 15.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,8 +102,17 @@ class SelfCalibration:
     pairs : dict
         (a, b) → RelativePose of every camera pair tried.
     bundle : BundleAdjustResult or None
+        In the frame of the reconstruction before the metric world (its rig holds the placed cameras only).
     scale_m : float
         Metres per unit of the first pair's baseline.
+    observations : (C, N, 2) px
+        The joints the bundle adjustment used (NaN = not seen by that camera), one column per point.
+    point_keys : (N,) int
+        Which (frame, person, joint) each point is: ``np.unravel_index(point_keys, (T, n_people, J))``.
+    n_people : int
+        Number of person clusters.
+    seed_pair : (int, int) or None
+        The camera pair that started the incremental placement.
     """
 
     rig: Rig
@@ -106,6 +122,10 @@ class SelfCalibration:
     pairs: dict[tuple[int, int], RelativePose]
     bundle: BundleAdjustResult | None
     scale_m: float
+    observations: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    point_keys: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    n_people: int = 0
+    seed_pair: tuple[int, int] | None = None
 
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[int, int], int]:
@@ -253,9 +273,9 @@ def _correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], 
     return np.concatenate(xa), np.concatenate(xb), np.concatenate(keys).astype(np.int64)
 
 
-def _observations(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float
-                  ) -> tuple[FloatArray, NDArray[np.int64]]:
-    """(C, N, 2) observations of every (frame, person, joint) point any two cameras share, and their keys."""
+def _observation_grid(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float
+                      ) -> FloatArray:
+    """(C, T, people, J, 2) each matched person's confident joints, NaN elsewhere."""
     C, T, _, J = dets.confidence.shape
     n_people = max(person_of_track.values()) + 1 if person_of_track else 0
     obs = np.full((C, T, max(n_people, 1), J, 2), np.nan)
@@ -267,9 +287,57 @@ def _observations(dets: Detections2D, person_of_track: dict[tuple[int, int], int
                     continue
                 ok = dets.confidence[c, t, p] >= min_conf
                 obs[c, t, person, ok] = dets.keypoints[c, t, p, ok]
-    flat = obs.reshape(C, -1, 2)
+    return obs
+
+
+def _shared(grid: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
+    """(C, N, 2) the grid's (frame, person, joint) points seen by two or more cameras, and their flat keys."""
+    flat = grid.reshape(grid.shape[0], -1, 2)
     shared = np.isfinite(flat).all(-1).sum(0) >= 2
     return flat[:, shared], np.nonzero(shared)[0]
+
+
+def _observations(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float
+                  ) -> tuple[FloatArray, NDArray[np.int64]]:
+    """(C, N, 2) observations of every (frame, person, joint) point any two cameras share, and their keys."""
+    return _shared(_observation_grid(dets, person_of_track, min_conf))
+
+
+def _refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatArray, keys: NDArray[np.int64],
+                         flip: NDArray[np.intp], outlier_px: float) -> tuple[FloatArray, int, int]:
+    """Left/right exchanges and outliers out of ``grid`` (C, T, P, J, 2).
+
+    Judged against the points ``X`` (N, 3) at ``keys`` seen by ``rig`` (the cameras ``cams`` of the grid).
+    Returns the grid, the detections flipped and the observations dropped.
+    """
+    T, P, J = grid.shape[1:4]
+    pts = np.full((T * P * J, 3), np.nan)
+    pts[keys] = X
+    pts = pts.reshape(T, P, J, 3)
+    out = grid.copy()
+    flipped = dropped = 0
+    lr = flip != np.arange(J)
+    for i, c in enumerate(cams):
+        cam = rig[i]
+        with np.errstate(invalid="ignore"):
+            proj = cam.project(np.nan_to_num(pts)).reshape(T, P, J, 2)
+            proj[~np.isfinite(pts).all(-1) | (cam.world_to_cam(np.nan_to_num(pts))[..., 2] <= 0)] = np.nan
+            e_keep = np.linalg.norm(proj - out[c], axis=-1)  # (T, P, J)
+            e_flip = np.linalg.norm(proj - out[c][:, :, flip], axis=-1)
+        both = np.isfinite(e_keep) & np.isfinite(e_flip) & lr
+        n = both.sum(-1)
+        keep = np.where(both, e_keep, 0.0).sum(-1)
+        swap = np.where(both, e_flip, 0.0).sum(-1)
+        do = (n >= 4) & (swap < 0.5 * keep)
+        out[c][do] = out[c][do][:, flip]
+        flipped += int(do.sum())
+        with np.errstate(invalid="ignore"):
+            err = np.linalg.norm(proj - out[c], axis=-1)
+            limit = max(outlier_px, 3.0 * float(np.nanmedian(err))) if np.isfinite(err).any() else outlier_px
+            bad = err > limit
+        out[c][bad] = np.nan
+        dropped += int(bad.sum())
+    return out, flipped, dropped
 
 
 def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None
@@ -299,18 +367,28 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     if not good:
         return SelfCalibration(identity, CalibrationStatus.NO_PAIR, np.zeros(C, bool), person_of_track, pairs, None,
                                float("nan"))
-    obs, keys = _observations(dets, person_of_track, opts.min_confidence)
+    grid = _observation_grid(dets, person_of_track, opts.min_confidence)
+    obs, keys = _shared(grid)
     placed_rig, placed = _incremental(rig, good, obs, opts)
     X = _triangulate(placed_rig, obs, placed)
     sub = [c for c in range(C) if placed[c]]
     ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle)
+    flip = dets.skeleton.flip_permutation
+    for _ in range(opts.refine_rounds):
+        grid, _, _ = _refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
+        obs, keys = _shared(grid)
+        X = triangulate_rig(ba.rig, obs[sub], None, TriangulationOptions(method="robust",
+                                                                         max_reproj_error_px=15.0)).points_3d
+        ba = bundle_adjust(ba.rig, X, obs[sub], opts.bundle)
     cams = list(placed_rig)
     for i, c in enumerate(sub):
         cams[c] = ba.rig[i]
     out_rig = Rig(tuple(cams))
     out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
-    return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale)
+    seed = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))[0]
+    return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
+                           max(person_of_track.values()) + 1, seed)
 
 
 def intrinsics_only(rig: Rig) -> Rig:
