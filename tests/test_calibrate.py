@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -52,12 +54,16 @@ def test_synthetic_rig_recovered(rng):
     assert (z > 1.0).all()  # world z up from the floor: the cameras stand above it (true heights 1.5-2.5 m)
 
 
-def test_one_camera_or_no_appearance_fail_clearly(rng):
+def test_one_camera_or_no_appearance_fail_clearly(rng, tmp_path):
+    from polypose.viz.calibration_report import write_calibration_report
+
     rig, dets = _scene(rng, n_cameras=2)
     one = Detections2D(COCO17, dets.camera_names[:1], dets.frames, dets.keypoints[:1], dets.confidence[:1],
                        dets.track_id[:1], dets.appearance[:1])
     cal = calibrate_from_people(one, intrinsics_only(rig))
     assert cal.status == CalibrationStatus.NO_MATCHES and not cal.placed.any()
+    page = write_calibration_report(cal, one, tmp_path / "r.html", rig).read_text()  # a report says so too
+    assert "status NO_MATCHES: 0 of 1 cameras placed" in page and "<td>NO</td>" in page
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
     with pytest.raises(ValueError, match="appearance"):
         match_tracks(bare)
@@ -112,6 +118,12 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
     from polypose.io.calibration import read_calibration
 
     assert len(read_calibration(tmp_path / "calibration_from_people.toml")) == 4
+    report = Path(doc["report"])  # the report page: every camera with its error, every pair, both people
+    assert report == tmp_path / "calibration_from_people_report.html"
+    text = report.read_text()
+    for name, e in doc["cameras"].items():
+        assert f"<td>{name}</td><td>yes</td>" in text and f"<td>{e['rotation_error_deg']:.2f}</td>" in text
+    assert text.count("<td>cam0") >= 4 + 6 and "(seed)" in text and "<td>person 1</td>" in text
     auto = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--no-report"],
                           capture_output=True, text=True, check=False)
     assert auto.returncode == 0, auto.stderr
