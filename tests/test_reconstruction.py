@@ -111,6 +111,27 @@ def test_streamed_in_chunks_equals_all_at_once(tmp_path):
                                equal_nan=True)
 
 
+def test_rigid_bones_give_one_length_per_bone_and_move_little():
+    from polypose.geometry.temporal import rigid_bones
+    from polypose.skeleton import BODY25
+
+    rng = np.random.default_rng(21)
+    people = random_people(rng, 1)[0]  # (17, 3) COCO; a BODY25-sized stand-in: 25 joints around it
+    base = np.concatenate([people, people[:8] + 0.05])[None].repeat(60, 0)
+    b = BODY25.bone_indices
+    assert rigid_bones(base, b).shape == base.shape
+    np.testing.assert_allclose(rigid_bones(base, b), base, atol=1e-12)  # already rigid: unchanged
+    noisy = base + rng.normal(0, 0.01, base.shape)
+    noisy[7, 3] = np.nan  # a missing joint stays missing, its bones are left alone
+    out = rigid_bones(noisy, b)
+    assert np.isnan(out[7, 3]).all() and np.isfinite(np.delete(out[7], 3, 0)).all()
+    L = np.linalg.norm(out[:, b[:, 1]] - out[:, b[:, 0]], axis=-1)
+    want = np.nanmedian(np.linalg.norm(noisy[:, b[:, 1]] - noisy[:, b[:, 0]], axis=-1), axis=0)
+    np.testing.assert_allclose(L[np.isfinite(L)], np.broadcast_to(want, L.shape)[np.isfinite(L)], atol=2e-4)
+    moved = np.linalg.norm(out - noisy, axis=-1)
+    assert np.nanmedian(moved) < 0.015  # the nearest rigid pose, not a far one
+
+
 def test_gap_confidence_is_the_lower_neighbour():
     from polypose.reconstruct import _neighbour_min
 

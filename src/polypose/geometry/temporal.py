@@ -10,6 +10,7 @@ import itertools
 import warnings
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import butter, sosfiltfilt
@@ -145,15 +146,26 @@ def rigid_bones(x: FloatArray, bones: NDArray[np.intp], iterations: int = 30, le
         with warnings.catch_warnings():  # a bone never seen has no median: NaN, and is skipped
             warnings.simplefilter("ignore", RuntimeWarning)
             lengths = np.nanmedian(np.linalg.norm(y[:, bones[:, 1]] - y[:, bones[:, 0]], axis=-1), axis=0)
-    for _ in range(iterations):
-        for (a, b), L in zip(bones, lengths, strict=True):
-            if not np.isfinite(L):
-                continue
-            d = y[:, b] - y[:, a]
-            n = np.linalg.norm(d, axis=-1)
-            ok = np.isfinite(n) & (n > 1e-9)
-            step = np.zeros_like(d)
-            step[ok] = (0.5 * (n[ok] - L) / n[ok])[:, None] * d[ok]
-            y[:, a] += step
-            y[:, b] -= step
+    _project_bones(y, np.ascontiguousarray(bones, np.int64), np.asarray(lengths, float), iterations)
     return y
+
+
+@numba.njit(cache=True)
+def _project_bones(y, bones, lengths, iterations):  # pragma: no cover - compiled
+    T = y.shape[0]
+    for t in range(T):
+        for _ in range(iterations):
+            for k in range(bones.shape[0]):
+                L = lengths[k]
+                a, b = bones[k, 0], bones[k, 1]
+                d0, d1, d2 = y[t, b, 0] - y[t, a, 0], y[t, b, 1] - y[t, a, 1], y[t, b, 2] - y[t, a, 2]
+                n = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                if not (np.isfinite(L) and np.isfinite(n) and n > 1e-9):
+                    continue
+                f = 0.5 * (n - L) / n
+                y[t, a, 0] += f * d0
+                y[t, a, 1] += f * d1
+                y[t, a, 2] += f * d2
+                y[t, b, 0] -= f * d0
+                y[t, b, 1] -= f * d1
+                y[t, b, 2] -= f * d2
