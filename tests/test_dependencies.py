@@ -9,6 +9,7 @@ import ast
 import re
 import subprocess
 import sys
+import sysconfig
 import tomllib
 from importlib import metadata
 from pathlib import Path
@@ -43,7 +44,9 @@ def test_every_pin_is_locked_at_its_version_with_a_hash():
 
 def test_the_installed_environment_is_the_lock():
     want = _lock("requirements.lock") | _lock("requirements-bootstrap.lock")
-    have = {canonicalize_name(d.metadata["Name"]): d.version for d in metadata.distributions()}
+    # the environment's own site-packages (Ray puts its vendored colorama on sys.path when imported)
+    where = sorted({sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]})
+    have = {canonicalize_name(d.metadata["Name"]): d.version for d in metadata.distributions(path=where)}
     have.pop("polypose")
     assert {k: v for k, v in have.items() if want.get(k) != v} == {}, "installed but not at the locked version"
     assert sorted(set(want) - set(have)) == [], "locked but not installed"
