@@ -188,8 +188,18 @@ def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_mul
     from polypose.viz.report import write_report
 
     session = open_session([pose2sim_multi])
-    recon = reconstruct(session, workers=2)
+    recon = reconstruct(session, workers=2)  # (detections read 500 frames at a time: all 100 in one chunk)
     assert len(recon.person_ids) == 2  # identities constant: exactly two tracks over the 100 frames
+    from polypose.detect import detect_session
+
+    found = detect_session(session)  # cached; the session's detections in chunks of 7 frames = all at once
+    whole = found.to_detections2d()
+    parts = list(found.chunks(7))
+    assert len(parts) == 15 and np.array_equal(np.concatenate([p.frames for p in parts]), whole.frames)
+    for name in ("keypoints", "confidence", "track_id", "appearance"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts], 1), getattr(whole, name))
+    again = reconstruct_detections(found, recon.rig, recon.fps, chunk_frames=7)
+    np.testing.assert_allclose(again.points_3d, recon.points_3d, atol=1e-9, equal_nan=True)
     assert (recon.present.mean(0) >= 0.95).all()
     tri = recon.status == JointStatus.TRIANGULATED
     assert np.nanmedian(recon.reproj_error_px[tri]) <= 15.0

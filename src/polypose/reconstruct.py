@@ -249,12 +249,11 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
         raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
                                 "same span", session.root, f"synchronise and trim them, or pass --frames 0:{shortest}")
     result = detect_session(session, frames, detect_options, workers=workers, progress=progress)
-    dets = result.to_detections2d()
-    if not (dets.confidence > 0).any():
+    if not result.anyone():
         raise MissingInputError(f"nobody was detected in any frame of the {len(session.sources)} cameras",
                                 session.root, "check that the videos show people (and the --frames range)")
     fps = session.sources[0].fps / ((frames or FrameRange()).step)
-    recon = reconstruct_detections(dets, rig, fps, options, progress)
+    recon = reconstruct_detections(result, rig, fps, options, progress)  # read a chunk of frames at a time
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": (detect_options or BlazePoseOptions()).key()})
     return recon

@@ -11,7 +11,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +24,7 @@ from ..io.detection_cache import CacheKey, merge_chunks
 from ..io.detections import Detections2D
 from ..io.video import FrameRange, FrameSource, Session, open_source
 from ..match.appearance import N_BINS, PARTS, describe_people
-from ..skeleton import BLAZEPOSE33
+from ..skeleton import BLAZEPOSE33, Skeleton
 from .blazepose import LANDMARK_SIZE, N_BODY, BlazePoseOptions, BlazePoseTracker, FramePeople
 from .models import fetch_models
 
@@ -203,9 +203,31 @@ class SessionDetections:
         """Camera names."""
         return tuple(c.name for c in self.cameras)
 
+    @property
+    def skeleton(self) -> Skeleton:
+        """The joint set of the 2D detections (BlazePose's 33)."""
+        return BLAZEPOSE33
+
+    @property
+    def frames(self) -> NDArray[np.int64]:
+        """The union of the cameras' frame numbers, sorted."""
+        got = np.unique(np.concatenate([c.frames for c in self.cameras])) if self.cameras else np.zeros(0, int)
+        return got.astype(np.int64)
+
     def to_detections2d(self) -> Detections2D:
         """BLAZEPOSE33 ``Detections2D`` over the union of frames, visibility as confidence, per-camera track ids."""
-        frames = np.unique(np.concatenate([c.frames for c in self.cameras])) if self.cameras else np.zeros(0, int)
+        return self._dense(self.frames)
+
+    def chunks(self, size: int) -> Iterator[Detections2D]:
+        """``to_detections2d`` a chunk of ``size`` frames at a time (what ``reconstruct_detections`` reads).
+
+        A long session then never holds its dense (camera, frame, person, joint) arrays whole.
+        """
+        frames = self.frames
+        for s in range(0, len(frames), max(size, 1)):
+            yield self._dense(frames[s:s + size])
+
+    def _dense(self, frames: NDArray[np.int64]) -> Detections2D:
         P = max([c.track_id.shape[1] for c in self.cameras] + [1])
         C, T = len(self.cameras), len(frames)
         kp = np.full((C, T, P, N_BODY, 2), np.nan)
@@ -213,12 +235,18 @@ class SessionDetections:
         conf = np.zeros((C, T, P, N_BODY))
         ids = np.full((C, T, P), -1, np.int64)
         for ci, cam in enumerate(self.cameras):
-            ti = np.searchsorted(frames, cam.frames)
+            mine = np.isin(cam.frames, frames)
+            ti = np.searchsorted(frames, cam.frames[mine])
             p = cam.track_id.shape[1]
-            kp[ci, ti, :p], conf[ci, ti, :p], ids[ci, ti, :p] = cam.keypoints, cam.visibility, cam.track_id
-            app[ci, ti, :p] = cam.appearance
+            kp[ci, ti, :p], conf[ci, ti, :p], ids[ci, ti, :p] = cam.keypoints[mine], cam.visibility[mine], \
+                cam.track_id[mine]
+            app[ci, ti, :p] = cam.appearance[mine]
         conf[~np.isfinite(kp).all(-1)] = 0.0
         return Detections2D(BLAZEPOSE33, self.camera_names, frames.astype(np.int64), kp, conf, ids, app)
+
+    def anyone(self) -> bool:
+        """Whether any camera found anybody in any frame."""
+        return any(bool((c.visibility[c.track_id >= 0] > 0).any()) for c in self.cameras)
 
     def summary(self) -> dict[str, dict[str, object]]:
         """What was found per camera, as plain JSON-ready values.
