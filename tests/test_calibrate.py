@@ -143,3 +143,26 @@ def test_geometric_track_matching_without_appearance(rng):
     cal = calibrate_from_people(bare, intrinsics_only(rig))
     err = camera_pose_errors(cal.rig, rig)
     assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01
+
+
+def test_self_validation_sets_a_wrong_pair_aside(rng):
+    """§3.2: a pair whose rotation no chain through a third camera confirms is not used to place cameras."""
+    from scipy.spatial.transform import Rotation
+
+    from polypose.calibrate.from_people import chain_consistency
+    from polypose.geometry.epipolar import RelativePose, RelativePoseStatus
+
+    rig = random_rig(rng, n_cameras=5)
+    pairs = {}
+    for a in range(5):
+        for b in range(a + 1, 5):
+            R = rig[b].R_cam_from_world @ rig[a].R_cam_from_world.T
+            pairs[(a, b)] = RelativePose(R, np.array([1.0, 0, 0]), np.ones(10, bool), 0.5, RelativePoseStatus.OK)
+    bad = (1, 3)
+    pairs[bad] = RelativePose(Rotation.from_rotvec([0, 0.35, 0]).as_matrix() @ pairs[bad].R_b_from_a,
+                              np.array([1.0, 0, 0]), np.ones(10, bool), 0.5, RelativePoseStatus.OK)
+    chain = chain_consistency(pairs, 5)
+    assert chain[bad] > 19.0  # 20° off every chain
+    assert max(v for k, v in chain.items() if k != bad) < 1e-6  # the others: a clean chain each
+    only = {k: v for k, v in pairs.items() if k in ((0, 1), (2, 3))}
+    assert all(np.isnan(v) for v in chain_consistency(only, 5).values())  # no third camera: nothing to say

@@ -32,7 +32,7 @@ from ..camera import Camera, Rig
 from ..conventions import FloatArray
 from ..geometry import TriangulationOptions, triangulate_rig
 from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult, bundle_adjust
-from ..geometry.epipolar import RelativePose, relative_pose
+from ..geometry.epipolar import RelativePose, relative_pose, rotation_angle_deg
 from ..io.detections import Detections2D
 from ..match.constrained import constrained_kmeans
 from ..match.tracking import track_2d
@@ -75,6 +75,9 @@ class SelfCalibrationOptions:
         exchange reprojects better (a detector flips a person seen from behind), observations farther than
         ``outlier_px`` (or 3x their camera's median) from their reprojection left out, bundle adjustment again.
     outlier_px : float
+    max_chain_deg : float
+        Self-validation (§3.2): a pair's relative rotation is compared with the chains through each third camera
+        (R_cb R_ac); a pair that no chain confirms within this angle is not used to place cameras.
     """
 
     min_confidence: float = 0.5
@@ -85,6 +88,7 @@ class SelfCalibrationOptions:
     bundle: BundleAdjustOptions = field(default_factory=BundleAdjustOptions)
     refine_rounds: int = 2
     outlier_px: float = 15.0
+    max_chain_deg: float = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,6 +117,9 @@ class SelfCalibration:
         Number of person clusters.
     seed_pair : (int, int) or None
         The camera pair that started the incremental placement.
+    chain_deg : dict
+        (a, b) → the smallest disagreement (degrees) between the pair's rotation and a chain through a third
+        camera (NaN: no chain); pairs over ``max_chain_deg`` were set aside.
     """
 
     rig: Rig
@@ -126,6 +133,7 @@ class SelfCalibration:
     point_keys: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     n_people: int = 0
     seed_pair: tuple[int, int] | None = None
+    chain_deg: dict[tuple[int, int], float] = field(default_factory=dict)
 
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[int, int], int]:
@@ -367,6 +375,9 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     if not good:
         return SelfCalibration(identity, CalibrationStatus.NO_PAIR, np.zeros(C, bool), person_of_track, pairs, None,
                                float("nan"))
+    chain = chain_consistency(good, C)
+    validated = {k: v for k, v in good.items() if not chain[k] > opts.max_chain_deg}  # NaN (no chain) is kept
+    good = validated or good
     grid = _observation_grid(dets, person_of_track, opts.min_confidence)
     obs, keys = _shared(grid)
     placed_rig, placed = _incremental(rig, good, obs, opts)
@@ -388,7 +399,32 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
     seed = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))[0]
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed)
+                           max(person_of_track.values()) + 1, seed, chain)
+
+
+def chain_consistency(pairs: dict[tuple[int, int], RelativePose], n_cameras: int) -> dict[tuple[int, int], float]:
+    """The paper's self-validation of relative poses: each pair's rotation against the chains through third cameras.
+
+    For each pair (a, b): the smallest angle between R_ba and R_bc R_ca over every third camera c with both pairs
+    estimated (NaN: none). A wrong pair disagrees with every chain; a right one agrees with at least one chain
+    whose pairs are right too.
+    """
+    def rot(i: int, j: int) -> FloatArray | None:  # R_j_from_i
+        if (i, j) in pairs:
+            return pairs[(i, j)].R_b_from_a
+        if (j, i) in pairs:
+            return pairs[(j, i)].R_b_from_a.T
+        return None
+
+    out = {}
+    for (a, b), rp in pairs.items():
+        errs = []
+        for c in range(n_cameras):
+            r_ac, r_cb = (rot(a, c), rot(c, b)) if c not in (a, b) else (None, None)
+            if r_ac is not None and r_cb is not None:
+                errs.append(rotation_angle_deg(rp.R_b_from_a, r_cb @ r_ac))
+        out[(a, b)] = min(errs) if errs else float("nan")
+    return out
 
 
 def intrinsics_only(rig: Rig) -> Rig:

@@ -14,11 +14,13 @@ from pathlib import Path
 import numpy as np
 import plotly.graph_objects as go
 
-from ..calibrate.from_people import SelfCalibration
+from ..calibrate.from_people import SelfCalibration, SelfCalibrationOptions
 from ..camera import Rig
 from ..geometry.similarity import Similarity, align_similarity
 from ..io.atomic import atomic_write_bytes
 from ..io.detections import Detections2D
+
+MAX_CHAIN_DEG = SelfCalibrationOptions().max_chain_deg  # the default the calibration used
 
 
 def _residuals(cal: SelfCalibration) -> dict[int, np.ndarray]:
@@ -138,15 +140,20 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
     return rows
 
 
-def pair_rows(cal: SelfCalibration) -> list[list[str]]:
-    """One row per camera pair: correspondences, inliers of the essential matrix, median Sampson error, status."""
+def pair_rows(cal: SelfCalibration, max_chain_deg: float = MAX_CHAIN_DEG) -> list[list[str]]:
+    """One row per camera pair: correspondences, essential-matrix inliers, median Sampson error, chain check, status.
+
+    The chain check is the pair's rotation against the best chain through a third camera (self-validation, §3.2).
+    """
     rows = []
     for (a, b), rp in sorted(cal.pairs.items()):
         n = len(rp.inliers)
         rows.append([f"{cal.rig[a].name} – {cal.rig[b].name}", str(n), str(int(rp.inliers.sum())),
                      f"{100 * rp.inliers.mean():.0f}%" if n else "-",
                      f"{rp.median_sampson_px:.2f}" if np.isfinite(rp.median_sampson_px) else "-",
-                     rp.status.name + (" (seed)" if cal.seed_pair == (a, b) else "")])
+                     f"{chain:.2f}" if np.isfinite(chain := cal.chain_deg.get((a, b), np.nan)) else "-",
+                     rp.status.name + (" (seed)" if cal.seed_pair == (a, b) else "")
+                     + (" set aside by the chain check" if chain > max_chain_deg else "")])
     return rows
 
 
@@ -200,7 +207,10 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}</style></head><
 <h2>Layout</h2>{parts[0]}
 <h2>Reprojection error after bundle adjustment</h2>{parts[1]}
 <h2>Camera pairs (essential matrix from the matched joints)</h2>
-{_table(["pair", "correspondences", "inliers", "inlier share", "median Sampson px", "status"], pair_rows(cal))}
+{_table(["pair", "correspondences", "inliers", "inlier share", "median Sampson px", "chain check °", "status"],
+        pair_rows(cal))}
+<p>Chain check: the smallest angle between the pair's relative rotation and one chained through a third camera;
+a pair no chain confirms within {MAX_CHAIN_DEG:g}° is not used to place cameras (by default).</p>
 <h2>People used</h2>
 {_table(["person", *cal.rig.names, "seen by two or more cameras"], people_rows(cal, dets))}
 </body></html>"""
