@@ -79,6 +79,16 @@ def test_training_killed_resumes_and_equals_an_uninterrupted_run(tmp_path):
     assert [r["update"] for r in curve] == list(range(1, updates + 1))  # no update redone or lost
 
 
+def _kill_once(victim: subprocess.Popen[bytes], ready, what: str) -> None:
+    """SIGKILL ``victim`` as soon as ``ready()`` holds (it must still be running then)."""
+    deadline = time.time() + 600
+    while not ready() and victim.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert victim.poll() is None, f"{what} finished before it could be killed"
+    victim.send_signal(signal.SIGKILL)
+    victim.wait(60)
+
+
 def _detect(session: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "polypose.cli", "detect", str(session), "--cameras", "cam01",
                              "--frames", "0:100"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -90,14 +100,8 @@ def test_detection_killed_resumes_without_redoing_a_chunk(tmp_path, pose2sim_dem
     a = link_session(pose2sim_demo, tmp_path / "straight", cameras=("cam01",))
     b = link_session(pose2sim_demo, tmp_path / "killed", cameras=("cam01",))
     assert _detect(a).wait(600) == 0
-    victim = _detect(b)
-    deadline = time.time() + 600
     chunks = lambda: sorted((b / "detections").glob("cam01/*/frames_*.npz"))  # noqa: E731
-    while not chunks() and victim.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    assert victim.poll() is None, "detection finished before it could be killed"
-    victim.send_signal(signal.SIGKILL)
-    victim.wait(60)
+    _kill_once(_detect(b), chunks, "detection")
     first = chunks()
     assert len(first) == 1  # the first 50 frames were finished and stored; the rest was lost with the process
     stamp = first[0].stat().st_mtime_ns
@@ -126,14 +130,8 @@ def test_reconstruction_killed_leaves_no_partial_file_and_resumes(tmp_path, pose
     a = link_session(pose2sim_demo, tmp_path / "straight", cameras=cams)
     b = link_session(pose2sim_demo, tmp_path / "killed", cameras=cams)
     assert _reconstruct(a).wait(600) == 0
-    victim = _reconstruct(b)
-    deadline = time.time() + 600
     chunks = lambda: sorted((b / "detections").glob("cam*/*/frames_*.npz"))  # noqa: E731
-    while not chunks() and victim.poll() is None and time.time() < deadline:
-        time.sleep(0.05)
-    assert victim.poll() is None, "reconstruction finished before it could be killed"
-    victim.send_signal(signal.SIGKILL)
-    victim.wait(60)
+    _kill_once(_reconstruct(b), chunks, "reconstruction")
     assert not (b / "reconstruction").exists() or not list((b / "reconstruction").iterdir())
     kept = {p: p.stat().st_mtime_ns for p in chunks()}
     assert _reconstruct(b).wait(600) == 0

@@ -305,25 +305,18 @@ def _shared(grid: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
     return flat[:, shared], np.nonzero(shared)[0]
 
 
-def _observations(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float
-                  ) -> tuple[FloatArray, NDArray[np.int64]]:
-    """(C, N, 2) observations of every (frame, person, joint) point any two cameras share, and their keys."""
-    return _shared(_observation_grid(dets, person_of_track, min_conf))
-
-
 def _refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatArray, keys: NDArray[np.int64],
-                         flip: NDArray[np.intp], outlier_px: float) -> tuple[FloatArray, int, int]:
+                         flip: NDArray[np.intp], outlier_px: float) -> FloatArray:
     """Left/right exchanges and outliers out of ``grid`` (C, T, P, J, 2).
 
     Judged against the points ``X`` (N, 3) at ``keys`` seen by ``rig`` (the cameras ``cams`` of the grid).
-    Returns the grid, the detections flipped and the observations dropped.
+    Returns the cleaned grid.
     """
     T, P, J = grid.shape[1:4]
     pts = np.full((T * P * J, 3), np.nan)
     pts[keys] = X
     pts = pts.reshape(T, P, J, 3)
     out = grid.copy()
-    flipped = dropped = 0
     lr = flip != np.arange(J)
     for i, c in enumerate(cams):
         cam = rig[i]
@@ -338,14 +331,12 @@ def _refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatAr
         swap = np.where(both, e_flip, 0.0).sum(-1)
         do = (n >= 4) & (swap < 0.5 * keep)
         out[c][do] = out[c][do][:, flip]
-        flipped += int(do.sum())
         with np.errstate(invalid="ignore"):
             err = np.linalg.norm(proj - out[c], axis=-1)
             limit = max(outlier_px, 3.0 * float(np.nanmedian(err))) if np.isfinite(err).any() else outlier_px
             bad = err > limit
         out[c][bad] = np.nan
-        dropped += int(bad.sum())
-    return out, flipped, dropped
+    return out
 
 
 def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None
@@ -380,13 +371,13 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     good = validated or good
     grid = _observation_grid(dets, person_of_track, opts.min_confidence)
     obs, keys = _shared(grid)
-    placed_rig, placed = _incremental(rig, good, obs, opts)
+    placed_rig, placed, seed = _incremental(rig, good, obs, opts)
     X = _triangulate(placed_rig, obs, placed)
     sub = [c for c in range(C) if placed[c]]
     ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle)
     flip = dets.skeleton.flip_permutation
     for _ in range(opts.refine_rounds):
-        grid, _, _ = _refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
+        grid = _refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
         obs, keys = _shared(grid)
         X = triangulate_rig(ba.rig, obs[sub], None, TriangulationOptions(method="robust",
                                                                          max_reproj_error_px=15.0)).points_3d
@@ -397,7 +388,6 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     out_rig = Rig(tuple(cams))
     out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
-    seed = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))[0]
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain)
 
@@ -439,8 +429,11 @@ def _triangulate(rig: Rig, obs: FloatArray, placed: NDArray[np.bool_]) -> FloatA
 
 
 def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
-                 ) -> tuple[Rig, NDArray[np.bool_]]:
-    """Place the best pair, then every other camera by PnP on the points triangulated so far."""
+                 ) -> tuple[Rig, NDArray[np.bool_], tuple[int, int]]:
+    """Place the best pair, then every other camera by PnP on the points triangulated so far.
+
+    Returns the rig, which cameras were placed, and the seed pair.
+    """
     C = len(rig)
     (a, b), best = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))
     cams = list(intrinsics_only(rig))
@@ -461,7 +454,7 @@ def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: Float
             break
         cams[c] = replace(cams[c], R_cam_from_world=pose[0], t_cam_from_world=pose[1])
         placed[c] = True
-    return Rig(tuple(cams)), placed
+    return Rig(tuple(cams)), placed, (a, b)
 
 
 def _pnp(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> tuple[FloatArray, FloatArray] | None:

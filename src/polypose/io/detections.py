@@ -174,9 +174,9 @@ class OpenPoseStream:
             if not np.array_equal(numbers, self.frames):
                 raise FileFormatError(f"has {len(numbers)} frames, the first camera {len(self.frames)}", folder,
                                       "every camera needs the same frames (synchronised videos)")
-        self.skeleton = skeleton or self._first_layout(folders)
+        self.skeleton = skeleton or self._first_layout()
 
-    def _first_layout(self, folders: Sequence[str | Path]) -> Skeleton:
+    def _first_layout(self) -> Skeleton:
         """The layout of the first person in any file (BODY25 when nobody is anywhere)."""
         for files in self._files:
             for f in files:
