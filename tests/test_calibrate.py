@@ -15,10 +15,10 @@ from polypose.skeleton import COCO17
 from polypose.testing import random_people, random_rig
 
 
-def _scene(rng, n_cameras=4, n_people=2, T=40, noise_px=1.0):
+def _scene(rng, n_cameras=4, n_people=2, T=40, noise_px=1.0, speed_m_s=0.4):
     rig = random_rig(rng, n_cameras=n_cameras)
     start = random_people(rng, n_people, half_extent_m=1.0, min_separation_m=1.0)
-    vel = rng.normal(0, 0.4, (n_people, 1, 3)) * [1, 1, 0]
+    vel = rng.normal(0, speed_m_s, (n_people, 1, 3)) * [1, 1, 0]
     colours = rng.dirichlet(np.ones(N_BINS) * 0.3, (n_people, len(PARTS)))  # each person dresses differently
     C, J = n_cameras, 17
     kp = np.full((C, T, n_people, J, 2), np.nan)
@@ -143,6 +143,26 @@ def test_geometric_track_matching_without_appearance(rng):
     cal = calibrate_from_people(bare, intrinsics_only(rig))
     err = camera_pose_errors(cal.rig, rig)
     assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01
+
+
+def test_geometric_matching_of_many_broken_tracks(rng):
+    """Each person's track broken into 6 pieces per camera: (K + 1)^6 = 729 hypotheses exceed the exhaustive budget,
+    so the shorter pieces are judged one by one under the best essential matrix; every piece finds its person."""
+    from polypose.calibrate.from_people import match_tracks_geometric
+
+    rig, dets = _scene(rng, n_cameras=3, n_people=2, T=240, speed_m_s=0.1)  # people stay in view
+    ids = dets.track_id.copy()
+    piece = np.minimum(np.arange(240) // 40, 5)  # 6 pieces of 40 frames
+    for c in range(3):
+        if c == 0:
+            continue  # the reference camera keeps whole tracks
+        ids[c] = np.where(ids[c] >= 0, ids[c] * 100 + piece[:, None], -1)  # true person = (id // 100) % 10
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
+    mapping = match_tracks_geometric(bare, rig, max_hypotheses=300)
+    people = {}
+    for (c, tid), person in mapping.items():
+        people.setdefault((tid // 100 if c else tid) % 10, set()).add(person)
+    assert len(mapping) == 2 + 2 * 2 * 6 and len(people) == 2 and all(len(v) == 1 for v in people.values())
 
 
 def test_self_validation_sets_a_wrong_pair_aside(rng):

@@ -3,7 +3,15 @@ from scipy.spatial.transform import Rotation
 
 from polypose import Camera, Rig
 from polypose.geometry.similarity import align_similarity
-from polypose.metrics import camera_pose_errors, hip_aligned_error, mpjpe, pa_mpjpe, pcp, reprojection_errors
+from polypose.metrics import (
+    camera_pose_errors,
+    clustering_scores,
+    hip_aligned_error,
+    mpjpe,
+    pa_mpjpe,
+    pcp,
+    reprojection_errors,
+)
 from polypose.skeleton import PANOPTIC15
 from polypose.testing import random_points, random_rig
 
@@ -60,3 +68,22 @@ def test_reprojection_errors(rng):
     X = random_points(rng, 10)
     obs = rig.project(X) + [3.0, 4.0]
     np.testing.assert_allclose(reprojection_errors(rig, X, obs), 5.0)
+
+
+def test_clustering_scores(rng):
+    # scikit-learn's documented example: adjusted_rand_score([0, 0, 1, 1, 2, 2], [0, 0, 0, 1, 1, 1]) = 0.24242424
+    s = clustering_scores([0, 0, 0, 1, 1, 1], [0, 0, 1, 1, 2, 2])
+    assert abs(s.ari - 0.24242424) < 1e-8 and abs(s.purity - 4 / 6) < 1e-12 and s.coverage == 1.0 and s.n == 6
+    true = rng.integers(0, 4, 400)
+    same = clustering_scores(np.array([7, 3, 9, 5])[true], true)  # the same partition under other names
+    assert same.purity == 1.0 and same.ari == 1.0
+    chance = [clustering_scores(rng.permutation(true), true).ari for _ in range(50)]
+    assert abs(np.mean(chance)) < 0.01 and max(chance) < 0.05
+    split = clustering_scores(np.arange(400), true)  # every detection alone: pure, but no pair found
+    assert split.purity == 1.0 and abs(split.ari) < 1e-12
+    pred = true.copy()
+    pred[:100] = -1  # ungrouped: coverage only; unknown truth: left out
+    t2 = true.copy()
+    t2[100:150] = -1
+    part = clustering_scores(pred, t2)
+    assert part.n == 250 and part.coverage == 250 / 350 and part.ari == 1.0

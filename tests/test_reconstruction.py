@@ -235,5 +235,19 @@ def test_shelf_with_calibration_from_the_people(data_dir):
     assert set(result["cameras"]) == {"0", "1", "2", "3", "4"}
     assert result["pcp"]["average"] >= 97.8  # the paper's own claim (RESEARCH §4); measured 98.17
     assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # the issue's 5 cm; measured ≤ 4.4
-    # The issue's 1° is met by 4 of 5 cameras (0.26-0.98°); camera 1 is at 1.09°: this bound is for regressions.
+    # The issue's 1° is met by 4 of 5 cameras (0.26-1.00°); camera 1 is at 1.06° — the optimum of these 150 frames'
+    # reprojection error (a bundle adjustment started from the true rig ends within 0.01° of ours): this bound is
+    # for regressions. Calibrated from all 301 detection frames it is met (next test).
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 1.5
+
+
+def test_shelf_calibrated_from_all_its_detection_frames(data_dir):
+    """The detections cover frames 300-600; calibrating from all of them (5 people, up to 14 tracks per camera)
+    meets the issue's camera targets; scoring stays on the ground truth's 300-449."""
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(300, 601))
+    print(json.dumps(result))
+    assert result["pcp"]["average"] >= 97.8  # measured 98.30
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) <= 1.0  # measured 0.23-0.68
+    assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.4-3.2 cm

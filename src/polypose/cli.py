@@ -419,6 +419,8 @@ def eval_shelf(
     frames: Annotated[str, typer.Option(help="Shelf frames a:b, half-open; the ground truth starts at a")] = "300:450",
     calibration: Annotated[Path | None, typer.Option(help="calibration (default: shelf/calibration_metres.json)")
                            ] = None,
+    calibration_frames: Annotated[str | None, typer.Option(help="with --calibration auto: the detection frames a:b "
+                                                                "to calibrate from (default: --frames)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """The calibrated pipeline on the Shelf OpenPose detections: PCP per actor, MPJPE, identity switches, fps."""
@@ -430,7 +432,13 @@ def eval_shelf(
         raise ValueError(f"--frames must be a:b (half-open, step 1), got {frames!r}")
     root = data if data is not None else find_data_dir(required=True)
     assert root is not None
-    result = evaluate_shelf(root, gt, (rng.start, rng.stop), calibration)
+    calib_rng = None
+    if calibration_frames is not None:
+        c = FrameRange.parse(calibration_frames)
+        if c.stop is None or c.step != 1:
+            raise ValueError(f"--calibration-frames must be a:b (half-open, step 1), got {calibration_frames!r}")
+        calib_rng = (c.start, c.stop)
+    result = evaluate_shelf(root, gt, (rng.start, rng.stop), calibration, calibration_frames=calib_rng)
     if as_json:
         print(json.dumps(result))
         return

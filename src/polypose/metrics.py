@@ -1,6 +1,7 @@
-"""Accuracy metrics: 3D joint, PCP, reprojection and camera pose errors.
+"""Accuracy metrics: 3D joint, PCP, reprojection, camera pose and clustering scores.
 
-MPJPE, PA-MPJPE, ACTOR's hip-aligned error, Shelf/Campus PCP, reprojection and camera pose errors.
+MPJPE, PA-MPJPE, ACTOR's hip-aligned error, Shelf/Campus PCP, reprojection and camera pose errors, purity and
+adjusted Rand index of a grouping of detections into people.
 Inputs in metres / pixels; NaN marks missing joints and is left out of every mean.
 """
 
@@ -145,6 +146,61 @@ class CameraPoseErrors:
     rotation_deg: FloatArray
     center_m: FloatArray
     scale: float
+
+
+@dataclass(frozen=True)
+class ClusteringScores:
+    """How well a grouping of detections into people matches the true one (:func:`clustering_scores`).
+
+    Attributes
+    ----------
+    purity : float
+        Share of the grouped detections whose group's most common true person is their own (1 = no group mixes
+        people).
+    ari : float
+        Adjusted Rand index over the grouped detections (1 = the same partition, ~0 = chance; Hubert & Arabie 1985).
+    coverage : float
+        Share of the detections with a true person that were grouped at all.
+    n : int
+        Detections scored (grouped and with a true person).
+    """
+
+    purity: float
+    ari: float
+    coverage: float
+    n: int
+
+
+def clustering_scores(predicted: ArrayLike, true: ArrayLike) -> ClusteringScores:
+    """Purity and adjusted Rand index of ``predicted`` group labels against ``true`` person labels.
+
+    Both are integer arrays of one shape; a negative label means ungrouped (``predicted``) or unknown (``true``).
+    Detections with an unknown true person are left out; ungrouped ones lower ``coverage`` only.
+    """
+    pred = np.asarray(predicted).ravel()
+    truth = np.asarray(true).ravel()
+    if pred.shape != truth.shape:
+        raise ValueError(f"predicted and true labels differ in size: {pred.shape} vs {truth.shape}")
+    known = truth >= 0
+    sel = known & (pred >= 0)
+    n = int(sel.sum())
+    coverage = n / int(known.sum()) if known.any() else float("nan")
+    if n == 0:
+        return ClusteringScores(float("nan"), float("nan"), coverage, 0)
+    _, p = np.unique(pred[sel], return_inverse=True)
+    _, t = np.unique(truth[sel], return_inverse=True)
+    table = np.zeros((p.max() + 1, t.max() + 1), np.int64)
+    np.add.at(table, (p, t), 1)
+    purity = float(table.max(1).sum() / n)
+
+    def pairs(x: FloatArray) -> float:
+        return float((x * (x - 1) / 2).sum())
+
+    together, rows, cols = pairs(table), pairs(table.sum(1)), pairs(table.sum(0))
+    expected = rows * cols / (n * (n - 1) / 2) if n > 1 else 0.0
+    top = 0.5 * (rows + cols)
+    ari = 1.0 if top == expected else (together - expected) / (top - expected)
+    return ClusteringScores(purity, float(ari), coverage, n)
 
 
 def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -> CameraPoseErrors:

@@ -21,6 +21,7 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -120,6 +121,10 @@ class SelfCalibration:
     chain_deg : dict
         (a, b) → the smallest disagreement (degrees) between the pair's rotation and a chain through a third
         camera (NaN: no chain); pairs over ``max_chain_deg`` were set aside.
+    seconds : dict
+        Wall time of each stage: ``matching`` (who is who across views), ``pairs`` (relative poses and their
+        validation), ``placement`` (incremental PnP), ``bundle`` (first bundle adjustment), ``refine`` (the
+        left/right and outlier rounds) and ``world`` (metric scale and floor).
     """
 
     rig: Rig
@@ -134,6 +139,7 @@ class SelfCalibration:
     n_people: int = 0
     seed_pair: tuple[int, int] | None = None
     chain_deg: dict[tuple[int, int], float] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[int, int], int]:
@@ -180,14 +186,21 @@ def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[i
 
 
 def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames: int = 30,
-                           min_confidence: float = 0.5, max_error_px: float = 4.0) -> dict[tuple[int, int], int]:
+                           min_confidence: float = 0.5, max_error_px: float = 4.0, max_hypotheses: int = 300
+                           ) -> dict[tuple[int, int], int]:
     """Match per-camera tracks to a reference camera's tracks by epipolar consistency (no appearance needed).
 
     The reference is the camera whose K longest tracks cover the most frames (K = the typical number of people
-    tracked at once). For every other camera, each of its long tracks goes to one reference track or to none —
-    tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and the hypothesis whose pooled
-    joint correspondences fit one essential matrix with the most inliers wins (exhaustive: (K + 1)^n hypotheses
-    for n long tracks; fine for a few people).
+    tracked at once). For every other camera, each of its n longest tracks goes to one reference track or to
+    none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and the hypothesis whose
+    pooled joint correspondences fit one essential matrix with the most inliers wins (exhaustive: n is the most
+    tracks with (K + 1)^n ≤ ``max_hypotheses``). The camera's shorter tracks are then added one at a time, longest
+    first: for each reference track (not overlapping in time with the tracks already given to it), one essential
+    matrix is fitted to the pooled correspondences plus the candidate's, and the candidate joins the reference
+    track whose correspondences that matrix accepts best (inliers minus outliers, if positive): K fits per track
+    instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long tracks per camera and 5
+    people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best hypothesis' own essential
+    matrix failed: fitted on a few seconds of two people it is not the rig's, and later pieces disagree with it.)
     """
     C = len(dets.camera_names)
     long_tracks = []
@@ -205,18 +218,40 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     for c in range(C):
         if c == ref or not long_tracks[c]:
             continue
+        n_head = max(1, int(np.floor(np.log(max_hypotheses) / np.log(len(refs) + 1) + 1e-9)))
+        head, tail = long_tracks[c][:n_head], long_tracks[c][n_head:]
         best, best_score = None, -1
-        for hyp in itertools.product(range(-1, len(refs)), repeat=len(long_tracks[c])):
-            if all(h < 0 for h in hyp) or _overlapping(hyp, long_tracks[c], c, frames):
+        for hyp in itertools.product(range(-1, len(refs)), repeat=len(head)):
+            if all(h < 0 for h in hyp) or _overlapping(hyp, head, c, frames):
                 continue
             mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
-                       **{(c, tid): h for tid, h in zip(long_tracks[c], hyp, strict=True) if h >= 0}}
+                       **{(c, tid): h for tid, h in zip(head, hyp, strict=True) if h >= 0}}
             xa, xb, _ = _correspondences(dets, mapping, ref, c, min_confidence)
             score = _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
             if score > best_score:
                 best, best_score = hyp, score
-        if best is not None:
-            out.update({(c, tid): h for tid, h in zip(long_tracks[c], best, strict=True) if h >= 0})
+        if best is None:
+            continue
+        mine = {tid: h for tid, h in zip(head, best, strict=True) if h >= 0}
+        base = {(ref, tid): k for k, tid in enumerate(refs)}
+        for tid in tail:  # greedy, longest first: the reference track its correspondences agree with best
+            agreement = {}
+            for k in range(len(refs)):
+                if any(h == k and (frames[(c, o)] & frames[(c, tid)]).any() for o, h in mine.items()):
+                    continue
+                pooled = {**base, **{(c, o): h for o, h in mine.items()}}
+                xa, xb, _ = _correspondences(dets, pooled, ref, c, min_confidence)
+                ya, yb, _ = _correspondences(dets, {(ref, refs[k]): 0, (c, tid): 0}, ref, c, min_confidence)
+                if not len(ya):
+                    continue
+                inl = _epipolar_inliers(np.concatenate([xa, ya]), np.concatenate([xb, yb]), intrinsics[ref],
+                                        intrinsics[c], max_error_px)
+                if inl is not None:  # the candidate's own rows, judged by the essential matrix of all of them
+                    agreement[k] = 2 * int(inl[len(xa):].sum()) - len(ya)
+            k_best = max(agreement, key=lambda k: agreement[k], default=None)
+            if k_best is not None and agreement[k_best] > 0:
+                mine[tid] = k_best
+        out.update({(c, tid): h for tid, h in mine.items()})
     return out
 
 
@@ -229,22 +264,25 @@ def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[t
     return False
 
 
-def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
-    """Inliers minus outliers of the best essential matrix.
-
-    Fast RANSAC: a score for comparing track assignments, not a pose.
-    """
+def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
+                      ) -> NDArray[np.bool_] | None:
+    """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose)."""
     if len(xa) < 8:
-        return -len(xa)
+        return None
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
     nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
     cv2.setRNGSeed(0)
     E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999,
                                    threshold=max_error_px / float(cam_b.K[0, 0]), maxIters=300)
-    if E is None:
-        return 0
-    inliers = int(mask.sum())
-    return inliers - (len(xa) - inliers)  # a wrong assignment adds more outliers than inliers: it must cost
+    return None if E is None else mask.ravel() > 0
+
+
+def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
+    """Inliers minus outliers of the best essential matrix: a wrong assignment adds more outliers than inliers."""
+    inl = _epipolar_inliers(xa, xb, cam_a, cam_b, max_error_px)
+    if inl is None:
+        return -len(xa) if len(xa) < 8 else 0
+    return 2 * int(inl.sum()) - len(xa)
 
 
 def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> FloatArray:
@@ -345,6 +383,14 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     opts = options or SelfCalibrationOptions()
     rig = intrinsics.subset(list(dets.camera_names))
     C = len(rig)
+    seconds: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def lap(stage: str) -> None:
+        now = time.perf_counter()
+        seconds[stage] = now - clock[0]
+        clock[0] = now
+
     if dets.appearance is not None:
         person_of_track = match_tracks(dets, opts.min_track_frames)
     else:  # no images (e.g. detections from files): tracks from 2D motion, matched by epipolar consistency
@@ -353,6 +399,7 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
             dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px)
+    lap("matching")
     identity = intrinsics_only(rig)
     if len({c for c, _ in person_of_track}) < 2:
         return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
@@ -369,12 +416,15 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     chain = chain_consistency(good, C)
     validated = {k: v for k, v in good.items() if not chain[k] > opts.max_chain_deg}  # NaN (no chain) is kept
     good = validated or good
+    lap("pairs")
     grid = _observation_grid(dets, person_of_track, opts.min_confidence)
     obs, keys = _shared(grid)
     placed_rig, placed, seed = _incremental(rig, good, obs, opts)
     X = _triangulate(placed_rig, obs, placed)
     sub = [c for c in range(C) if placed[c]]
+    lap("placement")
     ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle)
+    lap("bundle")
     flip = dets.skeleton.flip_permutation
     for _ in range(opts.refine_rounds):
         grid = _refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
@@ -382,14 +432,16 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
         X = triangulate_rig(ba.rig, obs[sub], None, TriangulationOptions(method="robust",
                                                                          max_reproj_error_px=15.0)).points_3d
         ba = bundle_adjust(ba.rig, X, obs[sub], opts.bundle)
+    lap("refine")
     cams = list(placed_rig)
     for i, c in enumerate(sub):
         cams[c] = ba.rig[i]
     out_rig = Rig(tuple(cams))
     out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
+    lap("world")
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed, chain)
+                           max(person_of_track.values()) + 1, seed, chain, seconds)
 
 
 def chain_consistency(pairs: dict[tuple[int, int], RelativePose], n_cameras: int) -> dict[tuple[int, int], float]:

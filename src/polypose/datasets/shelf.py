@@ -127,7 +127,7 @@ def select_actor_detections(
 
 def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, frames: tuple[int, int] = (300, 450),
                    calibration: str | Path | None = None, options: ReconstructOptions | None = None,
-                   fps: float = 25.0) -> dict[str, Any]:
+                   fps: float = 25.0, calibration_frames: tuple[int, int] | None = None) -> dict[str, Any]:
     """Run the calibrated pipeline on the Shelf OpenPose detections and score it (PCP protocol of RESEARCH §4).
 
     Parameters
@@ -139,6 +139,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
         ``"auto"``: extrinsics calibrated from the people (intrinsics from the default file); the reconstruction
         is then brought into the ground truth's frame by one similarity for the whole sequence (from the camera
         centres), and ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m``
+    calibration_frames : with ``"auto"``, the half-open range of detection frames the cameras are calibrated from
+        (default: ``frames``; the detections cover 300-600, the ground truth is only needed for scoring)
 
     Returns
     -------
@@ -169,6 +171,7 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     if sel.sum() != len(gt.frames):
         raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
                                 f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
+    all_dets = dets
     dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames[sel], dets.keypoints[:, sel],
                         dets.confidence[:, sel], dets.track_id[:, sel])
     cameras: dict[str, dict[str, float]] = {}
@@ -181,7 +184,14 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
         reference = rig
         # OpenPose's joint scores sit higher than BlazePose's visibilities: only joints above 0.8 make
         # correspondences (measured: 0.5 → 0.8-1.7°, 2.3-8 cm, PCP 98.3; 0.8 → 0.3-1.1°, 2.0-4.4 cm, PCP 98.2)
-        rig = calibrate_from_people(dets, reference, SelfCalibrationOptions(min_confidence=0.8)).rig
+        a, b = calibration_frames or frames
+        use = (all_dets.frames >= a) & (all_dets.frames < b)
+        if not use.any():
+            raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
+                                    f"choose frames inside {all_dets.frames[0]}-{all_dets.frames[-1]}")
+        calib_dets = Detections2D(dets.skeleton, dets.camera_names, all_dets.frames[use], all_dets.keypoints[:, use],
+                                  all_dets.confidence[:, use], all_dets.track_id[:, use])
+        rig = calibrate_from_people(calib_dets, reference, SelfCalibrationOptions(min_confidence=0.8)).rig
         err = camera_pose_errors(rig, reference)
         cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                    for n, r, c in zip(rig.names, err.rotation_deg, err.center_m, strict=True)}
