@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale bench-load fuzz clean
+.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load fuzz clean
 
 all: test
 
@@ -51,13 +51,16 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-sim bench-active bench-edit bench-scale bench-load
+bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
 
 bench-bundle: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_bundle.py --out bench/RESULTS_bundle.md
+
+bench-calibrate: $(STAMP) $(BENCH_STAMP)
+	$(BENCH_VENV)/bin/python bench/bench_calibrate.py --out bench/RESULTS_calibrate.md --polypose-python $(VENV)/bin/python
 
 bench-active: $(STAMP)
 	$(VENV)/bin/python bench/bench_active.py --out bench/RESULTS_active.md

@@ -1,6 +1,8 @@
 """Calibration from the people: time per stage, camera errors, matching purity / ARI, bundle adjustment vs aniposelib.
 
-    .venv-bench/bin/python bench/bench_calibrate.py --out bench/RESULTS_calibrate.md
+    make bench-calibrate
+    (= .venv-bench/bin/python bench/bench_calibrate.py --out bench/RESULTS_calibrate.md --polypose-python
+       .venv/bin/python: aniposelib needs the bench environment's jax; the end-to-end runs use polypose's own)
 
 1. **Shelf** (5 cameras, OpenPose detections, no images: tracks matched by epipolar consistency), calibrated
    from frames 300-449 (the issue's check) and from all 301 detection frames 300-600; camera errors against the
@@ -65,6 +67,10 @@ def _errors(rig: Rig, ref: Rig) -> str:
     e = camera_pose_errors(rig, ref)
     return (" / ".join(f"{v:.2f}" for v in e.rotation_deg) + " | "
             + " / ".join(f"{v * 100:.1f}" for v in e.center_m))
+
+
+def _people(n: int) -> str:
+    return f"{n} person" if n == 1 else f"{n} people"
 
 
 def _detection_labels(dets: Detections2D, person_of_track: dict[tuple[int, int], int]) -> np.ndarray:
@@ -148,7 +154,7 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
         cal = calibrate_from_people(d, ref, SelfCalibrationOptions(min_confidence=0.8))
         total = time.perf_counter() - t0
         stages = " | ".join(f"{cal.seconds.get(s, float('nan')):.1f}" for s in STAGES)
-        rows.append(f"| Shelf {a}-{b - 1} ({b - a} frames, {cal.n_people} people) | {cal.status.name} | "
+        rows.append(f"| Shelf {a}-{b - 1} ({b - a} frames, {_people(cal.n_people)}) | {cal.status.name} | "
                     f"{_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
         print(rows[-1], flush=True)
         if (a, b) == (300, 450):
@@ -161,10 +167,11 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
             purity, ari, cover = _per_frame_scores(_detection_labels(d, cal.person_of_track), true)
             per_frame = cal.seconds["matching"] / len(d.frames) * 1000
             match_rows.append(f"| Shelf 300-449 | tracks by epipolar consistency (no images) | {purity:.3f} | "
-                              f"{ari:.3f} | {cover:.3f} | {per_frame:.1f} |")
+                              f"{ari:.3f} | {cover:.3f} | {per_frame:.2f} |")
 
 
-def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba_rows: list[str]) -> None:
+def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba_rows: list[str], python: str
+                 ) -> None:
     from polypose.detect import detect_session
     from polypose.io.calibration import read_calibration
     from polypose.io.video import open_session
@@ -180,7 +187,7 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
             walls = []
             for _ in range(2):
                 t0 = time.perf_counter()
-                out = subprocess.run([sys.executable, "-m", "polypose.cli", "calibrate", str(root), "--workers", "2",
+                out = subprocess.run([python, "-m", "polypose.cli", "calibrate", str(root), "--workers", "2",
                                       "--json"], capture_output=True, text=True, check=True)
                 walls.append(time.perf_counter() - t0)
             doc = json.loads(out.stdout)
@@ -196,8 +203,8 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
         cal = calibrate_from_people(dets, ref)
         total = time.perf_counter() - t0
         stages = " | ".join(f"{cal.seconds.get(s, float('nan')):.1f}" for s in STAGES)
-        rows.append(f"| {demo} (100 frames, {cal.n_people} people) | {cal.status.name} | {_errors(cal.rig, ref)} | "
-                    f"{total:.1f} | {stages} |")
+        rows.append(f"| {demo} ({len(dets.frames)} frames, {_people(cal.n_people)}) | {cal.status.name} | "
+                    f"{_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
         print(rows[-1], flush=True)
         true = _truth_from_calibration(dets, ref)
         T = len(dets.frames)
@@ -208,7 +215,7 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
                                 ("whole-video tracks, appearance", _detection_labels(dets, cal.person_of_track),
                                  cal.seconds["matching"] / T * 1000)):
             purity, ari, cover = _per_frame_scores(pred, true)
-            match_rows.append(f"| {demo} | {label} | {purity:.3f} | {ari:.3f} | {cover:.3f} | {ms:.1f} |")
+            match_rows.append(f"| {demo} | {label} | {purity:.3f} | {ari:.3f} | {cover:.3f} | {ms:.2f} |")
             print(match_rows[-1], flush=True)
         if demo == "Demo_MultiPerson":
             _bundle_rows(ba_rows, cal.rig, cal.observations, ref)
@@ -260,6 +267,7 @@ def _bundle_rows(ba_rows: list[str], solved: Rig, obs: np.ndarray, ref: Rig) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--polypose-python", default=sys.executable, help="interpreter for the end-to-end runs")
     args = ap.parse_args()
     root = find_data_dir(required=True)
     assert root is not None
@@ -268,7 +276,7 @@ def main() -> None:
     match: list[str] = []
     ba: list[str] = []
     shelf_section(rows, match, root)
-    demo_section(rows, e2e, match, ba)
+    demo_section(rows, e2e, match, ba, args.polypose_python)
     head = ("rotation error ° per camera | centre error cm per camera | total s | "
             + " | ".join(f"{s} s" for s in STAGES))
     lines = ["# Calibration from the people", "",

@@ -54,6 +54,30 @@ def test_synthetic_rig_recovered(rng):
     assert (z > 1.0).all()  # world z up from the floor: the cameras stand above it (true heights 1.5-2.5 m)
 
 
+def test_unknown_focal_lengths_are_refined(rng):
+    """Intrinsics unknown: every focal length starts 12% off (as a default field of view would) and is refined."""
+    from polypose.calibrate.from_people import SelfCalibrationOptions, default_intrinsics
+    from polypose.geometry.bundle import BundleAdjustOptions
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=2, T=60)
+    sizes = [c.image_size for c in rig]
+    guess = default_intrinsics(rig.names, sizes, focal_px=1.12 * float(rig[0].K[0, 0]))
+    assert all(abs(g.K[0, 2] - (w - 1) / 2) < 1e-9 and abs(g.K[1, 2] - (h - 1) / 2) < 1e-9
+               for g, (w, h) in zip(guess, sizes, strict=True))
+    f65 = default_intrinsics(["a"], [(1920, 1080)])[0].K[0, 0]
+    assert abs(np.degrees(2 * np.arctan(960 / f65)) - 65.0) < 1e-9  # the documented default field of view
+    with pytest.raises(ValueError, match="field of view"):
+        default_intrinsics(["a"], [(1920, 1080)], fov_deg=180.0)
+    fixed = calibrate_from_people(dets, guess)
+    refined = calibrate_from_people(dets, guess, SelfCalibrationOptions(bundle=BundleAdjustOptions(refine_focal=True)))
+    ratio = np.array([c.K[0, 0] / t.K[0, 0] for c, t in zip(refined.rig, rig, strict=True)])
+    assert np.abs(ratio - 1).max() < 0.04, ratio  # measured 0.03-2.6% (two people: focal and depth trade off)
+    e_fixed, e_refined = camera_pose_errors(fixed.rig, rig), camera_pose_errors(refined.rig, rig)
+    # measured: the guess held 1.3-1.5° and 20-30 cm off; refined 0.45-0.83° and 5.7-6.4 cm (known focal: < 0.2°, 1 cm)
+    assert e_refined.rotation_deg.max() < 1.0 < e_fixed.rotation_deg.min()
+    assert e_refined.center_m.max() < 0.1 and e_fixed.center_m.min() > 2 * e_refined.center_m.max()
+
+
 def test_one_camera_or_no_appearance_fail_clearly(rng, tmp_path):
     from polypose.viz.calibration_report import write_calibration_report
 
@@ -124,6 +148,16 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
     for name, e in doc["cameras"].items():
         assert f"<td>{name}</td><td>yes</td>" in text and f"<td>{e['rotation_error_deg']:.2f}</td>" in text
     assert text.count("<td>cam0") >= 4 + 6 and "(seed)" in text and "<td>person 1</td>" in text
+    # intrinsics unknown (a documented default field of view, focal lengths refined); detections cached by now
+    guess = subprocess.run(cli + ["calibrate", str(tmp_path), "--fov-deg", "65", "--out", str(tmp_path / "g.toml"),
+                                  "--json"], capture_output=True, text=True, check=False)
+    assert guess.returncode == 0, guess.stderr
+    gdoc = json.loads(guess.stdout)
+    qualisys = read_calibration(tmp_path / "calibration.toml")
+    assert gdoc["status"] == "OK" and set(gdoc["focal_px"]) == set(qualisys.names)
+    for name, f in gdoc["focal_px"].items():  # from 1507 px (65°); Qualisys: 1674-1682; measured 0.97-1.09 of it
+        assert abs(f / qualisys[name].K[0, 0] - 1) < 0.15
+    assert max(v["rotation_error_deg"] for v in gdoc["cameras"].values()) < 5.0  # measured 1.4-2.9°
     auto = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--no-report"],
                           capture_output=True, text=True, check=False)
     assert auto.returncode == 0, auto.stderr

@@ -84,6 +84,30 @@ def test_bundle_adjustment_exact_without_noise(rng):
     assert err.rotation_deg.max() < 1e-3 and err.center_m.max() < 1e-4 and res.median_error_px.max() < 1e-3
 
 
+def test_bundle_adjustment_refines_every_focal_length(rng):
+    """Focal lengths 8-15% off in every camera, the first (pose held) included: all are found again."""
+    rig = random_rig(rng, n_cameras=4)
+    X = random_points(rng, 600)
+    obs = rig.project(X) + rng.normal(0, 0.5, (4, len(X), 2))
+    scales = 1 + rng.choice([-1, 1], 4) * rng.uniform(0.08, 0.15, 4)
+    start = Rig(tuple(replace(c, K=_scaled_K(c.K, s)) for c, s in zip(_perturbed(rig, rng, 1.0, 0.03), scales,
+                                                                      strict=True)))
+    res = bundle_adjust(start, X + rng.normal(0, 0.01, X.shape), obs, BundleAdjustOptions(refine_focal=True))
+    ratio = np.array([c.K[0, 0] / t.K[0, 0] for c, t in zip(res.rig, rig, strict=True)])
+    before = np.array([c.K[0, 0] / t.K[0, 0] for c, t in zip(start, rig, strict=True)])
+    assert np.abs(before - 1).min() > 0.07
+    assert np.abs(ratio - 1).max() < 0.01, ratio  # the first camera's focal too
+    err = camera_pose_errors(res.rig, rig)
+    assert err.rotation_deg.max() < 0.1 and res.median_error_px.max() < 1.0
+
+
+def _scaled_K(K, s):
+    out = K.copy()
+    out[0, 0] *= s
+    out[1, 1] *= s
+    return out
+
+
 def test_bone_length_term_makes_a_bone_rigid(rng):
     rig = random_rig(rng, n_cameras=3)
     T = 60

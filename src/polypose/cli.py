@@ -325,27 +325,51 @@ def calibrate(
     session_dir: Annotated[Path, typer.Argument(help="session folder (videos/)")],
     intrinsics: Annotated[Path | None, typer.Option(help="calibration whose intrinsics to use (default: the "
                                                          "session's; its extrinsics are ignored)")] = None,
+    focal_px: Annotated[float | None, typer.Option(help="intrinsics unknown: this focal length (px) for every "
+                                                        "camera, principal point at the centre, no distortion")]
+    = None,
+    fov_deg: Annotated[float | None, typer.Option(help="intrinsics unknown: the focal length that spans this field "
+                                                       "of view across the long side (default when the session "
+                                                       "has no calibration: 65)")] = None,
+    refine_focal: Annotated[bool | None, typer.Option("--refine-focal/--no-refine-focal",
+                                                      help="refine each camera's focal length in the bundle "
+                                                           "adjustment (default: only when the intrinsics are "
+                                                           "not given)")] = None,
     person_height: Annotated[float, typer.Option(help="stature prior for the metric scale, m")] = 1.70,
     out: Annotated[Path | None, typer.Option(help="output TOML (default: <session>/calibration_from_people.toml)")]
     = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="print the camera errors as JSON")] = False,
 ) -> None:
-    """Calibrate the cameras' extrinsics from the people they see (intrinsics known)."""
-    from .calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
+    """Calibrate the cameras' extrinsics from the people they see (intrinsics known, or a default to refine)."""
+    from .calibrate.from_people import (
+        DEFAULT_FOV_DEG,
+        SelfCalibrationOptions,
+        calibrate_from_people,
+        default_intrinsics,
+    )
     from .detect import detect_session
+    from .geometry.bundle import BundleAdjustOptions
     from .io.calibration import read_calibration, write_toml_calibration
     from .io.video import open_session
     from .metrics import camera_pose_errors
 
     session = open_session([session_dir])
     source = intrinsics or session.calibration
-    if source is None:
-        raise MissingInputError("no intrinsics", session.root, "pass --intrinsics FILE (any calibration format)")
-    rig = read_calibration(source)
+    guessed = focal_px is not None or fov_deg is not None or source is None
+    if intrinsics is not None and guessed:
+        raise typer.BadParameter("give either --intrinsics or --focal-px/--fov-deg, not both")
+    if guessed:
+        rig = default_intrinsics(session.camera_names, [s.image_size for s in session.sources], focal_px,
+                                 fov_deg if fov_deg is not None else DEFAULT_FOV_DEG)
+    else:
+        assert source is not None
+        rig = read_calibration(source)
     with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
-    cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height))
+    refine = guessed if refine_focal is None else refine_focal
+    cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height,
+                                                                  bundle=BundleAdjustOptions(refine_focal=refine)))
     from .viz.calibration_report import write_calibration_report
 
     path = out or session.root / "calibration_from_people.toml"
@@ -356,6 +380,7 @@ def calibrate(
     doc: dict[str, Any] = {"status": cal.status.name, "calibration": str(path), "report": str(report), "cameras": {}}
     if cal.bundle is not None:
         doc["median_reprojection_px"] = [round(float(v), 2) for v in cal.bundle.median_error_px]
+    doc["focal_px"] = {c.name: round(float(c.K[0, 0]), 1) for c in cal.rig}
     if ref is not None and cal.placed.sum() >= 3:
         err = camera_pose_errors(cal.rig, ref)
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}

@@ -41,6 +41,9 @@ from ..match.tracking import track_2d
 CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
          ("left_shoulder", "left_eye"))
 CHAIN_FRACTION_OF_STATURE = 0.897
+# Field of view across the image's long side assumed when a video's intrinsics are unknown: phone main cameras and
+# webcams span about 55-75° (the Pose2Sim demo's Qualisys cameras: 59.4°, from their focal length of 1681 px).
+DEFAULT_FOV_DEG = 65.0
 
 
 class CalibrationStatus(IntEnum):
@@ -467,6 +470,25 @@ def chain_consistency(pairs: dict[tuple[int, int], RelativePose], n_cameras: int
                 errs.append(rotation_angle_deg(rp.R_b_from_a, r_cb @ r_ac))
         out[(a, b)] = min(errs) if errs else float("nan")
     return out
+
+
+def default_intrinsics(names: list[str] | tuple[str, ...], sizes: list[tuple[int, int]], focal_px: float | None = None,
+                       fov_deg: float = DEFAULT_FOV_DEG) -> Rig:
+    """Cameras of unknown intrinsics: principal point at the image centre, no distortion, square pixels.
+
+    The focal length is ``focal_px`` if given, else the one that spans ``fov_deg`` across the long side of each
+    image: f = (long side / 2) / tan(fov / 2). Calibrate such a rig with ``BundleAdjustOptions(refine_focal=True)``.
+    """
+    if focal_px is not None and not focal_px > 0:
+        raise ValueError(f"focal length must be > 0 px, got {focal_px}")
+    if not 1.0 < fov_deg < 179.0:
+        raise ValueError(f"field of view must be between 1 and 179 degrees, got {fov_deg}")
+    cams = []
+    for name, (w, h) in zip(names, sizes, strict=True):
+        f = focal_px if focal_px is not None else 0.5 * max(w, h) / np.tan(np.radians(fov_deg) / 2)
+        K = np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]])
+        cams.append(Camera(name, K, np.zeros(5), np.eye(3), np.zeros(3), (int(w), int(h))))
+    return Rig(tuple(cams))
 
 
 def intrinsics_only(rig: Rig) -> Rig:

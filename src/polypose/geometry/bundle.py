@@ -36,7 +36,7 @@ class BundleAdjustOptions:
     max_nfev : int
         Cap on residual evaluations (each Jacobian costs ~6 per camera + 3).
     refine_focal : bool
-        Also refine one focal-length scale per camera.
+        Also refine one focal-length scale per camera (the first camera's too: only its pose is the gauge).
     fix_first_camera : bool
         Hold camera 0's pose (the gauge).
     irls_rounds : int
@@ -126,6 +126,9 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     per_cam = 7 if opts.refine_focal else 6
     free = [c for c in range(C) if not (opts.fix_first_camera and c == 0)]
     slot = {c: i for i, c in enumerate(free)}
+    # cameras whose pose is held keep a focal scale of their own when focal lengths are refined
+    held = {c: i for i, c in enumerate(c for c in range(C) if c not in slot)} if opts.refine_focal else {}
+    n_cam = len(free) * per_cam + len(held)
 
     def pack() -> FloatArray:
         cams = []
@@ -133,7 +136,7 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
             cam = rig[c]
             p = [*Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), *cam.t_cam_from_world]
             cams += p + ([0.0] if opts.refine_focal else [])  # log focal scale: the focal stays > 0
-        return np.concatenate([np.asarray(cams, float), X0[pts].ravel()])
+        return np.concatenate([np.asarray(cams, float), np.zeros(len(held)), X0[pts].ravel()])
 
     def unpack(x: FloatArray) -> tuple[list[tuple[FloatArray, FloatArray, float]], FloatArray]:
         params = []
@@ -143,8 +146,9 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                 params.append((q[:3], q[3:6], float(np.exp(np.clip(q[6], -5, 5))) if opts.refine_focal else 1.0))
             else:
                 cam = rig[c]
-                params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, 1.0))
-        return params, x[len(free) * per_cam:].reshape(N, 3)
+                s = float(np.exp(np.clip(x[len(free) * per_cam + held[c]], -5, 5))) if c in held else 1.0
+                params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, s))
+        return params, x[n_cam:].reshape(N, 3)
 
     B = np.zeros((0, 2), np.int64)
     G = np.zeros(0, np.int64)
@@ -179,18 +183,22 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                 out[sel] = _project(r, t, rig[c].K, rig[c].dist, s, X[pt_local[sel]]) - obs[c, pt_idx[sel]]
         return out.ravel()
 
-    sparsity = lil_matrix((2 * len(cam_idx) + len(B), len(free) * per_cam + 3 * N), dtype=np.int8)
+    sparsity = lil_matrix((2 * len(cam_idx) + len(B), n_cam + 3 * N), dtype=np.int8)
     rows = np.arange(len(cam_idx))
     for k in range(per_cam):
         for c in free:
             sel = rows[cam_idx == c]
             sparsity[2 * sel, slot[c] * per_cam + k] = 1
             sparsity[2 * sel + 1, slot[c] * per_cam + k] = 1
+    for c, i in held.items():
+        sel = rows[cam_idx == c]
+        sparsity[2 * sel, len(free) * per_cam + i] = 1
+        sparsity[2 * sel + 1, len(free) * per_cam + i] = 1
     for k in range(3):
-        sparsity[2 * rows, len(free) * per_cam + 3 * pt_local + k] = 1
-        sparsity[2 * rows + 1, len(free) * per_cam + 3 * pt_local + k] = 1
+        sparsity[2 * rows, n_cam + 3 * pt_local + k] = 1
+        sparsity[2 * rows + 1, n_cam + 3 * pt_local + k] = 1
         for end in (0, 1):
-            sparsity[2 * len(cam_idx) + np.arange(len(B)), len(free) * per_cam + 3 * B[:, end] + k] = 1
+            sparsity[2 * len(cam_idx) + np.arange(len(B)), n_cam + 3 * B[:, end] + k] = 1
     x0 = pack()
     if not len(cam_idx):
         return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(C, np.nan), False,

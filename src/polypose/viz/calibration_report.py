@@ -121,7 +121,7 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 
 def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
-    """One row per camera: placed, points seen, median / 90th percentile error, and the error against a reference."""
+    """One row per camera: placed, points seen, median / 90th percentile error, focal, error against a reference."""
     from ..metrics import camera_pose_errors
 
     res = _residuals(cal)
@@ -133,7 +133,8 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
         r = res.get(c, np.zeros(0))
         seen = int(np.isfinite(cal.observations[c]).all(-1).sum()) if len(cal.observations) else 0
         row = [cam.name, "yes" if cal.placed[c] else "NO", str(seen),
-               f"{np.median(r):.1f}" if len(r) else "-", f"{np.percentile(r, 90):.1f}" if len(r) else "-"]
+               f"{np.median(r):.1f}" if len(r) else "-", f"{np.percentile(r, 90):.1f}" if len(r) else "-",
+               f"{cam.K[0, 0]:.0f}"]
         if err is not None:
             row += [f"{err.rotation_deg[c]:.2f}", f"{err.center_m[c] * 100:.1f}"]
         rows.append(row)
@@ -194,8 +195,9 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
             f"{cal.n_people} people matched across views, {len(cal.point_keys)} joint points"
             + (f"; bundle adjustment: cost {ba.initial_cost:.4g} → {ba.final_cost:.4g} in {ba.n_evaluations} "
                f"evaluations ({ba.message})" if ba is not None else "")
-            + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m) else ""))
-    cam_head = ["camera", "placed", "points seen", "median error px", "90% error px"]
+            + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m) else "")
+            + ("; seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in cal.seconds.items()) if cal.seconds else ""))
+    cam_head = ["camera", "placed", "points seen", "median error px", "90% error px", "focal px"]
     if reference is not None and cal.placed.sum() >= 3:
         cam_head += ["rotation error °", "centre error cm"]
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
