@@ -170,8 +170,36 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
                               f"{ari:.3f} | {cover:.3f} | {per_frame:.2f} |")
 
 
-def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba_rows: list[str], python: str
-                 ) -> None:
+def _joints_against(dets: Detections2D, rig: Rig, ref: Rig, fps: float) -> str:
+    """The people reconstructed with the calibration from the people against the same pipeline with the reference.
+
+    Each person of one is paired with the nearest of the other (after the camera-centre similarity), then one
+    similarity is fitted on all paired joints of the sequence; returns the table cells: median and 90th percentile
+    distance (mm) after that similarity, median after the camera-centre similarity alone, joints compared.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    from polypose.geometry.similarity import align_similarity
+    from polypose.reconstruct import reconstruct_detections
+
+    ours = reconstruct_detections(dets, rig, fps).points_3d  # (T, P, J, 3)
+    theirs = reconstruct_detections(dets, ref, fps).points_3d
+    centres = align_similarity(rig.centers_world, ref.centers_world)
+    moved = centres.apply(ours)
+    with np.errstate(invalid="ignore"):
+        d = np.nanmean(np.linalg.norm(moved[:, :, None] - theirs[:, None], axis=-1), axis=(0, 3))  # (P, Q)
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(d), d, 1e9))
+    a = ours[:, rows].reshape(-1, 3)
+    b = theirs[:, cols].reshape(-1, 3)
+    ok = np.isfinite(a).all(-1) & np.isfinite(b).all(-1)
+    fitted = align_similarity(a[ok], b[ok])
+    dist = np.linalg.norm(fitted.apply(a[ok]) - b[ok], axis=-1) * 1000
+    first = np.linalg.norm(centres.apply(a[ok]) - b[ok], axis=-1) * 1000
+    return f"{np.median(dist):.1f} | {np.percentile(dist, 90):.1f} | {np.median(first):.1f} | {int(ok.sum())}"
+
+
+def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba_rows: list[str],
+                 joint_rows: list[str], python: str) -> None:
     from polypose.detect import detect_session
     from polypose.io.calibration import read_calibration
     from polypose.io.video import open_session
@@ -197,6 +225,7 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
             e2e_rows.append(f"| {demo} | {walls[0]:.1f} | {walls[1]:.1f} | {doc['status']} | {errs} |")
             print(e2e_rows[-1], flush=True)
         session = open_session([src])
+        assert session.calibration is not None
         ref = read_calibration(session.calibration)
         dets = detect_session(session).to_detections2d()
         t0 = time.perf_counter()
@@ -206,6 +235,8 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
         rows.append(f"| {demo} ({len(dets.frames)} frames, {_people(cal.n_people)}) | {cal.status.name} | "
                     f"{_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
         print(rows[-1], flush=True)
+        joint_rows.append(f"| {demo} | {_joints_against(dets, cal.rig, ref, session.sources[0].fps)} |")
+        print(joint_rows[-1], flush=True)
         true = _truth_from_calibration(dets, ref)
         T = len(dets.frames)
         t0 = time.perf_counter()
@@ -275,8 +306,9 @@ def main() -> None:
     e2e: list[str] = []
     match: list[str] = []
     ba: list[str] = []
+    joints: list[str] = []
     shelf_section(rows, match, root)
-    demo_section(rows, e2e, match, ba, args.polypose_python)
+    demo_section(rows, e2e, match, ba, joints, args.polypose_python)
     head = ("rotation error ° per camera | centre error cm per camera | total s | "
             + " | ".join(f"{s} s" for s in STAGES))
     lines = ["# Calibration from the people", "",
@@ -289,6 +321,11 @@ def main() -> None:
              "## Pose2Sim demos end to end (`polypose calibrate SESSION --workers 2`, a fresh process)", "",
              "| demo | s, no detection cache | s, detections cached | status | rotation error ° | centre error cm |",
              "|---|---|---|---|---|---|", *e2e, "",
+             "## 3D joints: calibrated from the people vs with the reference calibration (same pipeline, same "
+             "detections)", "",
+             "Issue target: within 15 mm (median) after alignment.", "",
+             "| demo | median mm, one similarity on all joints | 90% mm | median mm, camera-centre similarity | "
+             "joints |", "|---|---|---|---|---|", *joints, "",
              "## Who is who across views (§3.1)", "",
              "Against the geometric association with the reference calibration (Pose2Sim) or the ground truth "
              "projected into each view (Shelf, actors 1 and 3; other people unscored). Purity over all "

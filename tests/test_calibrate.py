@@ -54,6 +54,22 @@ def test_synthetic_rig_recovered(rng):
     assert (z > 1.0).all()  # world z up from the floor: the cameras stand above it (true heights 1.5-2.5 m)
 
 
+def test_world_up_without_ankles(rng):
+    """No ankle ever detected (people cut at the knees): the world's z still points up, from the cameras."""
+    from polypose.geometry.similarity import align_similarity
+
+    rig, dets = _scene(rng)
+    conf = dets.confidence.copy()
+    conf[..., [COCO17.index("left_ankle"), COCO17.index("right_ankle")]] = 0.0
+    cut = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, conf, dets.track_id, dets.appearance)
+    cal = calibrate_from_people(cut, intrinsics_only(rig))
+    assert cal.status == CalibrationStatus.OK
+    sim = align_similarity(cal.rig.centers_world, rig.centers_world)
+    up = sim.R @ [0.0, 0.0, 1.0]
+    # random_rig's cameras stand on a ring looking down at the people: their tilts cancel in the mean; measured 3.9°
+    assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 10.0
+
+
 def test_unknown_focal_lengths_are_refined(rng):
     """Intrinsics unknown: every focal length starts 12% off (as a default field of view would) and is refined."""
     from polypose.calibrate.from_people import SelfCalibrationOptions, default_intrinsics

@@ -544,7 +544,11 @@ def _pnp(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> tupl
 
 def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detections2D, height_m: float
                   ) -> tuple[Rig, float]:
-    """Scale from the stature prior; z up from the ankles' plane; origin at the people's centre on the floor."""
+    """Scale from the stature prior; z up from the ankles' plane; origin at the people's centre on the floor.
+
+    Without three ankles seen, up is the cameras' mean image up (they are usually held level) and the origin the
+    people's centre.
+    """
     J = len(dets.skeleton)
     pts = np.full((keys.max() + 1 if len(keys) else 0, 3), np.nan)
     pts[keys] = X
@@ -555,11 +559,16 @@ def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detect
     scale = height_m * CHAIN_FRACTION_OF_STATURE / float(np.median(chain)) if len(chain) else 1.0
     ankles = people[:, [dets.skeleton.index("left_ankle"), dets.skeleton.index("right_ankle")]].reshape(-1, 3)
     ankles = ankles[np.isfinite(ankles).all(-1)]
-    heads = people[:, dets.skeleton.index("nose")]
-    heads = heads[np.isfinite(heads).all(-1)]
-    centre = ankles.mean(0)
-    _, _, vt = np.linalg.svd(ankles - centre)
-    up = vt[2] if (heads.mean(0) - centre) @ vt[2] > 0 else -vt[2]
+    body = people.reshape(-1, 3)
+    body = body[np.isfinite(body).all(-1)]  # the people's joints lie above the ankles' plane on average
+    if len(ankles) >= 3:
+        centre = ankles.mean(0)
+        _, _, vt = np.linalg.svd(ankles - centre)
+        up = vt[2] if (body.mean(0) - centre) @ vt[2] > 0 else -vt[2]
+    else:  # no floor seen: up is the cameras' mean up (image -y), the origin the people's (or the rig's) centre
+        up = np.mean([cam.R_cam_from_world.T @ [0.0, -1.0, 0.0] for cam in rig], axis=0)
+        up /= np.linalg.norm(up)
+        centre = body.mean(0) if len(body) else np.mean([cam.center_world for cam in rig], axis=0)
     x_axis = np.cross([0.0, 1.0, 0.0], up) if abs(up[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], up)
     x_axis /= np.linalg.norm(x_axis)
     R_w_from_o = np.stack([x_axis, np.cross(up, x_axis), up])  # rows: world axes in the old frame
