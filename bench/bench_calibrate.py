@@ -119,7 +119,7 @@ def _truth_from_shelf_gt(dets: Detections2D, ref: Rig, gt_points: np.ndarray, ma
     return true
 
 
-def _one_frame_clustering(dets: Detections2D, t: int) -> np.ndarray:
+def _one_frame_clustering(dets: Detections2D, t: int, exact: bool = False) -> np.ndarray:
     """The paper's setting: one time-freeze, appearance only, Rules 1-3; (C, P) cluster labels."""
     assert dets.appearance is not None
     C, _, P = dets.track_id.shape
@@ -136,10 +136,51 @@ def _one_frame_clustering(dets: Detections2D, t: int) -> np.ndarray:
     x, view = np.array(feats), np.array([k[0] for k in keys])
     counts = np.bincount(view, minlength=C)
     seeds = x[view == int(np.argmax(counts))]
-    labels, _ = constrained_kmeans(x, view, seeds)
+    labels, _ = constrained_kmeans(x, view, seeds, exact=exact)
     for (c, p), lab in zip(keys, labels, strict=True):
         out[c, p] = lab
     return out
+
+
+def estep_rows(rows: list[str], seed: int = 0) -> None:
+    """The E-step alone, per-view Hungarian + dissolving against the integer programme, on random problems."""
+    from polypose.match.constrained import assign_exact, assign_to_clusters, enforce_min_views
+
+    rng = np.random.default_rng(seed)
+    for views, people, p_seen in ((4, 2, 0.85), (5, 4, 0.85), (10, 8, 0.85), (31, 8, 0.85), (4, 6, 0.35),
+                                  (10, 8, 0.25)):
+        worse, gap, t_h, t_ip, n = 0, [], 0.0, 0.0, 30
+        for _ in range(n):
+            truth = rng.normal(0, 1, (people, 8))
+            det_view, det_x = [], []
+            for v in range(views):
+                seen = rng.random(people) < p_seen
+                for p in np.nonzero(seen)[0]:
+                    det_view.append(v)
+                    det_x.append(truth[p] + rng.normal(0, 0.4, 8))
+                for _ in range(rng.poisson(0.3)):
+                    det_view.append(v)
+                    det_x.append(rng.normal(0, 1, 8))
+            x, view = np.array(det_x), np.array(det_view)
+            centres = truth + rng.normal(0, 0.3, truth.shape)
+            cost = 0.5 * ((x[:, None] - centres[None]) ** 2).sum(-1)
+            gate = float(np.percentile(cost.min(1), 80))
+
+            def total(lab: np.ndarray, cost: np.ndarray = cost, gate: float = gate) -> float:
+                return float(sum(cost[d, k] if k >= 0 else gate for d, k in enumerate(lab)))
+
+            t0 = time.perf_counter()
+            a = enforce_min_views(assign_to_clusters(cost, view, gate))
+            t_h += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            b = assign_exact(cost, view, gate)
+            t_ip += time.perf_counter() - t0
+            worse += total(a) > total(b) + 1e-9
+            gap.append((total(a) - total(b)) / max(abs(total(b)), 1e-12))
+        rows.append(f"| {views} views x {people} people, {p_seen:.0%} seen per view | {n} | {worse} | "
+                    f"{np.mean(gap) * 100:.2f} | {np.max(gap) * 100:.2f} | {t_h / n * 1000:.2f} | "
+                    f"{t_ip / n * 1000:.1f} |")
+        print(rows[-1], flush=True)
 
 
 def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
@@ -242,7 +283,11 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
         t0 = time.perf_counter()
         one = np.stack([_one_frame_clustering(dets, t) for t in range(T)], axis=1)
         one_ms = (time.perf_counter() - t0) / T * 1000
+        t0 = time.perf_counter()
+        one_ip = np.stack([_one_frame_clustering(dets, t, exact=True) for t in range(T)], axis=1)
+        ip_ms = (time.perf_counter() - t0) / T * 1000
         for label, pred, ms in (("one time-freeze, appearance (the paper's setting)", one, one_ms),
+                                ("the same, E-steps as one integer programme (HiGHS)", one_ip, ip_ms),
                                 ("whole-video tracks, appearance", _detection_labels(dets, cal.person_of_track),
                                  cal.seconds["matching"] / T * 1000)):
             purity, ari, cover = _per_frame_scores(pred, true)
@@ -307,6 +352,8 @@ def main() -> None:
     match: list[str] = []
     ba: list[str] = []
     joints: list[str] = []
+    estep: list[str] = []
+    estep_rows(estep)
     shelf_section(rows, match, root)
     demo_section(rows, e2e, match, ba, joints, args.polypose_python)
     head = ("rotation error ° per camera | centre error cm per camera | total s | "
@@ -316,7 +363,7 @@ def main() -> None:
              "(detection: 2 workers). Camera errors are against the dataset's own calibration (Shelf's file, "
              "Pose2Sim's Qualisys) after one similarity for the whole rig.", "",
              "## Calibration (detections in memory)", "",
-             f"| session | status | {head} |", "|" + "---|" * (4 + len(STAGES)),
+             f"| session | status | {head} |", "|" + "---|" * (5 + len(STAGES)),
              *rows, "",
              "## Pose2Sim demos end to end (`polypose calibrate SESSION --workers 2`, a fresh process)", "",
              "| demo | s, no detection cache | s, detections cached | status | rotation error ° | centre error cm |",
@@ -332,7 +379,14 @@ def main() -> None:
              "time-freezes, ARI averaged over time-freezes, coverage = share of the reference's detections that "
              "were grouped.", "",
              "| session | matching | purity | ARI | coverage | ms per frame |", "|---|---|---|---|---|---|", *match,
-             "", "## Bundle adjustment on the demo's real problem (Demo_MultiPerson)", "",
+             "", "The E-step alone (Eq. 1 under Rules 1-3): per-view Hungarian assignments then dissolving clusters "
+             "under two members (polypose's default) against one integer programme with Rule 1 as a constraint "
+             "(scipy milp / HiGHS), on random problems (8-D features, centres 0.3 off the truth, a share of the "
+             "people seen in each view, Poisson(0.3) false positives per view, the gate at the 80th percentile of "
+             "the best costs).", "",
+             "| problem | trials | Hungarian worse | mean objective gap % | max gap % | Hungarian ms | HiGHS ms |",
+             "|---|---|---|---|---|---|---|", *estep, "",
+             "## Bundle adjustment on the demo's real problem (Demo_MultiPerson)", "",
              "Errors against polypose's own converged rig (max over cameras) and against Qualisys (per camera); "
              "median reprojection of the DLT-triangulated joints.", "",
              "| method | seconds | max rotation ° | max centre mm | median px | vs Qualisys: ° | cm | observations |",

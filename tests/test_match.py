@@ -14,13 +14,18 @@ from polypose.skeleton import COCO17
 from polypose.testing import observe_people, random_people, random_rig
 
 
-def _brute_force(cost, view, max_cost):
-    """Best labelling by enumeration (each detection: a cluster or -1; one per view and cluster)."""
+def _brute_force(cost, view, max_cost, min_views=1):
+    """Best labelling by enumeration (each detection: a cluster or -1; one per view and cluster; a used cluster has
+    at least ``min_views`` members; no pair costing more than ``max_cost``)."""
     D, K = cost.shape
     best, best_lab = np.inf, None
     for lab in itertools.product(range(-1, K), repeat=D):
         lab = np.array(lab)
         if any(((lab == k) & (view == v)).sum() > 1 for k in range(K) for v in set(view)):
+            continue
+        if any(0 < (lab == k).sum() < min_views for k in range(K)):
+            continue
+        if any(lab[d] >= 0 and cost[d, lab[d]] > max_cost for d in range(D)):
             continue
         c = sum(cost[d, lab[d]] if lab[d] >= 0 else max_cost for d in range(D))
         if c < best - 1e-12:
@@ -40,6 +45,23 @@ def test_assignment_is_the_exact_optimum_under_rule_3(seed):
     for k in range(3):
         members = view[lab == k]
         assert len(members) == len(set(members))  # Rule 3
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_integer_programme_is_the_exact_optimum_under_rules_1_to_3(seed):
+    from polypose.match.constrained import assign_exact
+
+    rng = np.random.default_rng(seed)
+    view = rng.integers(0, 3, 6)
+    cost = rng.uniform(0, 1, (6, 3))
+    cost[rng.random(cost.shape) < 0.2] = np.inf  # forbidden pairs
+    lab = assign_exact(cost, view, 0.6)
+    total = sum(cost[d, lab[d]] if lab[d] >= 0 else 0.6 for d in range(6))
+    best, _ = _brute_force(cost, view, 0.6, min_views=2)
+    assert np.isclose(total, best)
+    for k in range(3):
+        members = view[lab == k]
+        assert len(members) == len(set(members)) and len(members) != 1  # Rules 3 and 1
 
 
 def test_rule_1_dissolves_single_view_clusters():

@@ -169,7 +169,9 @@ def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[i
         return {}
     x, view = np.array(feats), np.array(views)
     seeds = _seeds(dets, keys, x)
-    labels, centres = constrained_kmeans(x, view, seeds)
+    # once per video and tens of tracks: the exact integer programme costs milliseconds (bench-calibrate: the
+    # per-view Hungarian + dissolving is up to 30% worse when people are seen in few views)
+    labels, centres = constrained_kmeans(x, view, seeds, exact=True)
     frames_of = {k: set(np.nonzero((dets.track_id[k[0]] == k[1]).any(-1))[0].tolist()) for k in keys}
     # Rule 3 holds per time-freeze: a track that was left out because its camera already gave the person a
     # track may still be that person later (a detector track that broke and restarted). It joins the nearest
