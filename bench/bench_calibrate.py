@@ -195,8 +195,12 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
         cal = calibrate_from_people(d, ref, SelfCalibrationOptions(min_confidence=0.8))
         total = time.perf_counter() - t0
         stages = " | ".join(f"{cal.seconds.get(s, float('nan')):.1f}" for s in STAGES)
-        rows.append(f"| Shelf {a}-{b - 1} ({b - a} frames, {_people(cal.n_people)}) | {cal.status.name} | "
-                    f"{_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
+        from polypose.datasets.shelf import evaluate_shelf
+
+        scored = evaluate_shelf(root, calibration="auto", calibration_frames=(a, b))  # calibrates again, then scores
+        rows.append(f"| Shelf {a}-{b - 1} ({b - a} frames, {_people(cal.n_people)}; PCP on 300-449: "
+                    f"{scored['pcp']['average']:.2f}) | {cal.status.name} | {_errors(cal.rig, ref)} | {total:.1f} | "
+                    f"{stages} |")
         print(rows[-1], flush=True)
         if (a, b) == (300, 450):
             # 2D tracks from the calibration's own tracking (the detections hold none): recompute them alike

@@ -101,6 +101,27 @@ def test_bundle_adjustment_refines_every_focal_length(rng):
     assert err.rotation_deg.max() < 0.1 and res.median_error_px.max() < 1.0
 
 
+def test_bundle_adjustment_weights_observations(rng):
+    """A weight per observation: spoiled observations weighted ~0 give the result without them."""
+    rig = random_rig(rng, n_cameras=3)
+    X = random_points(rng, 300)
+    obs = rig.project(X) + rng.normal(0, 0.5, (3, len(X), 2))
+    start = _perturbed(rig, rng, 1.0, 0.03)
+    X0 = X + rng.normal(0, 0.01, X.shape)
+    opts = BundleAdjustOptions(loss="linear")
+    bad = rng.random(obs.shape[:2]) < 0.1
+    without = obs.copy()
+    without[bad] = np.nan
+    clean = bundle_adjust(start, X0, without, opts)
+    spoiled = obs.copy()
+    spoiled[bad] += 40.0
+    w = np.where(bad, 1e-8, 1.0)
+    weighted = bundle_adjust(start, X0, spoiled, opts, weights=w)
+    plain = bundle_adjust(start, X0, spoiled, opts)
+    assert camera_pose_errors(weighted.rig, clean.rig).rotation_deg.max() < 1e-3
+    assert camera_pose_errors(plain.rig, clean.rig).rotation_deg.max() > 10 * 1e-3
+
+
 def _scaled_K(K, s):
     out = K.copy()
     out[0, 0] *= s

@@ -92,7 +92,8 @@ def _project(rvec: FloatArray, t: FloatArray, K: FloatArray, dist: FloatArray, f
 
 
 def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None,
-                  bones: ArrayLike | None = None, bone_groups: ArrayLike | None = None) -> BundleAdjustResult:
+                  bones: ArrayLike | None = None, bone_groups: ArrayLike | None = None,
+                  weights: ArrayLike | None = None) -> BundleAdjustResult:
     """Refine ``rig``'s extrinsics (and focal lengths) and the points from their observations.
 
     Parameters
@@ -106,6 +107,8 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         Point index pairs that are one bone of one person in one frame; with ``options.bone_weight_px_per_m`` > 0
         each adds the residual ``w (|X_i - X_j| - L_g)``, L_g the median length of its group (the same bone of
         the same person over time, ``bone_groups`` (M,)), re-estimated each reweighting round.
+    weights : (C, N), optional
+        A weight per observation (e.g. the detector's confidence), multiplying its squared reprojection error.
     """
     opts = options or BundleAdjustOptions()
     X0 = check_shape("points_3d", points_3d, (None, 3))
@@ -208,13 +211,15 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     # residuals into a tiny gradient and stall (200 evaluations on Shelf). So the robust loss is applied by
     # iteratively reweighted least squares: each round fixes per-observation weights sqrt(rho'(r²)) from the
     # current residuals and solves the weighted problem with the fast linear trust region.
+    prior = np.ones(len(cam_idx)) if weights is None else np.sqrt(np.clip(
+        check_shape("weights", weights, obs.shape[:2])[cam_idx, pt_idx], 0.0, None))
     weight = np.ones(len(cam_idx))
     nfev = 0
     rounds = 1 if opts.loss == "linear" else opts.irls_rounds + 1
     for _ in range(max(rounds, 3 if len(B) else 1)):  # bone lengths are re-estimated between rounds
         if len(B):
             lengths[:] = group_medians(unpack(x0)[1])
-        w = np.concatenate([np.repeat(weight, 2), np.ones(len(B))])
+        w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(B))])
         res = least_squares(_weighted(residuals, w), x0, jac_sparsity=sparsity, method="trf",
                             x_scale="jac", max_nfev=opts.max_nfev)
         nfev += res.nfev
