@@ -84,8 +84,10 @@ class SelfCalibrationOptions:
         (R_cb R_ac); a pair that no chain confirms within this angle is not used to place cameras.
     confidence_weights : bool
         Weight each observation's squared reprojection error by its detection score in the bundle adjustments
-        (Eq. 6 with the visibility v_ij made the detector's confidence; measured against the 0/1 visibility: Shelf
-        0.64-1.03° instead of 0.66-1.06°, Demo_MultiPerson 0.65-2.45° instead of 0.76-2.56°).
+        (Eq. 6's visibility v_ij made the detector's confidence). Off by default, as in the paper: measured
+        against the 0/1 visibility it moves the cameras by 0.03-0.2° and not one way — Shelf 0.64-1.03° instead
+        of 0.66-1.06°, Demo_MultiPerson 0.65-2.45° instead of 0.76-2.56°, but Demo_SinglePerson 0.81-1.86°
+        instead of 0.71-1.68°.
     """
 
     min_confidence: float = 0.5
@@ -97,7 +99,7 @@ class SelfCalibrationOptions:
     refine_rounds: int = 2
     outlier_px: float = 15.0
     max_chain_deg: float = 5.0
-    confidence_weights: bool = True
+    confidence_weights: bool = False
 
 
 @dataclass(frozen=True, eq=False)
