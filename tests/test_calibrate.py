@@ -54,6 +54,22 @@ def test_synthetic_rig_recovered(rng):
     assert (z > 1.0).all()  # world z up from the floor: the cameras stand above it (true heights 1.5-2.5 m)
 
 
+def test_number_of_people_given(rng):
+    """K given: with appearance and without, as many person clusters as asked, none mixing two true people."""
+    from polypose.calibrate.from_people import SelfCalibrationOptions, match_tracks_geometric
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
+    for n in (1, 2, 3):
+        for mapping in (match_tracks(dets, n_people=n), match_tracks_geometric(bare, rig, n_people=n)):
+            truth_of = {}
+            for (_, tid), person in mapping.items():
+                truth_of.setdefault(person, set()).add(tid % 10)  # true identity = tid % 10
+            assert len(truth_of) == n and all(len(v) == 1 for v in truth_of.values()), (n, mapping)
+    cal = calibrate_from_people(dets, intrinsics_only(rig), SelfCalibrationOptions(n_people=2))
+    assert cal.status == CalibrationStatus.OK and cal.n_people == 2
+
+
 def test_world_up_without_ankles(rng):
     """No ankle ever detected (people cut at the knees): the world's z still points up, from the cameras."""
     from polypose.geometry.similarity import align_similarity

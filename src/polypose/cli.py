@@ -336,6 +336,8 @@ def calibrate(
                                                            "adjustment (default: only when the intrinsics are "
                                                            "not given)")] = None,
     person_height: Annotated[float, typer.Option(help="stature prior for the metric scale, m")] = 1.70,
+    people: Annotated[int | None, typer.Option(min=1, help="how many people to match across views (default: the "
+                                                           "most any camera tracks at once)")] = None,
     out: Annotated[Path | None, typer.Option(help="output TOML (default: <session>/calibration_from_people.toml)")]
     = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
@@ -368,7 +370,7 @@ def calibrate(
     with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
     refine = guessed if refine_focal is None else refine_focal
-    cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height,
+    cal = calibrate_from_people(dets, rig, SelfCalibrationOptions(person_height_m=person_height, n_people=people,
                                                                   bundle=BundleAdjustOptions(refine_focal=refine)))
     from .viz.calibration_report import write_calibration_report
 

@@ -88,6 +88,8 @@ class SelfCalibrationOptions:
         against the 0/1 visibility it moves the cameras by 0.03-0.2° and not one way — Shelf 0.64-1.03° instead
         of 0.66-1.06°, Demo_MultiPerson 0.65-2.45° instead of 0.76-2.56°, but Demo_SinglePerson 0.81-1.86°
         instead of 0.71-1.68°.
+    n_people : int or None
+        How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
     """
 
     min_confidence: float = 0.5
@@ -100,6 +102,7 @@ class SelfCalibrationOptions:
     outlier_px: float = 15.0
     max_chain_deg: float = 5.0
     confidence_weights: bool = False
+    n_people: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,10 +155,12 @@ class SelfCalibration:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[int, int], int]:
+def match_tracks(dets: Detections2D, min_track_frames: int = 10, n_people: int | None = None
+                 ) -> dict[tuple[int, int], int]:
     """Cluster the per-camera tracks of a video session into people by appearance, under §3.1's rules.
 
-    Needs ``dets.appearance``; tracks are the detector's per-camera track ids.
+    Needs ``dets.appearance``; tracks are the detector's per-camera track ids. K = ``n_people`` if given, else the
+    most long tracks any camera holds at once.
     """
     if dets.appearance is None:
         raise ValueError("matching without geometry needs appearance descriptors (detect with polypose)")
@@ -175,7 +180,7 @@ def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[i
     if not keys:
         return {}
     x, view = np.array(feats), np.array(views)
-    seeds = _seeds(dets, keys, x)
+    seeds = _seeds(dets, keys, x, n_people)
     # once per video and tens of tracks: the exact integer programme costs milliseconds (bench-calibrate: the
     # per-view Hungarian + dissolving is up to 30% worse when people are seen in few views)
     labels, centres = constrained_kmeans(x, view, seeds, exact=True)
@@ -198,21 +203,22 @@ def match_tracks(dets: Detections2D, min_track_frames: int = 10) -> dict[tuple[i
 
 
 def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames: int = 30,
-                           min_confidence: float = 0.5, max_error_px: float = 4.0, max_hypotheses: int = 300
-                           ) -> dict[tuple[int, int], int]:
+                           min_confidence: float = 0.5, max_error_px: float = 4.0, max_hypotheses: int = 300,
+                           n_people: int | None = None) -> dict[tuple[int, int], int]:
     """Match per-camera tracks to a reference camera's tracks by epipolar consistency (no appearance needed).
 
-    The reference is the camera whose K longest tracks cover the most frames (K = the typical number of people
-    tracked at once). For every other camera, each of its n longest tracks goes to one reference track or to
-    none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and the hypothesis whose
-    pooled joint correspondences fit one essential matrix with the most inliers wins (exhaustive: n is the most
-    tracks with (K + 1)^n ≤ ``max_hypotheses``). The camera's shorter tracks are then added one at a time, longest
-    first: for each reference track (not overlapping in time with the tracks already given to it), one essential
-    matrix is fitted to the pooled correspondences plus the candidate's, and the candidate joins the reference
-    track whose correspondences that matrix accepts best (inliers minus outliers, if positive): K fits per track
-    instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long tracks per camera and 5
-    people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best hypothesis' own essential
-    matrix failed: fitted on a few seconds of two people it is not the rig's, and later pieces disagree with it.)
+    The reference is the camera whose K longest tracks cover the most frames (K = ``n_people`` if given, else the
+    typical number of people tracked at once). For every other camera, each of its n longest tracks goes to one
+    reference track or to none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and
+    the hypothesis whose pooled joint correspondences fit one essential matrix with the most inliers wins
+    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``). The camera's shorter tracks are then
+    added one at a time, longest first: for each reference track (not overlapping in time with the tracks already
+    given to it), one essential matrix is fitted to the pooled correspondences plus the candidate's, and the
+    candidate joins the reference track whose correspondences that matrix accepts best (inliers minus outliers, if
+    positive): K fits per track instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long
+    tracks per camera and 5 people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best
+    hypothesis' own essential matrix failed: fitted on a few seconds of two people it is not the rig's, and later
+    pieces disagree with it.)
     """
     C = len(dets.camera_names)
     long_tracks = []
@@ -223,7 +229,7 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     frames = {(c, tid): (dets.track_id[c] == tid).any(-1) for c in range(C) for tid in long_tracks[c]}
     simultaneous = [int(np.max(np.sum([frames[(c, tid)] for tid in long_tracks[c]], axis=0)))
                     if long_tracks[c] else 0 for c in range(C)]
-    K = max(int(np.median(simultaneous)), 1)
+    K = n_people if n_people is not None else max(int(np.median(simultaneous)), 1)
     ref = int(np.argmax([sum(frames[(c, tid)].sum() for tid in long_tracks[c][:K]) for c in range(C)]))
     refs = long_tracks[ref][:K]
     out = {(ref, tid): k for k, tid in enumerate(refs)}
@@ -297,8 +303,13 @@ def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera
     return 2 * int(inl.sum()) - len(xa)
 
 
-def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> FloatArray:
-    """K initial centres: the tracks of the frame and camera that see the most (long-tracked) people at once."""
+def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray, n_people: int | None = None
+           ) -> FloatArray:
+    """K initial centres: the tracks of the frame and camera that see the most (long-tracked) people at once.
+
+    With ``n_people``: the longest of those if there are more; if fewer, the tracks farthest from the centres so
+    far are added (farthest-point seeding).
+    """
     index = {k: i for i, k in enumerate(keys)}
     best: list[int] = []
     for c in range(len(dets.camera_names)):
@@ -306,7 +317,16 @@ def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray) -> Fl
             here = [index[(c, int(tid))] for tid in dets.track_id[c, t] if (c, int(tid)) in index]
             if len(here) > len(best):
                 best = here
-    return x[best] if best else x[:1]
+    best = best or [0]
+    if n_people is None:
+        return x[best]
+    length = {i: int((dets.track_id[k[0]] == k[1]).sum()) for k, i in index.items()}
+    best = sorted(best, key=lambda i: -length[i])[:n_people]
+    while len(best) < min(n_people, len(x)):
+        d = np.min(np.linalg.norm(x[:, None] - x[best][None], axis=-1), axis=1)
+        d[best] = -1.0
+        best.append(int(np.argmax(d)))
+    return x[best]
 
 
 def _correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
@@ -405,13 +425,13 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
         clock[0] = now
 
     if dets.appearance is not None:
-        person_of_track = match_tracks(dets, opts.min_track_frames)
+        person_of_track = match_tracks(dets, opts.min_track_frames, opts.n_people)
     else:  # no images (e.g. detections from files): tracks from 2D motion, matched by epipolar consistency
         if (dets.track_id < 0).all():
             ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(C)])
             dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
-                                                 max_error_px=opts.match_error_px)
+                                                 max_error_px=opts.match_error_px, n_people=opts.n_people)
     lap("matching")
     identity = intrinsics_only(rig)
     if len({c for c, _ in person_of_track}) < 2:
