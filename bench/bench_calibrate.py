@@ -57,10 +57,7 @@ STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world")
 
 
 def _window(dets: Detections2D, a: int, b: int) -> Detections2D:
-    s = (dets.frames >= a) & (dets.frames < b)
-    app = dets.appearance[:, s] if dets.appearance is not None else None
-    return Detections2D(dets.skeleton, dets.camera_names, dets.frames[s], dets.keypoints[:, s], dets.confidence[:, s],
-                        dets.track_id[:, s], app)
+    return dets.select_frames((dets.frames >= a) & (dets.frames < b))
 
 
 def _errors(rig: Rig, ref: Rig) -> str:

@@ -390,7 +390,13 @@ def calibrate(
     if as_json:
         print(json.dumps(doc))
         return
+    if guessed:
+        start = ", ".join(f"{c.name} {c.K[0, 0]:.0f}" for c in rig)
+        console.print(f"intrinsics not given: assumed principal points at the image centres, no distortion, focal "
+                      f"lengths {start} px{' (then refined)' if refine else ''}; pass --intrinsics for better")
     console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
+    if refine:
+        console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
     for name, e in doc["cameras"].items():
         console.print(f"  {name}: {e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
                       f"{session.calibration.name if session.calibration else ''} (after one similarity)")

@@ -254,11 +254,11 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
         base = {(ref, tid): k for k, tid in enumerate(refs)}
         for tid in tail:  # greedy, longest first: the reference track its correspondences agree with best
             agreement = {}
+            pooled = {**base, **{(c, o): h for o, h in mine.items()}}
+            xa, xb, _ = _correspondences(dets, pooled, ref, c, min_confidence)
             for k in range(len(refs)):
                 if any(h == k and (frames[(c, o)] & frames[(c, tid)]).any() for o, h in mine.items()):
                     continue
-                pooled = {**base, **{(c, o): h for o, h in mine.items()}}
-                xa, xb, _ = _correspondences(dets, pooled, ref, c, min_confidence)
                 ya, yb, _ = _correspondences(dets, {(ref, refs[k]): 0, (c, tid): 0}, ref, c, min_confidence)
                 if not len(ya):
                     continue
@@ -451,14 +451,16 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     good = validated or good
     lap("pairs")
     grid = _observation_grid(dets, person_of_track, opts.min_confidence)
-    conf_grid = _observation_grid(dets, person_of_track, opts.min_confidence, confidence=True)[..., 0]
+    conf_grid = (_observation_grid(dets, person_of_track, opts.min_confidence, confidence=True)[..., 0]
+                 if opts.confidence_weights else None)
     obs, keys = _shared(grid)
     placed_rig, placed, seed = _incremental(rig, good, obs, opts)
     X = _triangulate(placed_rig, obs, placed)
     sub = [c for c in range(C) if placed[c]]
     lap("placement")
+
     def weights(keys: NDArray[np.int64]) -> FloatArray | None:
-        return conf_grid.reshape(C, -1)[sub][:, keys] if opts.confidence_weights else None
+        return conf_grid.reshape(C, -1)[sub][:, keys] if conf_grid is not None else None
 
     ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle, weights=weights(keys))
     lap("bundle")

@@ -171,9 +171,7 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     if sel.sum() != len(gt.frames):
         raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
                                 f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
-    all_dets = dets
-    dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames[sel], dets.keypoints[:, sel],
-                        dets.confidence[:, sel], dets.track_id[:, sel])
+    all_dets, dets = dets, dets.select_frames(sel)
     cameras: dict[str, dict[str, float]] = {}
     sim = None
     if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
@@ -189,9 +187,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
         if not use.any():
             raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
                                     f"choose frames inside {all_dets.frames[0]}-{all_dets.frames[-1]}")
-        calib_dets = Detections2D(dets.skeleton, dets.camera_names, all_dets.frames[use], all_dets.keypoints[:, use],
-                                  all_dets.confidence[:, use], all_dets.track_id[:, use])
-        rig = calibrate_from_people(calib_dets, reference, SelfCalibrationOptions(min_confidence=0.8)).rig
+        rig = calibrate_from_people(all_dets.select_frames(use), reference,
+                                    SelfCalibrationOptions(min_confidence=0.8)).rig
         err = camera_pose_errors(rig, reference)
         cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                    for n, r, c in zip(rig.names, err.rotation_deg, err.center_m, strict=True)}

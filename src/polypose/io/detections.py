@@ -69,10 +69,13 @@ class Detections2D:
     def chunks(self, size: int) -> Iterator[Detections2D]:
         """Consecutive views of at most ``size`` frames each (the interface ``OpenPoseStream`` shares)."""
         for s in range(0, len(self.frames), max(size, 1)):
-            sl = slice(s, s + size)
-            yield Detections2D(self.skeleton, self.camera_names, self.frames[sl], self.keypoints[:, sl],
-                               self.confidence[:, sl], self.track_id[:, sl],
-                               None if self.appearance is None else self.appearance[:, sl])
+            yield self.select_frames(slice(s, s + size))
+
+    def select_frames(self, which: slice | NDArray[np.bool_] | NDArray[np.int64]) -> Detections2D:
+        """The same detections on some frames only (a slice, a (T,) mask or frame positions)."""
+        return Detections2D(self.skeleton, self.camera_names, self.frames[which], self.keypoints[:, which],
+                            self.confidence[:, which], self.track_id[:, which],
+                            None if self.appearance is None else self.appearance[:, which])
 
     def camera_index(self, name: str) -> int:
         """Position of a camera by name."""
