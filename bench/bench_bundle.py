@@ -34,13 +34,18 @@ def problem(seed: int = 0) -> tuple[Rig, Rig, np.ndarray, np.ndarray]:
     obs[rng.random(obs.shape[:2]) < 0.2] = np.nan
     seen = np.isfinite(obs).all(-1).sum(0) >= 2  # aniposelib crashes on a point fewer than two cameras see
     X, obs = X[seen], obs[:, seen]
+    return rig, perturbed(rig, rng), X + rng.normal(0, 0.05, X.shape), obs
+
+
+def perturbed(rig: Rig, rng: np.random.Generator, deg: float = 3.0, metres: float = 0.1) -> Rig:
+    """Every camera but the first turned by ~``deg`` and moved by ~``metres`` (random directions)."""
     cams = [rig[0]]
     for c in list(rig)[1:]:
-        dR = Rotation.from_rotvec(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(3)).as_matrix()
-        C = c.center_world + rng.normal(0, 0.1 / np.sqrt(3), 3)
+        dR = Rotation.from_rotvec(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(deg)).as_matrix()
+        C = c.center_world + rng.normal(0, metres / np.sqrt(3), 3)
         R = dR @ c.R_cam_from_world
         cams.append(replace(c, R_cam_from_world=R, t_cam_from_world=-R @ C))
-    return rig, Rig(tuple(cams)), X + rng.normal(0, 0.05, X.shape), obs
+    return Rig(tuple(cams))
 
 
 def run_aniposelib(start: Rig, obs: np.ndarray) -> tuple[Rig, float]:

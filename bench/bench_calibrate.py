@@ -30,11 +30,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from polypose.calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
 from polypose.camera import Rig
@@ -299,14 +297,10 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
 
 
 def _bundle_rows(ba_rows: list[str], solved: Rig, obs: np.ndarray, ref: Rig) -> None:
-    rng = np.random.default_rng(0)
-    cams = [solved[0]]
-    for c in list(solved)[1:]:
-        dR = Rotation.from_rotvec(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(3)).as_matrix()
-        R = dR @ c.R_cam_from_world
-        C = c.center_world + rng.normal(0, 0.1 / np.sqrt(3), 3)
-        cams.append(replace(c, R_cam_from_world=R, t_cam_from_world=-R @ C))
-    start = Rig(tuple(cams))
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_bundle import perturbed, run_aniposelib
+
+    start = perturbed(solved, np.random.default_rng(0))
     X0 = triangulate_rig(start, obs, None, TriangulationOptions(method="robust", max_reproj_error_px=50.0)).points_3d
     seen = np.isfinite(X0).all(-1) & (np.isfinite(obs).all(-1).sum(0) >= 2)
     X0, obs = X0[seen], obs[:, seen]
@@ -331,9 +325,6 @@ def _bundle_rows(ba_rows: list[str], solved: Rig, obs: np.ndarray, ref: Rig) -> 
         ba_rows.append(row(f"polypose bundle_adjust ({loss})", res.rig, time.perf_counter() - t0))
         print(ba_rows[-1], flush=True)
     try:
-        sys.path.insert(0, str(Path(__file__).parent))
-        from bench_bundle import run_aniposelib
-
         rig_a, el = run_aniposelib(start, obs)
         ba_rows.append(row("aniposelib CameraGroup.bundle_adjust (linear)", rig_a, el))
     except ImportError:

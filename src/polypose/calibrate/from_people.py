@@ -41,8 +41,9 @@ from ..match.tracking import track_2d
 CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
          ("left_shoulder", "left_eye"))
 CHAIN_FRACTION_OF_STATURE = 0.897
-# Field of view across the image's long side assumed when a video's intrinsics are unknown: phone main cameras and
-# webcams span about 55-75° (the Pose2Sim demo's Qualisys cameras: 59.4°, from their focal length of 1681 px).
+# Field of view across the image's long side assumed when a video's intrinsics are unknown: a middle guess, to be
+# refined (the Pose2Sim demo's cameras: 59.5°, from their focal length of 1681 px; from 65° and from 50° the
+# refinement reaches the same rig there).
 DEFAULT_FOV_DEG = 65.0
 
 
