@@ -54,6 +54,35 @@ def test_synthetic_rig_recovered(rng):
     assert (z > 1.0).all()  # world z up from the floor: the cameras stand above it (true heights 1.5-2.5 m)
 
 
+def test_body_terms_of_the_calibration(rng):
+    """Bones of one person in one frame, one group per bone and person; smoothness only across consecutive frames."""
+    from dataclasses import replace
+
+    from polypose.calibrate.from_people import SelfCalibrationOptions, body_terms
+
+    T, P, J = 6, 2, len(COCO17)
+    keys = np.arange(T * P * J)
+    frames = np.array([0, 1, 2, 4, 5, 6])  # a gap between 2 and 4
+    bones, groups, triples = body_terms(keys, (T, P, J), COCO17, frames)
+    t, p, j = np.unravel_index(bones, (T, P, J))
+    assert (t[:, 0] == t[:, 1]).all() and (p[:, 0] == p[:, 1]).all()
+    assert {tuple(sorted(pair)) for pair in j.tolist()} <= {tuple(sorted(b)) for b in COCO17.bone_indices.tolist()}
+    assert len(np.unique(groups)) == P * len(COCO17.bone_indices) and len(bones) == T * P * len(COCO17.bone_indices)
+    t3 = np.unravel_index(triples, (T, P, J))[0]
+    assert len(triples) == 2 * P * J  # frames (0, 1, 2) and (4, 5, 6); none across the gap
+    assert {tuple(row) for row in t3.tolist()} == {(0, 1, 2), (3, 4, 5)}
+    # a point that is missing breaks its bones and triples
+    bones2, _, triples2 = body_terms(keys[keys != 0], (T, P, J), COCO17, frames)
+    assert len(bones2) < len(bones) and len(triples2) == len(triples) - 1
+    # the calibration with both terms on still recovers the synthetic rig
+    rig, dets = _scene(rng)
+    opts = SelfCalibrationOptions()
+    opts = replace(opts, bundle=replace(opts.bundle, bone_weight_px_per_m=300.0, smooth_weight_px_per_m=1000.0))
+    cal = calibrate_from_people(dets, intrinsics_only(rig), opts)
+    err = camera_pose_errors(cal.rig, rig)
+    assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01
+
+
 def test_number_of_people_given(rng):
     """K given: with appearance and without, as many person clusters as asked, none mixing two true people."""
     from polypose.calibrate.from_people import SelfCalibrationOptions, match_tracks_geometric

@@ -103,7 +103,7 @@ BA_SPOILERS = ("none", "all_points_equal", "points_at_a_camera", "points_behind"
 
 @FUZZ
 @given(n_cams=st.integers(2, 5), n_pts=st.integers(1, 40), spoiler=st.sampled_from(BA_SPOILERS),
-       seed=st.integers(0, 2**31 - 1), refine_focal=st.booleans(), bones=st.booleans())
+       seed=st.integers(0, 2**31 - 1), refine_focal=st.booleans(), bones=st.booleans())  # bones: + smoothness
 def test_bundle_adjustment_never_raises(n_cams, n_pts, spoiler, seed, refine_focal, bones):
     r = np.random.default_rng(seed)
     rig, X, obs = _ba_problem(r, n_cams, n_pts, noise_px=1.0)
@@ -126,9 +126,10 @@ def test_bundle_adjustment_never_raises(n_cams, n_pts, spoiler, seed, refine_foc
         X0 *= 1e6
     N = len(X0)
     b = np.stack([np.arange(N - 1), np.arange(1, N)], -1) if bones and N > 1 else None
+    s3 = np.stack([np.arange(N - 2), np.arange(1, N - 1), np.arange(2, N)], -1) if bones and N > 2 else None
     opts = BundleAdjustOptions(refine_focal=refine_focal, bone_weight_px_per_m=100.0 if bones else 0.0,
-                               max_nfev=30)
-    res = bundle_adjust(rig, X0, obs, opts, bones=b)
+                               smooth_weight_px_per_m=300.0 if bones else 0.0, max_nfev=30)
+    res = bundle_adjust(rig, X0, obs, opts, bones=b, smooth=s3)
     assert res.points_3d.shape == X0.shape
     ok = np.isfinite(res.points_3d).all(-1)
     assert np.isnan(res.points_3d[~ok]).all()
@@ -136,7 +137,7 @@ def test_bundle_adjustment_never_raises(n_cams, n_pts, spoiler, seed, refine_foc
         assert np.isfinite(cam.K).all() and np.isfinite(cam.t_cam_from_world).all()
         np.testing.assert_allclose(cam.R_cam_from_world @ cam.R_cam_from_world.T, np.eye(3), atol=1e-9)
     assert np.isfinite(res.final_cost) and res.message  # a reason, not silence
-    if not bones:  # (bone residuals trade reprojection error for constant lengths: the cost can then rise)
+    if not bones:  # (body terms trade reprojection error for constant lengths, smoothness: the cost can then rise)
         assert res.final_cost <= res.initial_cost * (1 + 1e-9) + 1e-9
     if spoiler == "no_observations":
         assert not res.success and not ok.any()

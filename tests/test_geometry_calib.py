@@ -146,3 +146,28 @@ def test_bone_length_term_makes_a_bone_rigid(rng):
         return np.linalg.norm(res.points_3d[:T] - res.points_3d[T:], axis=-1).std()
 
     assert spread(rigid) < 0.3 * spread(plain)
+
+
+def test_smoothness_term_smooths_a_trajectory(rng):
+    rig = random_rig(rng, n_cameras=3)
+    T = 80
+    s = np.linspace(0, 1, T)[:, None]
+    truth = np.concatenate([np.sin(2 * s), np.cos(3 * s), 0.5 * s], -1) * 0.8  # a smooth 3D path
+    obs = rig.project(truth) + rng.normal(0, 3.0, (3, T, 2))
+    triples = np.stack([np.arange(T - 2), np.arange(1, T - 1), np.arange(2, T)], -1)
+    plain = bundle_adjust(rig, truth, obs, BundleAdjustOptions(loss="linear"))
+    smooth = bundle_adjust(rig, truth, obs, BundleAdjustOptions(loss="linear", smooth_weight_px_per_m=2000.0),
+                           smooth=triples)
+
+    def roughness(X):
+        return np.linalg.norm(X[:-2] - 2 * X[1:-1] + X[2:], axis=-1).mean()
+
+    assert smooth.success and smooth.n_evaluations < 200
+    assert roughness(smooth.points_3d) < 0.3 * roughness(plain.points_3d)
+
+    def spread(r):
+        c = r.centers_world
+        return np.sqrt(np.mean(np.sum((c - c.mean(0)) ** 2, -1)))
+
+    # the scale is held (shrinking the scene would shrink every acceleration at no reprojection cost)
+    assert abs(spread(smooth.rig) / spread(rig) - 1) < 1e-3

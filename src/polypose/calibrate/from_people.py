@@ -27,7 +27,7 @@ from enum import IntEnum
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
@@ -37,6 +37,7 @@ from ..geometry.epipolar import RelativePose, relative_pose, rotation_angle_deg
 from ..io.detections import Detections2D
 from ..match.constrained import constrained_kmeans
 from ..match.tracking import track_2d
+from ..skeleton import Skeleton
 
 CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
          ("left_shoulder", "left_eye"))
@@ -91,6 +92,11 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+
+    The bundle adjustments' optional body terms are ``bundle.bone_weight_px_per_m`` (a person's bone keeps one
+    length over the video) and ``bundle.smooth_weight_px_per_m`` (a joint's acceleration between consecutive
+    frames), off by default: measured on Shelf 300-449 and both Pose2Sim demos they move the cameras by at most
+    0.21° (Shelf camera 1: 1.05-1.08° for bone weights 0-1000 and smoothness 0-1000, 1.06° without).
     """
 
     min_confidence: float = 0.5
@@ -463,7 +469,14 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     def weights(keys: NDArray[np.int64]) -> FloatArray | None:
         return conf_grid.reshape(C, -1)[sub][:, keys] if conf_grid is not None else None
 
-    ba = bundle_adjust(placed_rig.subset(sub), X, obs[sub], opts.bundle, weights=weights(keys))
+    def adjust(start: Rig, X: FloatArray, obs: FloatArray, keys: NDArray[np.int64]) -> BundleAdjustResult:
+        if not (opts.bundle.bone_weight_px_per_m > 0 or opts.bundle.smooth_weight_px_per_m > 0):
+            return bundle_adjust(start, X, obs, opts.bundle, weights=weights(keys))
+        bones, groups, smooth = body_terms(keys, grid.shape[1:4], dets.skeleton, dets.frames)
+        return bundle_adjust(start, X, obs, opts.bundle, bones=bones, bone_groups=groups,
+                             weights=weights(keys), smooth=smooth)
+
+    ba = adjust(placed_rig.subset(sub), X, obs[sub], keys)
     lap("bundle")
     flip = dets.skeleton.flip_permutation
     for _ in range(opts.refine_rounds):
@@ -471,7 +484,7 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
         obs, keys = _shared(grid)
         X = triangulate_rig(ba.rig, obs[sub], None, TriangulationOptions(method="robust",
                                                                          max_reproj_error_px=15.0)).points_3d
-        ba = bundle_adjust(ba.rig, X, obs[sub], opts.bundle, weights=weights(keys))
+        ba = adjust(ba.rig, X, obs[sub], keys)
     lap("refine")
     cams = list(placed_rig)
     for i, c in enumerate(sub):
@@ -482,6 +495,29 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain, seconds)
+
+
+def body_terms(keys: NDArray[np.int64], shape: tuple[int, int, int], skeleton: Skeleton, frames: ArrayLike
+               ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The bundle adjustment's body terms over the points ``keys`` (flat indices) of a (T, people, J) grid.
+
+    Returns the bones (M, 2) as indices into ``keys``, each one's group (the same bone of the same person: one length),
+    and the smoothness triples (S, 3): one joint of one person in three consecutive frames (frame numbers one
+    apart, so a gap in the video breaks a triple).
+    """
+    T, P, J = shape
+    index = np.full(T * P * J, -1, np.int64)
+    index[keys] = np.arange(len(keys))
+    grid = index.reshape(T, P, J)
+    bone_idx = skeleton.bone_indices
+    pairs = np.stack([grid[:, :, bone_idx[:, 0]], grid[:, :, bone_idx[:, 1]]], -1)  # (T, P, nb, 2)
+    groups = np.broadcast_to(np.arange(P)[:, None] * len(bone_idx) + np.arange(len(bone_idx)), pairs.shape[:3])
+    ok = (pairs >= 0).all(-1)
+    step = np.diff(np.asarray(frames)) == 1
+    consecutive = step[:-1] & step[1:]  # (T-2,) frames t, t+1, t+2 follow one another
+    triples = np.stack([grid[:-2], grid[1:-1], grid[2:]], -1)[consecutive]  # (S', P, J, 3)
+    triples = triples.reshape(-1, 3)
+    return pairs[ok], groups[ok], triples[(triples >= 0).all(-1)]
 
 
 def chain_consistency(pairs: dict[tuple[int, int], RelativePose], n_cameras: int) -> dict[tuple[int, int], float]:

@@ -5,7 +5,9 @@ visibility of the uncalibrated paper's Eq. 6 is the observation mask), with ``sc
 (trust-region reflective; plain least squares first, then the robust loss by reweighting) and the Jacobian's
 sparsity given, so finite differences need ~6 evaluations per camera plus 3 for all points together
 (RESEARCH.md §2: ~1 s on a 5-camera, 47k-observation problem where aniposelib takes 11-16 s). The gauge: the
-first camera's pose is held fixed; the overall scale stays free (callers fix it afterwards from a metric prior).
+first camera's pose is held fixed; the overall scale stays free (callers fix it afterwards from a metric prior),
+except with the optional body terms (bone lengths, temporal smoothness), which would shrink the scene: then the
+rig's spread is held at the start's.
 """
 
 from __future__ import annotations
@@ -44,6 +46,10 @@ class BundleAdjustOptions:
     bone_weight_px_per_m : float
         Weight of the bone-length consistency residuals (0 = off): a bone 1 cm off its length costs as much as
         ``bone_weight_px_per_m / 100`` px of reprojection error.
+    smooth_weight_px_per_m : float
+        Weight of the temporal smoothness residuals (0 = off): each ``smooth`` triple (the same joint of the same
+        person in three consecutive frames) adds ``w (X_prev - 2 X + X_next)``, its acceleration per frame²; a
+        1 cm second difference costs ``smooth_weight_px_per_m / 100`` px.
     """
 
     loss: str = "huber"
@@ -53,6 +59,7 @@ class BundleAdjustOptions:
     fix_first_camera: bool = True
     irls_rounds: int = 3
     bone_weight_px_per_m: float = 0.0
+    smooth_weight_px_per_m: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +100,7 @@ def _project(rvec: FloatArray, t: FloatArray, K: FloatArray, dist: FloatArray, f
 
 def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None,
                   bones: ArrayLike | None = None, bone_groups: ArrayLike | None = None,
-                  weights: ArrayLike | None = None) -> BundleAdjustResult:
+                  weights: ArrayLike | None = None, smooth: ArrayLike | None = None) -> BundleAdjustResult:
     """Refine ``rig``'s extrinsics (and focal lengths) and the points from their observations.
 
     Parameters
@@ -109,6 +116,8 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         the same person over time, ``bone_groups`` (M,)), re-estimated each reweighting round.
     weights : (C, N), optional
         A weight per observation (e.g. the detector's confidence), multiplying its squared reprojection error.
+    smooth : (M, 3) int, optional
+        Point index triples (previous, current, next frame of one joint) for ``options.smooth_weight_px_per_m``.
     """
     opts = options or BundleAdjustOptions()
     X0 = check_shape("points_3d", points_3d, (None, 3))
@@ -161,6 +170,13 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         keep = use_pt[b].all(-1)
         B, G = remap[b[keep]], g[keep]
     lengths = np.zeros(G.max() + 1 if len(G) else 0)
+    S = np.zeros((0, 3), np.int64)
+    if smooth is not None and opts.smooth_weight_px_per_m > 0:
+        s3 = np.asarray(smooth, np.int64).reshape(-1, 3)
+        S = remap[s3[use_pt[s3].all(-1)]]
+
+    def smooth_residuals(X: FloatArray) -> FloatArray:
+        return opts.smooth_weight_px_per_m * (X[S[:, 0]] - 2 * X[S[:, 1]] + X[S[:, 2]]).ravel()
 
     def bone_residuals(X: FloatArray) -> FloatArray:
         d = np.linalg.norm(X[B[:, 0]] - X[B[:, 1]], axis=-1)
@@ -173,8 +189,26 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
             out[k] = np.median(d[k == G])
         return out
 
+    # Shrinking the whole scene towards the fixed camera costs no reprojection error but shrinks every bone and
+    # acceleration: with body terms the scale is no longer a free gauge the solver leaves alone, it collapses it
+    # (a smoothed synthetic path: 200 evaluations, not converged). So with them, one more residual holds the rig's
+    # spread (RMS distance of the camera centres from their mean) at the start's.
+    gauge = bool(len(B) or len(S)) and C >= 2
+
+    def spread(params: list[tuple[FloatArray, FloatArray, float]]) -> float:
+        centres = np.stack([-Rotation.from_rotvec(r).as_matrix().T @ t for r, t, _ in params])
+        return float(np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, -1))))
+
+    spread0 = spread(unpack(pack())[0]) if gauge else 1.0
+    gauge = gauge and spread0 > 1e-9  # cameras at one point: no scale to hold
+    gauge_weight = 1e3 * np.sqrt(len(cam_idx))  # px: 1% of the spread costs as much as 10 px on every observation
+
     def residuals(x: FloatArray) -> FloatArray:
-        return np.concatenate([reprojection(x), bone_residuals(unpack(x)[1])]) if len(B) else reprojection(x)
+        if not (len(B) or len(S)):
+            return reprojection(x)
+        params, X = unpack(x)
+        held_scale = [gauge_weight * (spread(params) / spread0 - 1.0)] if gauge else []
+        return np.concatenate([reprojection(x), bone_residuals(X), smooth_residuals(X), held_scale])
 
     def reprojection(x: FloatArray) -> FloatArray:
         params, X = unpack(x)
@@ -186,7 +220,9 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                 out[sel] = _project(r, t, rig[c].K, rig[c].dist, s, X[pt_local[sel]]) - obs[c, pt_idx[sel]]
         return out.ravel()
 
-    sparsity = lil_matrix((2 * len(cam_idx) + len(B), n_cam + 3 * N), dtype=np.int8)
+    sparsity = lil_matrix((2 * len(cam_idx) + len(B) + 3 * len(S) + gauge, n_cam + 3 * N), dtype=np.int8)
+    if gauge:
+        sparsity[-1, :n_cam] = 1
     rows = np.arange(len(cam_idx))
     for k in range(per_cam):
         for c in free:
@@ -202,6 +238,8 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         sparsity[2 * rows + 1, n_cam + 3 * pt_local + k] = 1
         for end in (0, 1):
             sparsity[2 * len(cam_idx) + np.arange(len(B)), n_cam + 3 * B[:, end] + k] = 1
+        for end in (0, 1, 2):  # the x, y, z rows of a triple's second difference: only that coordinate
+            sparsity[2 * len(cam_idx) + len(B) + 3 * np.arange(len(S)) + k, n_cam + 3 * S[:, end] + k] = 1
     x0 = pack()
     if not len(cam_idx):
         return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(C, np.nan), False,
@@ -214,14 +252,18 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     prior = np.ones(len(cam_idx)) if weights is None else np.sqrt(np.clip(
         check_shape("weights", weights, obs.shape[:2])[cam_idx, pt_idx], 0.0, None))
     weight = np.ones(len(cam_idx))
+    # The body terms couple the points (a joint over time, a bone's two ends): the trust-region steps solved by
+    # LSMR at its default tolerance (1e-6) then stall (Shelf with smoothness: 200 evaluations, not converged);
+    # at 1e-10 the same problem converges in 27. The reprojection-only problem keeps the default (faster there).
+    tr_options = {"atol": 1e-10, "btol": 1e-10} if len(B) or len(S) else {}
     nfev = 0
     rounds = 1 if opts.loss == "linear" else opts.irls_rounds + 1
     for _ in range(max(rounds, 3 if len(B) else 1)):  # bone lengths are re-estimated between rounds
         if len(B):
             lengths[:] = group_medians(unpack(x0)[1])
-        w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(B))])
+        w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(B) + 3 * len(S) + gauge)])
         res = least_squares(_weighted(residuals, w), x0, jac_sparsity=sparsity, method="trf",
-                            x_scale="jac", max_nfev=opts.max_nfev)
+                            x_scale="jac", max_nfev=opts.max_nfev, tr_options=tr_options)
         nfev += res.nfev
         x0 = res.x
         if opts.loss != "linear":
