@@ -155,6 +155,32 @@ def test_videos_and_sessions(tmp_path, pose2sim_demo):
         open_session([tmp_path / "nothing"])
 
 
+def test_video_size_against_its_calibration(tmp_path, pose2sim_demo, pose2sim_multi):
+    """A calibration made at another resolution or crop is named per camera (and kept in the reconstruction)."""
+    import cv2
+
+    from polypose.io.calibration import read_calibration
+    from polypose.io.video import open_session
+
+    single = open_session([pose2sim_demo])  # cam01, cam02: 1080 px wide; the Qualisys file says 1088
+    lines = single.size_mismatches(read_calibration(single.calibration))
+    assert [line.split(":")[0] for line in lines] == ["cam01", "cam02"]
+    assert all("1080x1920" in line and "1088x1920" in line and "not in proportion" in line for line in lines)
+    multi = open_session([pose2sim_multi])
+    assert multi.size_mismatches(read_calibration(multi.calibration)) == []
+    # a video at half the calibration's resolution: "scaled"
+    root = tmp_path / "half"
+    (root / "videos").mkdir(parents=True)
+    for cam in ("cam01", "cam02"):
+        out = cv2.VideoWriter(str(root / "videos" / f"{cam}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (544, 960))
+        for _ in range(3):
+            out.write(np.zeros((960, 544, 3), np.uint8))
+        out.release()
+    half = open_session([root])
+    lines = half.size_mismatches(read_calibration(multi.calibration))
+    assert len(lines) == 2 and all("544x960" in line and "scaled" in line for line in lines)
+
+
 def test_openpose_detections(tmp_path):
     from polypose.io.detections import read_openpose_folder
 

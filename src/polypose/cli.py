@@ -247,6 +247,8 @@ def reconstruct(
     with _camera_progress(session.camera_names, quiet=False) as progress:
         recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                     frames=FrameRange.parse(frames), workers=workers, progress=progress)
+    for line in recon.provenance.get("warnings", []):
+        console.print(f"[yellow]warning[/yellow] {line}")
     out = out or session.root / "reconstruction"
     path = write_reconstruction(recon, out / "reconstruction.json")
     console.print(_reconstruction_summary(recon) + f" → {path}")
@@ -367,6 +369,8 @@ def calibrate(
     else:
         assert source is not None
         rig = read_calibration(source)
+        for line in session.size_mismatches(rig):
+            console.print(f"[yellow]warning[/yellow] {line}")
     with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
     refine = guessed if refine_focal is None else refine_focal

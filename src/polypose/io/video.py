@@ -19,12 +19,16 @@ import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import FileFormatError, MissingInputError
+
+if TYPE_CHECKING:
+    from ..camera import Rig
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
@@ -167,6 +171,26 @@ class Session:
     def detections_dir(self) -> Path:
         """``<root>/detections``: the detection cache."""
         return self.root / "detections"
+
+    def size_mismatches(self, rig: Rig) -> list[str]:
+        """One line per camera whose video's image size is not its calibration's (a different resolution or crop).
+
+        The Pose2Sim demo has two: Demo_SinglePerson's cam01 and cam02 are 1080 px wide, the Qualisys calibration
+        (shared with Demo_MultiPerson, whose videos are 1088 wide) says 1088.
+        """
+        out = []
+        for src in self.sources:
+            if src.name not in rig.names:
+                continue
+            cam = rig[rig.names.index(src.name)]
+            if tuple(cam.image_size) != tuple(src.image_size):
+                w, h = src.image_size
+                cw, ch = cam.image_size
+                how = ("scaled: the intrinsics hold at the calibration's resolution only"
+                       if abs(w / cw - h / ch) < 1e-3 else
+                       "not in proportion (cropped?): the principal point may be off by up to the difference")
+                out.append(f"{src.name}: the video is {w}x{h} px, its calibration says {cw}x{ch} px — {how}")
+        return out
 
     def subset(self, cameras: Sequence[str]) -> Session:
         """The same session restricted to the named cameras, in the given order."""
