@@ -185,6 +185,23 @@ def test_pose2sim_demo_calibrated_from_its_people(pose2sim_multi, blazepose_mode
     assert err.rotation_deg.max() < 3.5 and err.center_m.max() < 0.15
 
 
+def test_a_calibration_that_does_not_fit_says_so(pose2sim_demo, blazepose_models):
+    """Demo_SinglePerson's second half alone (50 frames) converges to a wrong rig: the status says POOR_FIT."""
+    from polypose.detect import detect_session
+    from polypose.io.calibration import read_calibration
+    from polypose.io.video import open_session
+
+    session = open_session([pose2sim_demo])
+    ref = read_calibration(session.calibration)
+    dets = detect_session(session, workers=2).to_detections2d()
+    cal = calibrate_from_people(dets.select_frames(np.arange(len(dets.frames)) >= 50), ref)
+    assert cal.status == CalibrationStatus.POOR_FIT
+    assert np.nanmax(cal.bundle.median_error_px) > 10.0
+    assert camera_pose_errors(cal.rig, ref).rotation_deg.max() > 20.0  # it is wrong, not merely strict
+    whole = calibrate_from_people(dets, ref)
+    assert whole.status == CalibrationStatus.OK and np.nanmax(whole.bundle.median_error_px) < 10.0
+
+
 def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tmp_path):
     import json
     import subprocess

@@ -291,7 +291,18 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig
     cal = calibrate_from_people(dets, read_calibration(session.calibration))
     console.print(f"calibrated from the people: {cal.status.name}, "
                   f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
+    _warn_poor_fit(cal)
     return cal.rig
+
+
+def _warn_poor_fit(cal: Any) -> None:
+    from .calibrate.from_people import CalibrationStatus
+
+    if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
+        errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
+        console.print(f"[yellow]warning[/yellow] the calibrated cameras reproject the people poorly (median {errors} "
+                      "px): the rig is likely wrong; calibrate from more frames, with the people walking through "
+                      "the whole capture volume")
 
 
 def _reconstruction_summary(recon: Reconstruction) -> str:
@@ -399,6 +410,7 @@ def calibrate(
         console.print(f"intrinsics not given: assumed principal points at the image centres, no distortion, focal "
                       f"lengths {start} px{' (then refined)' if refine else ''}; pass --intrinsics for better")
     console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
+    _warn_poor_fit(cal)
     if refine:
         console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
     for name, e in doc["cameras"].items():

@@ -55,6 +55,7 @@ class CalibrationStatus(IntEnum):
     NO_MATCHES = 1  # fewer than 2 cameras share a person
     NO_PAIR = 2  # no camera pair gave a relative pose
     PARTIAL = 3  # some cameras could not be placed (their poses are the identity, flagged in ``placed``)
+    POOR_FIT = 4  # a camera's median reprojection error exceeds ``max_median_error_px``: do not trust the rig
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,10 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    max_median_error_px : float
+        A camera whose median reprojection error after the bundle adjustment exceeds this makes the status
+        ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.7-6.3 px (the Pose2Sim demos); the second
+        half of Demo_SinglePerson alone (50 frames) converges to a wrong rig (110-124° off) at 12-34 px.
 
     The bundle adjustments' optional body terms are ``bundle.bone_weight_px_per_m`` (a person's bone keeps one
     length over the video) and ``bundle.smooth_weight_px_per_m`` (a joint's acceleration between consecutive
@@ -110,6 +115,7 @@ class SelfCalibrationOptions:
     max_chain_deg: float = 5.0
     confidence_weights: bool = False
     n_people: int | None = None
+    max_median_error_px: float = 10.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -493,6 +499,8 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
     lap("world")
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
+    if not (np.nanmax(ba.median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
+        status = CalibrationStatus.POOR_FIT
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain, seconds)
 
