@@ -257,6 +257,24 @@ def test_geometric_track_matching_without_appearance(rng):
     assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01
 
 
+def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
+    """Camera 0's two people exchanged: rematch_tracks restores them from the other cameras (not from camera 0's
+    pose, which a wrong match spoils too), and leaves a right matching as it is."""
+    from polypose.calibrate.from_people import SelfCalibrationOptions, _calibrate_matched, rematch_tracks
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
+    right = {(c, 10 * c + k): k for c in range(4) for k in range(3)}
+    wrong = dict(right)
+    wrong[(0, 0)], wrong[(0, 1)] = 1, 0
+    assert rematch_tracks(dets, rig, right) == right
+    assert rematch_tracks(dets, rig, wrong) == right
+    # the calibration from the wrong matching alone places camera 0 badly; with the re-matching it is found again
+    bad = _calibrate_matched(dets, intrinsics_only(rig), wrong, SelfCalibrationOptions(), lambda stage: None)
+    fixed = rematch_tracks(dets, bad.rig, wrong, placed=bad.placed)
+    assert fixed == right
+    print("camera errors with camera 0's people exchanged:", camera_pose_errors(bad.rig, rig).rotation_deg.round(2))
+
+
 def test_geometric_matching_of_many_broken_tracks(rng):
     """Each person's track broken into 6 pieces per camera: (K + 1)^6 = 729 hypotheses exceed the exhaustive budget,
     so the shorter pieces are judged one by one under the best essential matrix; every piece finds its person."""

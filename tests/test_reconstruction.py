@@ -251,3 +251,15 @@ def test_shelf_calibrated_from_all_its_detection_frames(data_dir):
     assert result["pcp"]["average"] >= 97.8  # measured 98.30
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) <= 1.0  # measured 0.25-0.68
     assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.3-3.0 cm
+
+
+def test_shelf_calibrated_from_its_first_75_frames(data_dir):
+    """Frames 300-374 alone: the matching without images gives camera 0's two actors exchanged; before the
+    re-matching (``rematch_tracks``) that rig came out 129° off at 1.1 px and said OK."""
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(300, 375))
+    print(json.dumps(result))
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 2.0  # measured 0.24-1.33
+    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.08  # measured 0.6-5.3 cm
+    assert result["pcp"]["average"] >= 97.0  # measured 97.67 (150 frames: 98.17)

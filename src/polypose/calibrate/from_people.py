@@ -15,13 +15,17 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
 4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
    ankle-knee-hip-shoulder-eye chain is 0.897 of the stature: shank 0.246 + thigh 0.245 + hip-shoulder 0.288 +
    shoulder-eye 0.118 in Drillis-Contini proportions; stature 1.70 m unless given) and a world frame with z up
-   (the plane of the ankles is the floor) and the origin at the people's centre.
+   (the plane of the ankles is the floor) and the origin at the people's centre;
+5. **who is who, checked** — each camera's people are re-labelled to the labelling that a PnP pose on the joints
+   the *other* cameras triangulate explains best (:func:`rematch_tracks`), and steps 2-4 are redone when that
+   changed the matching (kept if more observations then agree).
 """
 
 from __future__ import annotations
 
 import itertools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -93,6 +97,10 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    rematch : bool
+        After the calibration, re-match each camera's tracks to the people the other cameras triangulate
+        (:func:`rematch_tracks`) and calibrate again if that changed the matching; the result with more
+        consistent observations is kept.
     max_median_error_px : float
         A camera whose median reprojection error after the bundle adjustment exceeds this makes the status
         ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.7-6.3 px (the Pose2Sim demos); the second
@@ -116,6 +124,7 @@ class SelfCalibrationOptions:
     confidence_weights: bool = False
     n_people: int | None = None
     max_median_error_px: float = 10.0
+    rematch: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,7 +159,9 @@ class SelfCalibration:
     seconds : dict
         Wall time of each stage: ``matching`` (who is who across views), ``pairs`` (relative poses and their
         validation), ``placement`` (incremental PnP), ``bundle`` (first bundle adjustment), ``refine`` (the
-        left/right and outlier rounds) and ``world`` (metric scale and floor).
+        left/right and outlier rounds), ``world`` (metric scale and floor) and ``rematch`` (the check of who is
+        who against the cameras found; when it changed the matching, the stages of the calibration redone add
+        to the first's).
     """
 
     rig: Rig
@@ -434,7 +445,7 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
 
     def lap(stage: str) -> None:
         now = time.perf_counter()
-        seconds[stage] = now - clock[0]
+        seconds[stage] = seconds.get(stage, 0.0) + now - clock[0]  # (a second calibration adds to its stages)
         clock[0] = now
 
     if dets.appearance is not None:
@@ -446,6 +457,32 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px, n_people=opts.n_people)
     lap("matching")
+    cal = _calibrate_matched(dets, rig, person_of_track, opts, lap)
+    if opts.rematch and cal.bundle is not None:
+        # Who is who, checked against the cameras found: a camera whose tracks were matched to the wrong people
+        # (Shelf frames 300-374: camera 0's two actors exchanged, the rig 129° off at 1.1 px) is re-matched to
+        # the people triangulated by the other cameras, and the calibration redone when that changed anything.
+        for _ in range(3):
+            again = rematch_tracks(dets, cal.rig, cal.person_of_track, opts.min_confidence, opts.match_error_px,
+                                   cal.placed)
+            lap("rematch")
+            if again == cal.person_of_track:
+                break
+            second = _calibrate_matched(dets, rig, again, opts, lap)
+            if second.bundle is None or _n_observations(second) <= _n_observations(cal):
+                break
+            cal = second
+    return replace(cal, seconds=seconds)
+
+
+def _n_observations(cal: SelfCalibration) -> int:
+    return int(np.isfinite(cal.observations).all(-1).sum())
+
+
+def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
+                       opts: SelfCalibrationOptions, lap: Callable[[str], None]) -> SelfCalibration:
+    """Steps 2-4 (relative poses, one rig, bundle adjustment, metric world) once the tracks are matched."""
+    C = len(rig)
     identity = intrinsics_only(rig)
     if len({c for c, _ in person_of_track}) < 2:
         return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
@@ -502,7 +539,61 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     if not (np.nanmax(ba.median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
         status = CalibrationStatus.POOR_FIT
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed, chain, seconds)
+                           max(person_of_track.values()) + 1, seed, chain)
+
+
+def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
+                   min_confidence: float = 0.5, max_error_px: float = 12.0,
+                   placed: NDArray[np.bool_] | None = None) -> dict[tuple[int, int], int]:
+    """Each camera's matched people re-labelled to the labelling that a camera pose explains best.
+
+    For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then every way of
+    giving c's person groups (its tracks, grouped by their current person) to the people is tried: PnP (RANSAC,
+    ``max_error_px``) of c's detections against the people's joints, and the labelling with the most inliers is
+    kept. c's own pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two
+    other ``placed`` cameras, or more than 5 people (120 labellings), keep their matches.
+    """
+    C = len(dets.camera_names)
+    grid = _observation_grid(dets, person_of_track, min_confidence)  # (C, T, K, J, 2)
+    K = grid.shape[2]
+    ok = np.ones(C, bool) if placed is None else np.asarray(placed, bool)
+    out = dict(person_of_track)
+    for c in range(C):
+        others = [o for o in range(C) if o != c and ok[o]]
+        groups = sorted({k for (cam, _), k in person_of_track.items() if cam == c})
+        if len(others) < 2 or K > 5 or not groups:
+            continue
+        X = triangulate_rig(rig.subset([rig.names[o] for o in others]), grid[others], None,
+                            TriangulationOptions(method="robust", max_reproj_error_px=15.0)).points_3d  # (T,K,J,3)
+        x = grid[c]  # (T, K, J, 2): c's detections under the current labels
+
+        current = tuple(groups)
+        score = {h: _labelling_inliers(rig[c], X, x, groups, h, max_error_px)
+                 for h in itertools.permutations(range(K), len(groups))}
+        best = max(score, key=lambda h: (score[h], h == current))
+        if best != current and score[best] > score[current]:
+            relabel = dict(zip(groups, best, strict=True))
+            for key, k in person_of_track.items():
+                if key[0] == c:
+                    out[key] = relabel[k]
+    return out
+
+
+def _labelling_inliers(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], labels: tuple[int, ...],
+                       max_error_px: float) -> int:
+    """PnP inliers of ``cam``'s detections ``x`` (T, K, J, 2), group ``groups[i]`` taken as person ``labels[i]``."""
+    pts3, pts2 = [], []
+    for g, k in zip(groups, labels, strict=True):
+        use = np.isfinite(x[:, g]).all(-1) & np.isfinite(X[:, k]).all(-1)
+        pts3.append(X[:, k][use])
+        pts2.append(x[:, g][use])
+    P3, P2 = np.concatenate(pts3), np.concatenate(pts2)
+    if len(P3) < 12:
+        return 0
+    found, _, _, idx = cv2.solvePnPRansac(P3.astype(np.float64), P2.astype(np.float64), cam.K, cam.dist,
+                                          reprojectionError=max_error_px, iterationsCount=500,
+                                          flags=cv2.SOLVEPNP_SQPNP)
+    return len(idx) if found and idx is not None else 0
 
 
 def body_terms(keys: NDArray[np.int64], shape: tuple[int, int, int], skeleton: Skeleton, frames: ArrayLike
