@@ -184,7 +184,7 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
     cands = [read_shelf_candidates(shelf / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
     dets = candidates_to_detections(cands, ref.names)
     gt = read_shelf_ground_truth(shelf / "gt_frames_300_449.txt", first_frame=300)
-    for a, b in ((300, 450), (300, 601)):
+    for a, b in ((300, 450), (300, 601), (300, 375), (375, 450)):  # the halves: how few frames are enough
         d = _window(dets, a, b)
         t0 = time.perf_counter()
         cal = calibrate_from_people(d, ref, SelfCalibrationOptions(min_confidence=0.8))

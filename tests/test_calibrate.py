@@ -242,6 +242,21 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
     assert "2 people over 100 frames" in auto.stdout
 
 
+def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models, tmp_path):
+    """Demo_SinglePerson's cam01/cam02 videos are narrower than its calibration says: the warning goes to stderr
+    and into the JSON, whose stdout stays parseable."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "polypose.cli", "calibrate", str(pose2sim_demo), "--workers", "2",
+                          "--out", str(tmp_path / "c.toml"), "--json"], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert [w.split(":")[0] for w in doc["warnings"]] == ["cam01", "cam02"]
+    assert "1080x1920" in out.stderr and doc["status"] == "OK"
+
+
 def test_geometric_track_matching_without_appearance(rng):
     from polypose.calibrate.from_people import match_tracks_geometric
 

@@ -248,7 +248,7 @@ def reconstruct(
         recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                     frames=FrameRange.parse(frames), workers=workers, progress=progress)
     for line in recon.provenance.get("warnings", []):
-        console.print(f"[yellow]warning[/yellow] {line}")
+        err_console.print(f"[yellow]warning[/yellow] {line}")
     out = out or session.root / "reconstruction"
     path = write_reconstruction(recon, out / "reconstruction.json")
     console.print(_reconstruction_summary(recon) + f" → {path}")
@@ -300,9 +300,9 @@ def _warn_poor_fit(cal: Any) -> None:
 
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
-        console.print(f"[yellow]warning[/yellow] the calibrated cameras reproject the people poorly (median {errors} "
-                      "px): the rig is likely wrong; calibrate from more frames, with the people walking through "
-                      "the whole capture volume")
+        err_console.print(f"[yellow]warning[/yellow] the calibrated cameras reproject the people poorly (median "
+                          f"{errors} px): the rig is likely wrong; calibrate from more frames, with the people "
+                          "walking through the whole capture volume")
 
 
 def _reconstruction_summary(recon: Reconstruction) -> str:
@@ -380,8 +380,7 @@ def calibrate(
     else:
         assert source is not None
         rig = read_calibration(source)
-        for line in session.size_mismatches(rig):
-            console.print(f"[yellow]warning[/yellow] {line}")
+    warnings = session.size_mismatches(rig) if not guessed else []
     with _camera_progress(session.camera_names, quiet=False) as progress:
         dets = detect_session(session, workers=workers, progress=progress).to_detections2d()
     refine = guessed if refine_focal is None else refine_focal
@@ -402,6 +401,11 @@ def calibrate(
         err = camera_pose_errors(cal.rig, ref)
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                           for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+    if warnings:
+        doc["warnings"] = warnings
+    for line in warnings:  # (on stderr: with --json, stdout holds the JSON only)
+        err_console.print(f"[yellow]warning[/yellow] {line}")
+    _warn_poor_fit(cal)
     if as_json:
         print(json.dumps(doc))
         return
@@ -410,7 +414,6 @@ def calibrate(
         console.print(f"intrinsics not given: assumed principal points at the image centres, no distortion, focal "
                       f"lengths {start} px{' (then refined)' if refine else ''}; pass --intrinsics for better")
     console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
-    _warn_poor_fit(cal)
     if refine:
         console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
     for name, e in doc["cameras"].items():
