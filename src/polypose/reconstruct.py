@@ -256,6 +256,7 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     recon = reconstruct_detections(result, rig, fps, options, progress)  # read a chunk of frames at a time
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": (detect_options or BlazePoseOptions()).key()})
-    if session.size_mismatches(rig):
-        recon.provenance["warnings"] = session.size_mismatches(rig)
+    warnings = session.size_mismatches(rig)
+    if warnings:
+        recon.provenance["warnings"] = warnings
     return recon
