@@ -103,7 +103,7 @@ class SelfCalibrationOptions:
         consistent observations is kept.
     max_median_error_px : float
         A camera whose median reprojection error after the bundle adjustment exceeds this makes the status
-        ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.7-6.3 px (the Pose2Sim demos); the second
+        ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.8-6.3 px (the Pose2Sim demos); the second
         half of Demo_SinglePerson alone (50 frames) converges to a wrong rig (110-124° off) at 12-34 px.
 
     The bundle adjustments' optional body terms are ``bundle.bone_weight_px_per_m`` (a person's bone keeps one
