@@ -31,6 +31,7 @@ console = Console(width=130)
 err_console = Console(stderr=True, width=130)
 
 if TYPE_CHECKING:
+    from .calibrate.from_people import SelfCalibration
     from .camera import Rig
     from .detect.run import SessionDetections
     from .io.video import Session
@@ -295,7 +296,7 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig
     return cal.rig
 
 
-def _warn_poor_fit(cal: Any) -> None:
+def _warn_poor_fit(cal: SelfCalibration) -> None:
     from .calibrate.from_people import CalibrationStatus
 
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:

@@ -50,6 +50,8 @@ CHAIN_FRACTION_OF_STATURE = 0.897
 # refined (the Pose2Sim demo's cameras: 59.5°, from their focal length of 1681 px; from 65° and from 50° the
 # refinement reaches the same rig there).
 DEFAULT_FOV_DEG = 65.0
+# Triangulation of the matched joints while the rig is being found: a joint's worst views (over 15 px) are dropped.
+ROBUST = TriangulationOptions(method="robust", max_reproj_error_px=15.0)
 
 
 class CalibrationStatus(IntEnum):
@@ -525,8 +527,7 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     for _ in range(opts.refine_rounds):
         grid = _refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
         obs, keys = _shared(grid)
-        X = triangulate_rig(ba.rig, obs[sub], None, TriangulationOptions(method="robust",
-                                                                         max_reproj_error_px=15.0)).points_3d
+        X = triangulate_rig(ba.rig, obs[sub], None, ROBUST).points_3d
         ba = adjust(ba.rig, X, obs[sub], keys)
     lap("refine")
     cams = list(placed_rig)
@@ -564,7 +565,7 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
         if len(others) < 2 or K > 5 or not groups:
             continue
         X = triangulate_rig(rig.subset([rig.names[o] for o in others]), grid[others], None,
-                            TriangulationOptions(method="robust", max_reproj_error_px=15.0)).points_3d  # (T,K,J,3)
+                            ROBUST).points_3d  # (T, K, J, 3)
         x = grid[c]  # (T, K, J, 2): c's detections under the current labels
 
         current = tuple(groups)
@@ -590,10 +591,8 @@ def _labelling_inliers(cam: Camera, X: FloatArray, x: FloatArray, groups: list[i
     P3, P2 = np.concatenate(pts3), np.concatenate(pts2)
     if len(P3) < 12:
         return 0
-    found, _, _, idx = cv2.solvePnPRansac(P3.astype(np.float64), P2.astype(np.float64), cam.K, cam.dist,
-                                          reprojectionError=max_error_px, iterationsCount=500,
-                                          flags=cv2.SOLVEPNP_SQPNP)
-    return len(idx) if found and idx is not None else 0
+    found = _pnp_ransac(cam, P3, P2, max_error_px, iterations=500)
+    return len(found[2]) if found is not None else 0
 
 
 def body_terms(keys: NDArray[np.int64], shape: tuple[int, int, int], skeleton: Skeleton, frames: ArrayLike
@@ -670,8 +669,7 @@ def intrinsics_only(rig: Rig) -> Rig:
 
 def _triangulate(rig: Rig, obs: FloatArray, placed: NDArray[np.bool_]) -> FloatArray:
     o = np.where(placed[:, None, None], obs, np.nan)
-    res = triangulate_rig(rig, o, None, TriangulationOptions(method="robust", max_reproj_error_px=15.0))
-    return res.points_3d
+    return triangulate_rig(rig, o, None, ROBUST).points_3d
 
 
 def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
@@ -703,14 +701,23 @@ def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: Float
     return Rig(tuple(cams)), placed, (a, b)
 
 
-def _pnp(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> tuple[FloatArray, FloatArray] | None:
+def _pnp_ransac(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float, iterations: int
+                ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]] | None:
+    """OpenCV's PnP RANSAC (SQPnP): rotation vector, translation and the inlier indices, or None."""
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(X.astype(np.float64), x.astype(np.float64), cam.K, cam.dist,
-                                                 reprojectionError=max_error_px, iterationsCount=2000,
+                                                 reprojectionError=max_error_px, iterationsCount=iterations,
                                                  flags=cv2.SOLVEPNP_SQPNP)
-    if not ok or inliers is None or len(inliers) < 12:
+    if not ok or inliers is None:
         return None
-    idx = inliers.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(X[idx], x[idx], cam.K, cam.dist, rvec, tvec)
+    return np.asarray(rvec, float), np.asarray(tvec, float), np.asarray(inliers, np.intp).ravel()
+
+
+def _pnp(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> tuple[FloatArray, FloatArray] | None:
+    found = _pnp_ransac(cam, X, x, max_error_px, iterations=2000)
+    if found is None or len(found[2]) < 12:
+        return None
+    r0, t0, idx = found
+    rvec, tvec = cv2.solvePnPRefineLM(X[idx], x[idx], cam.K, cam.dist, r0, t0)
     return np.asarray(cv2.Rodrigues(rvec)[0], float), np.asarray(tvec, float).ravel()
 
 
