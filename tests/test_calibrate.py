@@ -290,6 +290,26 @@ def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
     print("camera errors with camera 0's people exchanged:", camera_pose_errors(bad.rig, rig).rotation_deg.round(2))
 
 
+def test_labels_made_consistent_over_all_camera_pairs(rng):
+    """One camera's people exchanged before any camera is placed: the sum over all camera pairs' epipolar scores
+    restores them (relabel_consistently), and a right matching is left as it is."""
+    from polypose.calibrate.from_people import relabel_consistently
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
+    right = {(c, 10 * c + k): k for c in range(4) for k in range(3)}
+    for c in (0, 2):  # the reference camera of match_tracks_geometric and another
+        wrong = dict(right)
+        wrong[(c, 10 * c)], wrong[(c, 10 * c + 2)] = 2, 0
+        assert relabel_consistently(bare, intrinsics_only(rig), wrong) == right
+    assert relabel_consistently(bare, intrinsics_only(rig), right) == right
+    # a camera that sees only some people: one of them given a label no one else uses in it
+    part = {k: v for k, v in right.items() if k != (3, 31)}
+    wrong = dict(part)
+    wrong[(3, 30)] = 1
+    assert relabel_consistently(bare, intrinsics_only(rig), wrong) == part
+
+
 def test_geometric_matching_of_many_broken_tracks(rng):
     """Each person's track broken into 6 pieces per camera: (K + 1)^6 = 729 hypotheses exceed the exhaustive budget,
     so the shorter pieces are judged one by one under the best essential matrix; every piece finds its person."""

@@ -263,3 +263,16 @@ def test_shelf_calibrated_from_its_first_75_frames(data_dir):
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 2.0  # measured 0.24-1.33
     assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.08  # measured 0.6-5.3 cm
     assert result["pcp"]["average"] >= 97.0  # measured 97.67 (150 frames: 98.17)
+
+
+def test_shelf_calibrated_from_frames_375_to_449(data_dir):
+    """Frames 375-449 alone: matched to one reference camera, camera 4's two actors came out exchanged and the rig
+    16-47° off at 1.2-5.9 px with status OK; judged by all camera pairs at once (``relabel_consistently``) the
+    matching is right."""
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(375, 450))
+    print(json.dumps(result))
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.58-2.21
+    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.10  # measured 1.3-7.6 cm
+    assert result["pcp"]["average"] >= 95.0  # measured 96.11 (was 5.93)

@@ -5,7 +5,9 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
 1. **who is who across views, without geometry** — each per-camera track (a detector track id is one person
    over time) is described by its mean appearance (part colour histograms, Hellinger embedding) and the tracks of
    all cameras are clustered with the constrained clustering of §3.1 (at most one track per camera and person,
-   ≥ 2 cameras per person; K = the most tracks any camera holds at once);
+   ≥ 2 cameras per person; K = the most tracks any camera holds at once); without images, tracks are matched to
+   a reference camera's by epipolar consistency (:func:`match_tracks_geometric`); either way each camera's people
+   are then re-labelled where that makes all camera pairs together more consistent (:func:`relabel_consistently`);
 2. **relative poses** — every camera pair gets 2D-2D correspondences from the matched people's confident joints
    over all frames, and an essential matrix with known intrinsics (``polypose.geometry.epipolar``);
 3. **one rig** — incremental: the pair with the most inliers defines the frame (its baseline = 1), its
@@ -99,6 +101,9 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    relabel : bool
+        After matching, each camera's people are re-labelled where that makes all camera pairs together more
+        epipolar-consistent (:func:`relabel_consistently`, at ``max_error_px``).
     rematch : bool
         After the calibration, re-match each camera's tracks to the people the other cameras triangulate
         (:func:`rematch_tracks`) and calibrate again if that changed the matching; the result with more
@@ -126,6 +131,7 @@ class SelfCalibrationOptions:
     confidence_weights: bool = False
     n_people: int | None = None
     max_median_error_px: float = 10.0
+    relabel: bool = True
     rematch: bool = True
 
 
@@ -299,6 +305,83 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     return out
 
 
+def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],
+                         min_confidence: float = 0.5, max_error_px: float = 4.0, max_rounds: int = 20
+                         ) -> dict[tuple[int, int], int]:
+    """Who is who, judged by every camera pair at once: each camera's people re-labelled by steepest ascent.
+
+    Matching each camera to one reference camera judges it by one pair; two people moving alike can fit that
+    pair's essential matrix exchanged (Shelf frames 375-449: camera 4's two actors exchanged). Here the objective
+    is the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
+    correspondences (``max_error_px``: strict, since with a loose threshold a freely fitted matrix accepts wrong
+    pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one). A move
+    exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
+    cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
+    """
+    C = len(dets.camera_names)
+    labels = sorted(set(person_of_track.values()))
+    if len(labels) < 2 or len({c for c, _ in person_of_track}) < 2:
+        return dict(person_of_track)
+    K = max(labels) + 1
+    blocks = {(a, b): _label_blocks(dets, person_of_track, a, b, min_confidence)
+              for a in range(C) for b in range(a + 1, C)}
+    sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
+
+    memo: dict[tuple[int, int, frozenset[tuple[int, int]]], int] = {}
+
+    def pair_score(a: int, b: int, sa: NDArray[np.int64], sb: NDArray[np.int64]) -> int:
+        used = frozenset(k for k in blocks[(a, b)] if sa[k[0]] == sb[k[1]])
+        if (a, b, used) not in memo:  # a move elsewhere leaves this pair's correspondences as they were
+            xa = np.concatenate([blocks[(a, b)][k][0] for k in used] or [np.zeros((0, 2))])
+            xb = np.concatenate([blocks[(a, b)][k][1] for k in used] or [np.zeros((0, 2))])
+            memo[(a, b, used)] = _epipolar_score(xa, xb, intrinsics[a], intrinsics[b], max_error_px) if used else 0
+        return memo[(a, b, used)]
+
+    def camera_score(c: int, s: NDArray[np.int64]) -> int:
+        return sum(pair_score(min(c, d), max(c, d), *((s, sigma[d]) if c < d else (sigma[d], s)))
+                   for d in range(C) if d != c)
+
+    own = [sorted({k for (cam, _), k in person_of_track.items() if cam == c}) for c in range(C)]
+    current = [camera_score(c, sigma[c]) for c in range(C)]
+    for _ in range(max_rounds):
+        best_gain, best_move = 0, None
+        for c in range(C):
+            for i, j in itertools.combinations(range(K), 2):
+                if i not in own[c] and j not in own[c]:
+                    continue
+                s = sigma[c].copy()
+                s[[i, j]] = s[[j, i]]
+                gain = camera_score(c, s) - current[c]
+                if gain > best_gain:
+                    best_gain, best_move = gain, (c, s)
+        if best_move is None:
+            break
+        c, s = best_move
+        sigma[c] = s
+        current = [camera_score(c, sigma[c]) for c in range(C)]
+    return {key: int(sigma[key[0], k]) for key, k in person_of_track.items()}
+
+
+def _label_blocks(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
+                  min_conf: float) -> dict[tuple[int, int], tuple[FloatArray, FloatArray]]:
+    """(label in a, label in b) → pixels (M, 2) in a and b of confident joints seen in the same frame."""
+    out: dict[tuple[int, int], tuple[list[FloatArray], list[FloatArray]]] = {}
+    for t in range(dets.confidence.shape[1]):
+        for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
+            ka = person_of_track.get((a, int(dets.track_id[a, t, pa])))
+            if ka is None:
+                continue
+            for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
+                kb = person_of_track.get((b, int(dets.track_id[b, t, pb])))
+                if kb is None:
+                    continue
+                ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
+                xa, xb = out.setdefault((ka, kb), ([], []))
+                xa.append(dets.keypoints[a, t, pa, ok])
+                xb.append(dets.keypoints[b, t, pb, ok])
+    return {k: (np.concatenate(xa), np.concatenate(xb)) for k, (xa, xb) in out.items()}
+
+
 def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[tuple[int, int], NDArray[np.bool_]]
                  ) -> bool:
     for i in range(len(tracks)):
@@ -458,6 +541,8 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
             dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px, n_people=opts.n_people)
+    if opts.relabel:
+        person_of_track = relabel_consistently(dets, rig, person_of_track, opts.min_confidence, opts.max_error_px)
     lap("matching")
     cal = _calibrate_matched(dets, rig, person_of_track, opts, lap)
     if opts.rematch and cal.bundle is not None:
