@@ -788,10 +788,21 @@ def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: Float
 
 def _pnp_ransac(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float, iterations: int
                 ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]] | None:
-    """OpenCV's PnP RANSAC (SQPnP): rotation vector, translation and the inlier indices, or None."""
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(X.astype(np.float64), x.astype(np.float64), cam.K, cam.dist,
-                                                 reprojectionError=max_error_px, iterationsCount=iterations,
-                                                 flags=cv2.SOLVEPNP_SQPNP)
+    """OpenCV's PnP RANSAC (SQPnP): rotation vector, translation and the inlier indices, or None.
+
+    SQPnP raises on point sets it finds degenerate (an assertion on the points' variance; met on Shelf frames
+    400-449, 189 triangulated joints); EPnP then takes over.
+    """
+    for flag in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
+        try:
+            ok, rvec, tvec, inliers = cv2.solvePnPRansac(X.astype(np.float64), x.astype(np.float64), cam.K,
+                                                         cam.dist, reprojectionError=max_error_px,
+                                                         iterationsCount=iterations, flags=flag)
+            break
+        except cv2.error:
+            continue
+    else:
+        return None
     if not ok or inliers is None:
         return None
     return np.asarray(rvec, float), np.asarray(tvec, float), np.asarray(inliers, np.intp).ravel()
