@@ -276,3 +276,15 @@ def test_shelf_calibrated_from_frames_375_to_449(data_dir):
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.58-2.21
     assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.10  # measured 1.3-7.6 cm
     assert result["pcp"]["average"] >= 95.0  # measured 96.11 (was 5.93)
+
+
+def test_shelf_calibrated_from_frames_400_to_449(data_dir):
+    """50 frames: PnP's SQPnP raised on a degenerate sample (now EPnP takes over), and the pair with the most
+    inliers (cameras 2-3, 20° off) could not place cameras 1 and 4; the next pair places all five."""
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(400, 450))
+    print(json.dumps(result))
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.90-2.21
+    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.15  # measured 1.9-9.9 cm
+    assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)

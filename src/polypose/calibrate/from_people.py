@@ -10,10 +10,11 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    are then re-labelled where that makes all camera pairs together more consistent (:func:`relabel_consistently`);
 2. **relative poses** — every camera pair gets 2D-2D correspondences from the matched people's confident joints
    over all frames, and an essential matrix with known intrinsics (``polypose.geometry.epipolar``);
-3. **one rig** — incremental: the pair with the most inliers defines the frame (its baseline = 1), its
-   correspondences are triangulated, and the other cameras are added best-connected first by PnP (RANSAC) on the
-   triangulated joints, re-triangulating after each; this is the paper's self-validation in spirit (every new
-   camera is checked against all cameras placed so far, not against one pair);
+3. **one rig** — incremental: a pair defines the frame (its baseline = 1), its correspondences are triangulated,
+   and the other cameras are added best-connected first by PnP (RANSAC) on the triangulated joints,
+   re-triangulating after each; this is the paper's self-validation in spirit (every new camera is checked against
+   all cameras placed so far, not against one pair). It starts from the pair with the most inliers, or from the
+   next pairs while some camera cannot be placed;
 4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
    ankle-knee-hip-shoulder-eye chain is 0.897 of the stature: shank 0.246 + thigh 0.245 + hip-shoulder 0.288 +
    shoulder-eye 0.118 in Drillis-Contini proportions; stature 1.70 m unless given) and a world frame with z up
@@ -101,6 +102,9 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    seed_pairs : int
+        Step 3 starts from the pair with the most inliers; while some camera cannot be placed, from the next
+        pairs, up to this many.
     relabel : bool
         After matching, each camera's people are re-labelled where that makes all camera pairs together more
         epipolar-consistent (:func:`relabel_consistently`, at ``max_error_px``).
@@ -131,6 +135,7 @@ class SelfCalibrationOptions:
     confidence_weights: bool = False
     n_people: int | None = None
     max_median_error_px: float = 10.0
+    seed_pairs: int = 4
     relabel: bool = True
     rematch: bool = True
 
@@ -591,7 +596,7 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     conf_grid = (_observation_grid(dets, person_of_track, opts.min_confidence, confidence=True)[..., 0]
                  if opts.confidence_weights else None)
     obs, keys = _shared(grid)
-    placed_rig, placed, seed = _incremental(rig, good, obs, opts)
+    placed_rig, placed, seed = _place(rig, good, obs, opts)
     X = _triangulate(placed_rig, obs, placed)
     sub = [c for c in range(C) if placed[c]]
     lap("placement")
@@ -755,6 +760,25 @@ def intrinsics_only(rig: Rig) -> Rig:
 def _triangulate(rig: Rig, obs: FloatArray, placed: NDArray[np.bool_]) -> FloatArray:
     o = np.where(placed[:, None, None], obs, np.nan)
     return triangulate_rig(rig, o, None, ROBUST).points_3d
+
+
+def _place(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
+           ) -> tuple[Rig, NDArray[np.bool_], tuple[int, int]]:
+    """Step 3 from the pair with the most inliers; from the next pairs while some camera cannot be placed.
+
+    On Shelf frames 400-449 the pair with the most inliers was 20° off, cameras 1 and 4 could not be placed on
+    its points, and the rig that came out of it was 20-49° off; the second pair places all five (1-2° after the
+    bundle adjustment). The first seed that places every camera is kept, else the one that places the most.
+    """
+    best: tuple[Rig, NDArray[np.bool_], tuple[int, int]] | None = None
+    for pair in sorted(good, key=lambda k: -int(good[k].inliers.sum()))[:max(opts.seed_pairs, 1)]:
+        found = _incremental(rig, {pair: good[pair]}, obs, opts)
+        if best is None or found[1].sum() > best[1].sum():
+            best = found
+        if best[1].all():
+            break
+    assert best is not None  # ``good`` is not empty
+    return best
 
 
 def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
