@@ -232,7 +232,7 @@ def test_shelf_with_calibration_from_the_people(data_dir):
 
     result = evaluate_shelf(data_dir, calibration="auto")
     print(json.dumps(result))
-    assert set(result["cameras"]) == {"0", "1", "2", "3", "4"}
+    assert set(result["cameras"]) == {"0", "1", "2", "3", "4"} and result["calibration_status"] == "OK"
     assert result["pcp"]["average"] >= 97.8  # the paper's own claim (RESEARCH §4); measured 98.17
     assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # the issue's 5 cm; measured ≤ 4.4
     # The issue's 1° is met by 4 of 5 cameras (0.26-1.00°); camera 1 is at 1.06° — the optimum of these 150 frames'
@@ -285,6 +285,32 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
 
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(400, 450))
     print(json.dumps(result))
+    assert result["calibration_status"] == "OK"
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.90-2.21
     assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.15  # measured 1.9-9.9 cm
     assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)
+
+
+def test_a_camera_the_others_contradict_is_flagged(data_dir):
+    """Shelf frames 300-349 (2 s): camera 0 sees one actor and ends 126° off at 1.2 px median reprojection; the
+    joints the other four cameras triangulate put it elsewhere (other_pose_gain 1.71), so the status says so."""
+    from polypose.calibrate.from_people import CalibrationStatus, SelfCalibrationOptions, calibrate_from_people
+    from polypose.datasets.shelf import (
+        IMAGE_SIZE,
+        candidates_to_detections,
+        read_shelf_calibration,
+        read_shelf_candidates,
+    )
+    from polypose.metrics import camera_pose_errors
+
+    root = data_dir / "shelf"
+    rig = read_shelf_calibration(root / "calibration_metres.json")
+    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+    dets = candidates_to_detections(cands, rig.names)
+    cal = calibrate_from_people(dets.select_frames((dets.frames >= 300) & (dets.frames < 350)), rig,
+                                SelfCalibrationOptions(min_confidence=0.8))
+    err = camera_pose_errors(cal.rig, rig).rotation_deg
+    print("rotation errors", err.round(2), "gains", cal.other_pose_gain.round(2))
+    assert cal.status == CalibrationStatus.INCONSISTENT
+    # the flag points at the wrong camera, and only at it
+    assert np.argmax(cal.other_pose_gain) == np.argmax(err) and (cal.other_pose_gain > 1.2).sum() == 1

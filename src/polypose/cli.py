@@ -297,13 +297,19 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig
 
 
 def _warn_poor_fit(cal: SelfCalibration) -> None:
-    from .calibrate.from_people import CalibrationStatus
+    from .calibrate.from_people import CalibrationStatus, SelfCalibrationOptions
 
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
         err_console.print(f"[yellow]warning[/yellow] the calibrated cameras reproject the people poorly (median "
                           f"{errors} px): the rig is likely wrong; calibrate from more frames, with the people "
                           "walking through the whole capture volume")
+    if cal.status == CalibrationStatus.INCONSISTENT:
+        names = ", ".join(f"{cam.name} ({g:.1f}x)" for cam, g in zip(cal.rig, cal.other_pose_gain, strict=True)
+                          if g > SelfCalibrationOptions().max_other_pose_gain)
+        err_console.print(f"[yellow]warning[/yellow] the other cameras' joints put {names} elsewhere (that pose "
+                          "explains more of its observations than its own): the rig is likely wrong; calibrate "
+                          "from more frames, with the people walking through the whole capture volume")
 
 
 def _reconstruction_summary(recon: Reconstruction) -> str:

@@ -65,6 +65,7 @@ class CalibrationStatus(IntEnum):
     NO_PAIR = 2  # no camera pair gave a relative pose
     PARTIAL = 3  # some cameras could not be placed (their poses are the identity, flagged in ``placed``)
     POOR_FIT = 4  # a camera's median reprojection error exceeds ``max_median_error_px``: do not trust the rig
+    INCONSISTENT = 5  # the other cameras' joints put a camera elsewhere (``other_pose_gain``): do not trust the rig
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,12 @@ class SelfCalibrationOptions:
     seed_pairs : int
         Step 3 starts from the pair with the most inliers; while some camera cannot be placed, from the next
         pairs, up to this many.
+    max_other_pose_gain : float
+        A camera whose observations the joints triangulated by the other cameras explain this many times better
+        from another pose (PnP on them) than from its own makes the status ``INCONSISTENT``
+        (:func:`other_pose_gain`). Measured: on Shelf windows of 50-150 frames (300-449 and 50-frame windows
+        300-600) and both Pose2Sim demos, cameras within 3.4° of the reference 0.95-1.13; the two wrong rigs left
+        (frames 300-349: camera 0 125.8° off at 1.2 px; 450-499: camera 4 28.8° off at 2.7 px) 1.71 and 2.02.
     relabel : bool
         After matching, each camera's people are re-labelled where that makes all camera pairs together more
         epipolar-consistent (:func:`relabel_consistently`, at ``max_error_px``).
@@ -136,6 +143,7 @@ class SelfCalibrationOptions:
     n_people: int | None = None
     max_median_error_px: float = 10.0
     seed_pairs: int = 4
+    max_other_pose_gain: float = 1.2
     relabel: bool = True
     rematch: bool = True
 
@@ -175,6 +183,8 @@ class SelfCalibration:
         left/right and outlier rounds), ``world`` (metric scale and floor) and ``rematch`` (the check of who is
         who against the cameras found; when it changed the matching, the stages of the calibration redone add
         to the first's).
+    other_pose_gain : (C,)
+        Per camera, :func:`other_pose_gain` of the final rig (NaN: not placed, or too few shared joints).
     """
 
     rig: Rig
@@ -190,6 +200,7 @@ class SelfCalibration:
     seed_pair: tuple[int, int] | None = None
     chain_deg: dict[tuple[int, int], float] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
+    other_pose_gain: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10, n_people: int | None = None
@@ -626,11 +637,49 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     out_rig = Rig(tuple(cams))
     out_rig, scale = _metric_world(out_rig, ba.points_3d, keys, dets, opts.person_height_m)
     lap("world")
+    gain = np.full(C, np.nan)
+    gain[sub] = other_pose_gain(ba.rig, obs[sub], opts.match_error_px)
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
+    if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
+        status = CalibrationStatus.INCONSISTENT
     if not (np.nanmax(ba.median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
         status = CalibrationStatus.POOR_FIT
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed, chain)
+                           max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
+
+
+def other_pose_gain(rig: Rig, obs: FloatArray, max_error_px: float = 12.0) -> FloatArray:
+    """(C,) per camera: how many times more of its observations another pose explains than its own.
+
+    The joints ``obs`` (C, N, 2) are triangulated from the *other* cameras; PnP (RANSAC, then Levenberg-Marquardt;
+    ``max_error_px``) finds the camera's pose on them, and the observations within ``max_error_px`` of those joints
+    are counted under that pose and under the camera's own. A right camera's own pose (from the bundle adjustment
+    of all cameras) explains as many or more; a camera stuck in a wrong minimum of the bundle adjustment fits its
+    observations with joints of its own making (Shelf frames 300-349: camera 0, one actor in view, 125° off at
+    1.2 px) that the other cameras' joints contradict. NaN where fewer than two other cameras or 12 shared joints.
+    """
+    out = np.full(len(rig), np.nan)
+    for c in range(len(rig)):
+        others = [o for o in range(len(rig)) if o != c]
+        if len(others) < 2:
+            break
+        X = triangulate_rig(rig.subset([rig.names[o] for o in others]), obs[others], None, ROBUST).points_3d
+        use = np.isfinite(X).all(-1) & np.isfinite(obs[c]).all(-1)
+        pose = _pnp(rig[c], X[use], obs[c, use], max_error_px) if use.sum() >= 12 else None
+        if pose is None:
+            continue
+        there = replace(rig[c], R_cam_from_world=pose[0], t_cam_from_world=pose[1])
+        own, other = (_agreeing(cam, X[use], obs[c, use], max_error_px) for cam in (rig[c], there))
+        out[c] = other / max(own, 1)
+    return out
+
+
+def _agreeing(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> int:
+    """How many of the pixels ``x`` (N, 2) lie within ``max_error_px`` of ``cam``'s projection of ``X`` (N, 3)."""
+    with np.errstate(invalid="ignore"):
+        err = np.linalg.norm(cam.project(X) - x, axis=-1)
+        front = cam.world_to_cam(X)[:, 2] > 0
+    return int((front & (err < max_error_px)).sum())
 
 
 def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],

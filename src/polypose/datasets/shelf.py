@@ -138,7 +138,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     calibration : another calibration of the same 5 cameras (default ``shelf/calibration_metres.json``), or
         ``"auto"``: extrinsics calibrated from the people (intrinsics from the default file); the reconstruction
         is then brought into the ground truth's frame by one similarity for the whole sequence (from the camera
-        centres), and ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m``
+        centres), ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m``, and
+        ``calibration_status`` the calibration's status name (``OK``, ``INCONSISTENT``, ...)
     calibration_frames : with ``"auto"``, the half-open range of detection frames the cameras are calibrated from
         (default: ``frames``; the detections cover 300-600, the ground truth is only needed for scoring)
 
@@ -173,7 +174,7 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
                                 f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
     all_dets, dets = dets, dets.select_frames(sel)
     cameras: dict[str, dict[str, float]] = {}
-    sim = None
+    sim, status = None, ""
     if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
         from ..calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
         from ..geometry.similarity import align_similarity
@@ -187,8 +188,8 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
         if not use.any():
             raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
                                     f"choose frames inside {all_dets.frames[0]}-{all_dets.frames[-1]}")
-        rig = calibrate_from_people(all_dets.select_frames(use), reference,
-                                    SelfCalibrationOptions(min_confidence=0.8)).rig
+        cal = calibrate_from_people(all_dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
+        rig, status = cal.rig, cal.status.name
         err = camera_pose_errors(rig, reference)
         cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                    for n, r, c in zip(rig.names, err.rotation_deg, err.center_m, strict=True)}
@@ -207,4 +208,4 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     return {"pcp": pcp_doc, "mpjpe_mm": round(mpjpe(nearest, gt.points_3d) * 1000, 1),
             "identity_switches": int(switches), "frames": len(gt.frames),
             "fps": round(len(gt.frames) / elapsed, 1), "people_per_frame": round(float(recon.present.sum(1).mean()), 2),
-            **({"cameras": cameras} if auto else {})}
+            **({"cameras": cameras, "calibration_status": status} if auto else {})}

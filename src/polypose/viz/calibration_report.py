@@ -21,6 +21,7 @@ from ..io.atomic import atomic_write_bytes
 from ..io.detections import Detections2D
 
 MAX_CHAIN_DEG = SelfCalibrationOptions().max_chain_deg  # the default the calibration used
+MAX_GAIN = SelfCalibrationOptions().max_other_pose_gain
 
 
 def _residuals(cal: SelfCalibration) -> dict[int, np.ndarray]:
@@ -121,7 +122,11 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 
 def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
-    """One row per camera: placed, points seen, median / 90th percentile error, focal, error against a reference."""
+    """One row per camera: placed, points seen, median / 90th percentile error, focal, gain, reference error.
+
+    The gain is the other cameras' check (``SelfCalibration.other_pose_gain``); the errors are against
+    ``reference``.
+    """
     from ..metrics import camera_pose_errors
 
     res = _residuals(cal)
@@ -135,6 +140,8 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
         row = [cam.name, "yes" if cal.placed[c] else "NO", str(seen),
                f"{np.median(r):.1f}" if len(r) else "-", f"{np.percentile(r, 90):.1f}" if len(r) else "-",
                f"{cam.K[0, 0]:.0f}"]
+        gain = cal.other_pose_gain[c] if c < len(cal.other_pose_gain) else np.nan
+        row.append(f"{gain:.2f}" if np.isfinite(gain) else "-")
         if err is not None:
             row += [f"{err.rotation_deg[c]:.2f}", f"{err.center_m[c] * 100:.1f}"]
         rows.append(row)
@@ -197,7 +204,8 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
                f"evaluations ({ba.message})" if ba is not None else "")
             + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m) else "")
             + ("; seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in cal.seconds.items()) if cal.seconds else ""))
-    cam_head = ["camera", "placed", "points seen", "median error px", "90% error px", "focal px"]
+    cam_head = ["camera", "placed", "points seen", "median error px", "90% error px", "focal px",
+                "other cameras' pose gain"]
     if reference is not None and cal.placed.sum() >= 3:
         cam_head += ["rotation error °", "centre error cm"]
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
@@ -205,7 +213,9 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
 td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}</style></head><body>
 <h1>{html.escape(title)}</h1><p>{html.escape(head)}</p>
 <h2>Cameras</h2>{_table(cam_head, camera_rows(cal, reference))}
-<p>Errors against the reference are after one similarity alignment of the whole rig (camera centres).</p>
+<p>Other cameras' pose gain: how many times more of the camera's observations a pose found on the joints the other
+cameras triangulate explains than its own pose; over {MAX_GAIN:g} the camera disagrees with the others (status
+INCONSISTENT). Errors against the reference are after one similarity alignment of the whole rig (camera centres).</p>
 <h2>Layout</h2>{parts[0]}
 <h2>Reprojection error after bundle adjustment</h2>{parts[1]}
 <h2>Camera pairs (essential matrix from the matched joints)</h2>
