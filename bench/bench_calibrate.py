@@ -184,7 +184,8 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
     cands = [read_shelf_candidates(shelf / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
     dets = candidates_to_detections(cands, ref.names)
     gt = read_shelf_ground_truth(shelf / "gt_frames_300_449.txt", first_frame=300)
-    for a, b in ((300, 450), (300, 601), (300, 375), (375, 450)):  # the halves: how few frames are enough
+    # the halves and 50-frame windows: how few frames are enough, and whether a wrong rig says so
+    for a, b in ((300, 450), (300, 601), (300, 375), (375, 450), (300, 350), (400, 450), (450, 500)):
         d = _window(dets, a, b)
         t0 = time.perf_counter()
         cal = calibrate_from_people(d, ref, SelfCalibrationOptions(min_confidence=0.8))
