@@ -1,6 +1,6 @@
 """Camera extrinsics from the people in the scene (uncalibrated multi-view multi-person paper, §3.1-3.3).
 
-Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrinsics are found in four steps:
+Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrinsics are found in these steps:
 
 1. **who is who across views, without geometry** — each per-camera track (a detector track id is one person
    over time) is described by its mean appearance (part colour histograms, Hellinger embedding) and the tracks of
@@ -21,7 +21,10 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    (the plane of the ankles is the floor) and the origin at the people's centre;
 5. **who is who, checked** — each camera's people are re-labelled to the labelling that a PnP pose on the joints
    the *other* cameras triangulate explains best (:func:`rematch_tracks`), and steps 2-4 are redone when that
-   changed the matching (kept if more observations then agree).
+   changed the matching (kept if more observations then agree);
+6. **each camera, checked by the others** — a camera whose observations a PnP pose on the other cameras' joints
+   explains better than its own pose (:func:`other_pose_gain`) makes the status ``INCONSISTENT``: the reprojection
+   error alone cannot tell (Shelf frames 300-349: camera 0 126° off at 1.2 px).
 """
 
 from __future__ import annotations
