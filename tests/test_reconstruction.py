@@ -249,8 +249,8 @@ def test_shelf_calibrated_from_all_its_detection_frames(data_dir):
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(300, 601))
     print(json.dumps(result))
     assert result["pcp"]["average"] >= 97.8  # measured 98.30
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) <= 1.0  # measured 0.25-0.68
-    assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.3-3.0 cm
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) <= 1.0  # measured 0.24-0.60
+    assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.7-3.1 cm
 
 
 def test_shelf_calibrated_from_its_first_75_frames(data_dir):
