@@ -283,6 +283,9 @@ def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
     wrong[(0, 0)], wrong[(0, 1)] = 1, 0
     assert rematch_tracks(dets, rig, right) == right
     assert rematch_tracks(dets, rig, wrong) == right
+    # the steepest ascent over exchanges (used beyond 24 labellings, e.g. 5 people) finds it too
+    assert rematch_tracks(dets, rig, wrong, max_exhaustive=1) == right
+    assert rematch_tracks(dets, rig, right, max_exhaustive=1) == right
     # the calibration from the wrong matching alone places camera 0 badly; with the re-matching it is found again
     bad = _calibrate_matched(dets, intrinsics_only(rig), wrong, SelfCalibrationOptions(), lambda stage: None)
     fixed = rematch_tracks(dets, bad.rig, wrong, placed=bad.placed)

@@ -30,6 +30,7 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -687,14 +688,17 @@ def _agreeing(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) ->
 
 def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
                    min_confidence: float = 0.5, max_error_px: float = 12.0,
-                   placed: NDArray[np.bool_] | None = None) -> dict[tuple[int, int], int]:
+                   placed: NDArray[np.bool_] | None = None, max_exhaustive: int = 24
+                   ) -> dict[tuple[int, int], int]:
     """Each camera's matched people re-labelled to the labelling that a camera pose explains best.
 
-    For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then every way of
-    giving c's person groups (its tracks, grouped by their current person) to the people is tried: PnP (RANSAC,
+    For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then ways of giving
+    c's person groups (its tracks, grouped by their current person) to the people are scored by PnP (RANSAC,
     ``max_error_px``) of c's detections against the people's joints, and the labelling with the most inliers is
-    kept. c's own pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two
-    other ``placed`` cameras, or more than 5 people (120 labellings), keep their matches.
+    kept: every way when there are at most ``max_exhaustive``, else steepest ascent from the current labelling
+    over exchanges of two groups' people (or a group given a person c does not hold). Shelf's 301 frames hold 5
+    people: 120 labellings per camera took 14.8 s. c's own pose is not used (a camera matched wrongly was placed
+    wrongly too). Cameras with fewer than two other ``placed`` cameras keep their matches.
     """
     C = len(dets.camera_names)
     grid = _observation_grid(dets, person_of_track, min_confidence)  # (C, T, K, J, 2)
@@ -704,21 +708,54 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
     for c in range(C):
         others = [o for o in range(C) if o != c and ok[o]]
         groups = sorted({k for (cam, _), k in person_of_track.items() if cam == c})
-        if len(others) < 2 or K > 5 or not groups:
+        if len(others) < 2 or not groups:
             continue
         X = triangulate_rig(rig.subset([rig.names[o] for o in others]), grid[others], None,
                             ROBUST).points_3d  # (T, K, J, 3)
         x = grid[c]  # (T, K, J, 2): c's detections under the current labels
 
         current = tuple(groups)
-        score = {h: _labelling_inliers(rig[c], X, x, groups, h, max_error_px)
-                 for h in itertools.permutations(range(K), len(groups))}
-        best = max(score, key=lambda h: (score[h], h == current))
-        if best != current and score[best] > score[current]:
+        best, gain = _best_labelling(rig[c], X, x, groups, K, max_error_px, max_exhaustive)
+        if best != current and gain > 0:
             relabel = dict(zip(groups, best, strict=True))
             for key, k in person_of_track.items():
                 if key[0] == c:
                     out[key] = relabel[k]
+    return out
+
+
+def _best_labelling(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], K: int, max_error_px: float,
+                    max_exhaustive: int) -> tuple[tuple[int, ...], int]:
+    """The labelling of :func:`rematch_tracks` for one camera, and its inliers beyond the current labelling's."""
+    score: dict[tuple[int, ...], int] = {}
+
+    def scored(h: tuple[int, ...]) -> int:
+        if h not in score:
+            score[h] = _labelling_inliers(cam, X, x, groups, h, max_error_px)
+        return score[h]
+
+    current = tuple(groups)
+    if math.perm(K, len(groups)) <= max_exhaustive:
+        best = max(itertools.permutations(range(K), len(groups)), key=lambda h: (scored(h), h == current))
+    else:
+        best = current
+        while True:
+            step = max(_exchanges(best, K), key=scored)
+            if scored(step) <= scored(best):
+                break
+            best = step
+    return best, scored(best) - scored(current)
+
+
+def _exchanges(labels: tuple[int, ...], K: int) -> list[tuple[int, ...]]:
+    """The labellings one exchange away: two positions' people swapped, or one position given an unused person."""
+    out = []
+    for i, j in itertools.combinations(range(len(labels)), 2):
+        h = list(labels)
+        h[i], h[j] = h[j], h[i]
+        out.append(tuple(h))
+    for i in range(len(labels)):
+        out += [labels[:i] + (k,) + labels[i + 1:] for k in range(K) if k not in labels]
     return out
 
 
