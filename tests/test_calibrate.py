@@ -113,6 +113,23 @@ def test_world_up_without_ankles(rng):
     up = sim.R @ [0.0, 0.0, 1.0]
     # random_rig's cameras stand on a ring looking down at the people: their tilts cancel in the mean; measured 3.9°
     assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 10.0
+    # without ankles the stature prior cannot apply: the scale says so instead of a silent 1
+    assert np.isnan(cal.scale_m)
+
+
+def test_stature_scale_from_each_segment_alone(rng):
+    """The ankle-to-eye chain's ends never seen in the same frame (before: no complete chain, a silent scale of 1):
+    each segment's median over the frames it is seen in gives the same metric scale as the whole data."""
+    rig, dets = _scene(rng, T=40)
+    conf = dets.confidence.copy()
+    half = np.arange(40) < 20
+    conf[:, half, :, COCO17.index("left_eye")] = 0.0
+    conf[:, ~half, :, COCO17.index("left_ankle")] = 0.0
+    parted = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, conf, dets.track_id,
+                          dets.appearance)
+    whole, cal = (calibrate_from_people(d, intrinsics_only(rig)) for d in (dets, parted))
+    print("scale, whole data and parted:", whole.scale_m, cal.scale_m)
+    assert np.isfinite(cal.scale_m) and abs(cal.scale_m / whole.scale_m - 1) < 0.03
 
 
 def test_unknown_focal_lengths_are_refined(rng):

@@ -292,11 +292,11 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig
     cal = calibrate_from_people(dets, read_calibration(session.calibration))
     console.print(f"calibrated from the people: {cal.status.name}, "
                   f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
-    _warn_poor_fit(cal)
+    _warn_calibration(cal)
     return cal.rig
 
 
-def _warn_poor_fit(cal: SelfCalibration) -> None:
+def _warn_calibration(cal: SelfCalibration) -> None:
     from .calibrate.from_people import CalibrationStatus, SelfCalibrationOptions
 
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
@@ -304,6 +304,9 @@ def _warn_poor_fit(cal: SelfCalibration) -> None:
         err_console.print(f"[yellow]warning[/yellow] the calibrated cameras reproject the people poorly (median "
                           f"{errors} px): the rig is likely wrong; calibrate from more frames, with the people "
                           "walking through the whole capture volume")
+    if cal.bundle is not None and not np.isfinite(cal.scale_m):
+        err_console.print("[yellow]warning[/yellow] no ankle, knee, hip, shoulder or eye chain was seen: the "
+                          "calibration is not metric (its unit is the first camera pair's baseline)")
     if cal.status == CalibrationStatus.INCONSISTENT:
         names = ", ".join(f"{cam.name} ({g:.1f}x)" for cam, g in zip(cal.rig, cal.other_pose_gain, strict=True)
                           if g > SelfCalibrationOptions().max_other_pose_gain)
@@ -412,7 +415,7 @@ def calibrate(
         doc["warnings"] = warnings
     for line in warnings:  # (on stderr: with --json, stdout holds the JSON only)
         err_console.print(f"[yellow]warning[/yellow] {line}")
-    _warn_poor_fit(cal)
+    _warn_calibration(cal)
     if as_json:
         print(json.dumps(doc))
         return

@@ -17,7 +17,8 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    next pairs while some camera cannot be placed;
 4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
    ankle-knee-hip-shoulder-eye chain is 0.897 of the stature: shank 0.246 + thigh 0.245 + hip-shoulder 0.288 +
-   shoulder-eye 0.118 in Drillis-Contini proportions; stature 1.70 m unless given) and a world frame with z up
+   shoulder-eye 0.118 in Drillis-Contini proportions; each segment's median over the frames and sides it is seen
+   in; stature 1.70 m unless given; no scale, NaN, when a segment is never seen) and a world frame with z up
    (the plane of the ankles is the floor) and the origin at the people's centre;
 5. **who is who, checked** — each camera's people are re-labelled to the labelling that a PnP pose on the joints
    the *other* cameras triangulate explains best (:func:`rematch_tracks`), and steps 2-4 are redone when that
@@ -50,8 +51,7 @@ from ..match.constrained import constrained_kmeans
 from ..match.tracking import track_2d
 from ..skeleton import Skeleton
 
-CHAIN = (("left_ankle", "left_knee"), ("left_knee", "left_hip"), ("left_hip", "left_shoulder"),
-         ("left_shoulder", "left_eye"))
+CHAIN = (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"), ("shoulder", "eye"))  # each side's
 CHAIN_FRACTION_OF_STATURE = 0.897
 # Field of view across the image's long side assumed when a video's intrinsics are unknown: a middle guess, to be
 # refined (the Pose2Sim demo's cameras: 59.5°, from their focal length of 1681 px; from 65° and from 50° the
@@ -169,7 +169,8 @@ class SelfCalibration:
     bundle : BundleAdjustResult or None
         In the frame of the reconstruction before the metric world (its rig holds the placed cameras only).
     scale_m : float
-        Metres per unit of the first pair's baseline.
+        Metres per unit of the first pair's baseline; NaN when the stature prior could not be applied (no
+        ankle, knee, hip, shoulder or eye seen): the rig is then in units of that baseline.
     observations : (C, N, 2) px
         The joints the bundle adjustment used (NaN = not seen by that camera), one column per point.
     point_keys : (N,) int
@@ -934,6 +935,9 @@ def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detect
                   ) -> tuple[Rig, float]:
     """Scale from the stature prior; z up from the ankles' plane; origin at the people's centre on the floor.
 
+    The scale is NaN (and the rig keeps the reconstruction's units, the first pair's baseline) when some segment of
+    the ankle-to-eye chain is never seen.
+
     Without three ankles seen, up is the cameras' mean image up (they are usually held level) and the origin the
     people's centre.
     """
@@ -941,10 +945,16 @@ def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detect
     pts = np.full((keys.max() + 1 if len(keys) else 0, 3), np.nan)
     pts[keys] = X
     people = pts[: (len(pts) // J) * J].reshape(-1, J, 3)  # (frame x person, J, 3)
-    idx = [(dets.skeleton.index(a), dets.skeleton.index(b)) for a, b in CHAIN]
-    chain = sum(np.linalg.norm(people[:, i] - people[:, j], axis=-1) for i, j in idx)
-    chain = chain[np.isfinite(chain)]
-    scale = height_m * CHAIN_FRACTION_OF_STATURE / float(np.median(chain)) if len(chain) else 1.0
+    # each segment's median over the frames it is seen in, left and right sides pooled (all four segments in one
+    # frame, person and side can be rare: Shelf frames 300-349 at confidence 0.8 never have them)
+    def lengths(a: str, b: str) -> FloatArray:
+        index = dets.skeleton.index
+        return np.concatenate([np.linalg.norm(people[:, index(f"{side}_{a}")] - people[:, index(f"{side}_{b}")],
+                                              axis=-1) for side in ("left", "right")])
+
+    seen = [seg[np.isfinite(seg)] for seg in (lengths(a, b) for a, b in CHAIN)]
+    chain = sum(float(np.median(seg)) for seg in seen) if all(len(seg) for seg in seen) else float("nan")
+    scale = height_m * CHAIN_FRACTION_OF_STATURE / chain if np.isfinite(chain) and chain > 0 else float("nan")
     ankles = people[:, [dets.skeleton.index("left_ankle"), dets.skeleton.index("right_ankle")]].reshape(-1, 3)
     ankles = ankles[np.isfinite(ankles).all(-1)]
     body = people.reshape(-1, 3)
@@ -964,6 +974,6 @@ def _metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detect
     for cam in rig:
         # X_old = R_w_from_oᵀ X_w / scale + centre  →  x_cam = R (R_w_from_oᵀ X_w / scale + centre) + t
         R = cam.R_cam_from_world @ R_w_from_o.T
-        t = scale * (cam.R_cam_from_world @ centre + cam.t_cam_from_world)
+        t = (scale if np.isfinite(scale) else 1.0) * (cam.R_cam_from_world @ centre + cam.t_cam_from_world)
         cams.append(replace(cam, R_cam_from_world=R, t_cam_from_world=t))
     return Rig(tuple(cams)), scale

@@ -99,9 +99,10 @@ def _points_in_world(cal: SelfCalibration) -> np.ndarray:
     """
     assert cal.bundle is not None
     sel = np.nonzero(cal.placed)[0]
+    axis = cal.scale_m if np.isfinite(cal.scale_m) else 1.0  # (no scale: the rig kept the bundle's units)
     src = [p for cam in cal.bundle.rig for p in (cam.center_world, *(cam.center_world + cam.R_cam_from_world))]
     dst = [p for cam in (cal.rig[int(c)] for c in sel)
-           for p in (cam.center_world, *(cam.center_world + cal.scale_m * cam.R_cam_from_world))]
+           for p in (cam.center_world, *(cam.center_world + axis * cam.R_cam_from_world))]
     return align_similarity(np.array(src), np.array(dst)).apply(cal.bundle.points_3d)
 
 
@@ -202,7 +203,8 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
             f"{cal.n_people} people matched across views, {len(cal.point_keys)} joint points"
             + (f"; bundle adjustment: cost {ba.initial_cost:.4g} → {ba.final_cost:.4g} in {ba.n_evaluations} "
                f"evaluations ({ba.message})" if ba is not None else "")
-            + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m) else "")
+            + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m)
+               else "; scale unknown (no ankle-to-eye chain seen): units are the first camera pair's baseline")
             + ("; seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in cal.seconds.items()) if cal.seconds else ""))
     cam_head = ["camera", "placed", "points seen", "median error px", "90% error px", "focal px",
                 "other cameras' pose gain"]
