@@ -33,7 +33,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -297,7 +297,7 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
                 continue
             mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
                        **{(c, tid): h for tid, h in zip(head, hyp, strict=True) if h >= 0}}
-            xa, xb, _ = _correspondences(dets, mapping, ref, c, min_confidence)
+            xa, xb = _correspondences(dets, mapping, ref, c, min_confidence)
             score = _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
             if score > best_score:
                 best, best_score = hyp, score
@@ -308,11 +308,11 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
         for tid in tail:  # greedy, longest first: the reference track its correspondences agree with best
             agreement = {}
             pooled = {**base, **{(c, o): h for o, h in mine.items()}}
-            xa, xb, _ = _correspondences(dets, pooled, ref, c, min_confidence)
+            xa, xb = _correspondences(dets, pooled, ref, c, min_confidence)
             for k in range(len(refs)):
                 if any(h == k and (frames[(c, o)] & frames[(c, tid)]).any() for o, h in mine.items()):
                     continue
-                ya, yb, _ = _correspondences(dets, {(ref, refs[k]): 0, (c, tid): 0}, ref, c, min_confidence)
+                ya, yb = _correspondences(dets, {(ref, refs[k]): 0, (c, tid): 0}, ref, c, min_confidence)
                 if not len(ya):
                     continue
                 inl = _epipolar_inliers(np.concatenate([xa, ya]), np.concatenate([xb, yb]), intrinsics[ref],
@@ -385,21 +385,12 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
 
 def _label_blocks(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
                   min_conf: float) -> dict[tuple[int, int], tuple[FloatArray, FloatArray]]:
-    """(label in a, label in b) → pixels (M, 2) in a and b of confident joints seen in the same frame."""
+    """(person in a, person in b) → pixels (M, 2) in a and b of confident joints seen in the same frame."""
     out: dict[tuple[int, int], tuple[list[FloatArray], list[FloatArray]]] = {}
-    for t in range(dets.confidence.shape[1]):
-        for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
-            ka = person_of_track.get((a, int(dets.track_id[a, t, pa])))
-            if ka is None:
-                continue
-            for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
-                kb = person_of_track.get((b, int(dets.track_id[b, t, pb])))
-                if kb is None:
-                    continue
-                ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
-                xa, xb = out.setdefault((ka, kb), ([], []))
-                xa.append(dets.keypoints[a, t, pa, ok])
-                xb.append(dets.keypoints[b, t, pb, ok])
+    for ka, kb, xa, xb in _joint_pairs(dets, person_of_track, a, b, min_conf):
+        rows = out.setdefault((ka, kb), ([], []))
+        rows[0].append(xa)
+        rows[1].append(xb)
     return {k: (np.concatenate(xa), np.concatenate(xb)) for k, (xa, xb) in out.items()}
 
 
@@ -459,26 +450,32 @@ def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray, n_peo
     return x[best]
 
 
-def _correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
-                     min_conf: float) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
-    """Pixels (M, 2) in a and b of the same person's same joint in the same frame, and (M,) flat joint keys."""
-    xa, xb, keys = [], [], []
-    T, _, J = dets.confidence.shape[1:]
-    for t in range(T):
+def _joint_pairs(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int, min_conf: float
+                 ) -> Iterator[tuple[int, int, FloatArray, FloatArray]]:
+    """Every pair of matched detections in cameras a and b of one frame, in frame order.
+
+    Yields (person in a, person in b, pixels (M, 2) in a, pixels (M, 2) in b) of the joints confident in both.
+    """
+    for t in range(dets.confidence.shape[1]):
         for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
-            person = person_of_track.get((a, int(dets.track_id[a, t, pa])))
-            if person is None:
+            ka = person_of_track.get((a, int(dets.track_id[a, t, pa])))
+            if ka is None:
                 continue
             for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
-                if person_of_track.get((b, int(dets.track_id[b, t, pb]))) != person:
+                kb = person_of_track.get((b, int(dets.track_id[b, t, pb])))
+                if kb is None:
                     continue
                 ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
-                xa.append(dets.keypoints[a, t, pa, ok])
-                xb.append(dets.keypoints[b, t, pb, ok])
-                keys.append((t * 64 + person) * J + np.nonzero(ok)[0])
-    if not xa:
-        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
-    return np.concatenate(xa), np.concatenate(xb), np.concatenate(keys).astype(np.int64)
+                yield ka, kb, dets.keypoints[a, t, pa, ok], dets.keypoints[b, t, pb, ok]
+
+
+def _correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
+                     min_conf: float) -> tuple[FloatArray, FloatArray]:
+    """Pixels (M, 2) in a and b of the same person's same joint in the same frame."""
+    pairs = [(xa, xb) for ka, kb, xa, xb in _joint_pairs(dets, person_of_track, a, b, min_conf) if ka == kb]
+    if not pairs:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
 
 
 def _observation_grid(dets: Detections2D, person_of_track: dict[tuple[int, int], int], min_conf: float,
@@ -598,7 +595,7 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     pairs: dict[tuple[int, int], RelativePose] = {}
     for a in range(C):
         for b in range(a + 1, C):
-            xa, xb, _ = _correspondences(dets, person_of_track, a, b, opts.min_confidence)
+            xa, xb = _correspondences(dets, person_of_track, a, b, opts.min_confidence)
             pairs[(a, b)] = relative_pose(xa, xb, rig[a], rig[b], opts.max_error_px)
     good = {k: v for k, v in pairs.items() if v.ok}
     if not good:
@@ -862,7 +859,7 @@ def _place(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray,
     """
     best: tuple[Rig, NDArray[np.bool_], tuple[int, int]] | None = None
     for pair in sorted(good, key=lambda k: -int(good[k].inliers.sum()))[:max(opts.seed_pairs, 1)]:
-        found = _incremental(rig, {pair: good[pair]}, obs, opts)
+        found = _incremental(rig, pair, good[pair], obs, opts)
         if best is None or found[1].sum() > best[1].sum():
             best = found
         if best[1].all():
@@ -871,14 +868,14 @@ def _place(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray,
     return best
 
 
-def _incremental(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray, opts: SelfCalibrationOptions
+def _incremental(rig: Rig, seed: tuple[int, int], best: RelativePose, obs: FloatArray, opts: SelfCalibrationOptions
                  ) -> tuple[Rig, NDArray[np.bool_], tuple[int, int]]:
-    """Place the best pair, then every other camera by PnP on the points triangulated so far.
+    """Place the ``seed`` pair by its relative pose, then every other camera by PnP on the points triangulated so far.
 
     Returns the rig, which cameras were placed, and the seed pair.
     """
     C = len(rig)
-    (a, b), best = max(good.items(), key=lambda kv: int(kv[1].inliers.sum()))
+    a, b = seed
     cams = list(intrinsics_only(rig))
     cams[b] = replace(cams[b], R_cam_from_world=best.R_b_from_a, t_cam_from_world=best.t_b_from_a)
     placed = np.zeros(C, bool)
