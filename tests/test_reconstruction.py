@@ -275,7 +275,7 @@ def test_shelf_calibrated_from_frames_375_to_449(data_dir):
     print(json.dumps(result))
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.58-2.21
     assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.10  # measured 1.3-7.6 cm
-    assert result["pcp"]["average"] >= 95.0  # measured 96.11 (was 5.93)
+    assert result["pcp"]["average"] >= 95.0  # measured 96.11-96.18 (was 5.93)
 
 
 def test_shelf_calibrated_from_frames_400_to_449(data_dir):
