@@ -854,7 +854,7 @@ def _place(rig: Rig, good: dict[tuple[int, int], RelativePose], obs: FloatArray,
     """Step 3 from the pair with the most inliers; from the next pairs while some camera cannot be placed.
 
     On Shelf frames 400-449 the pair with the most inliers was 20° off, cameras 1 and 4 could not be placed on
-    its points, and the rig that came out of it was 20-49° off; the second pair places all five (1-2° after the
+    its points, and the rig that came out of it was 20-49° off; the second pair places all five (0.9-2.2° after the
     bundle adjustment). The first seed that places every camera is kept, else the one that places the most.
     """
     best: tuple[Rig, NDArray[np.bool_], tuple[int, int]] | None = None
