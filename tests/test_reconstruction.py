@@ -291,7 +291,7 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
     assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)
 
 
-def test_a_camera_the_others_contradict_is_flagged(data_dir):
+def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys):
     """Shelf frames 300-349 (2 s): camera 0 sees one actor and ends 126° off at 1.2 px median reprojection; the
     joints the other four cameras triangulate put it elsewhere (other_pose_gain 1.71), so the status says so."""
     from polypose.calibrate.from_people import CalibrationStatus, SelfCalibrationOptions, calibrate_from_people
@@ -314,3 +314,9 @@ def test_a_camera_the_others_contradict_is_flagged(data_dir):
     assert cal.status == CalibrationStatus.INCONSISTENT
     # the flag points at the wrong camera, and only at it
     assert np.argmax(cal.other_pose_gain) == np.argmax(err) and (cal.other_pose_gain > 1.2).sum() == 1
+    from polypose.cli import _warn_calibration  # what polypose calibrate / reconstruct --calibration auto print
+
+    capsys.readouterr()
+    _warn_calibration(cal)
+    said = capsys.readouterr().err
+    assert "warning" in said and "put 0 (1.7x) elsewhere" in " ".join(said.split())
