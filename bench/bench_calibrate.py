@@ -51,7 +51,7 @@ from polypose.io.detections import Detections2D
 from polypose.match.constrained import constrained_kmeans
 from polypose.metrics import camera_pose_errors, clustering_scores
 
-STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "rematch")
+STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "check", "rematch")
 
 
 def _window(dets: Detections2D, a: int, b: int) -> Detections2D:

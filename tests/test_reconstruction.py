@@ -286,7 +286,7 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(400, 450))
     print(json.dumps(result))
     assert result["calibration_status"] == "OK"
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.90-2.21
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.89-2.21
     assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.15  # measured 1.9-9.9 cm
     assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)
 

@@ -185,9 +185,9 @@ class SelfCalibration:
     seconds : dict
         Wall time of each stage: ``matching`` (who is who across views), ``pairs`` (relative poses and their
         validation), ``placement`` (incremental PnP), ``bundle`` (first bundle adjustment), ``refine`` (the
-        left/right and outlier rounds), ``world`` (metric scale and floor) and ``rematch`` (the check of who is
-        who against the cameras found; when it changed the matching, the stages of the calibration redone add
-        to the first's).
+        left/right and outlier rounds), ``world`` (metric scale and floor), ``check`` (:func:`other_pose_gain`)
+        and ``rematch`` (the check of who is who against the cameras found; when it changed the matching, the
+        stages of the calibration redone add to the first's).
     other_pose_gain : (C,)
         Per camera, :func:`other_pose_gain` of the final rig (NaN: not placed, or too few shared joints).
     """
@@ -641,6 +641,7 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     lap("world")
     gain = np.full(C, np.nan)
     gain[sub] = other_pose_gain(ba.rig, obs[sub], opts.match_error_px)
+    lap("check")
     status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
     if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
         status = CalibrationStatus.INCONSISTENT
@@ -695,8 +696,9 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
     ``max_error_px``) of c's detections against the people's joints, and the labelling with the most inliers is
     kept: every way when there are at most ``max_exhaustive``, else steepest ascent from the current labelling
     over exchanges of two groups' people (or a group given a person c does not hold). Shelf's 301 frames hold 5
-    people: 120 labellings per camera took 14.8 s. c's own pose is not used (a camera matched wrongly was placed
-    wrongly too). Cameras with fewer than two other ``placed`` cameras keep their matches.
+    people: 120 labellings for each camera made the check 14.8 s (0.8 s by the ascent, the same result). c's own
+    pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two other
+    ``placed`` cameras keep their matches.
     """
     C = len(dets.camera_names)
     grid = _observation_grid(dets, person_of_track, min_confidence)  # (C, T, K, J, 2)
