@@ -343,3 +343,20 @@ def test_sessions_without_a_reconstruction_to_make(case, tmp_path, pose2sim_demo
         reconstruct(open_session([root]))
     msg = str(err.value)
     assert str(root) in msg and ("--frames 0:5" in msg if case == "different frame counts" else "nobody" in msg), msg
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--gt", "/nonexistent/gt.txt"], "/nonexistent/gt.txt"),
+    (["--data", "/nonexistent"], "/nonexistent/shelf"),
+    (["--calibration", "/nonexistent/calib.toml"], "/nonexistent/calib.toml"),
+])
+def test_eval_shelf_with_a_missing_file_prints_one_line(args, named, data_dir):
+    import subprocess
+    import sys
+
+    extra = [] if "--data" in args else ["--data", str(data_dir)]
+    r = subprocess.run([sys.executable, "-m", "polypose.cli", "eval", "shelf", *args, *extra], capture_output=True,
+                       text=True, timeout=120)
+    out = (r.stderr + r.stdout).strip().splitlines()
+    assert r.returncode == 2 and "Traceback" not in r.stderr + r.stdout, r.stderr[-1000:]
+    assert len(out) == 1 and named in out[0], out

@@ -371,3 +371,39 @@ def test_self_validation_sets_a_wrong_pair_aside(rng):
     assert max(v for k, v in chain.items() if k != bad) < 1e-6  # the others: a clean chain each
     only = {k: v for k, v in pairs.items() if k in ((0, 1), (2, 3))}
     assert all(np.isnan(v) for v in chain_consistency(only, 5).values())  # no third camera: nothing to say
+
+
+_CALIBRATE_AND_HASH = """
+import hashlib, sys
+from pathlib import Path
+import numpy as np
+from polypose.calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
+from polypose.datasets.shelf import IMAGE_SIZE, candidates_to_detections, read_shelf_calibration, read_shelf_candidates
+root = Path(sys.argv[1]) / "shelf"
+rig = read_shelf_calibration(root / "calibration_metres.json")
+cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+dets = candidates_to_detections(cands, rig.names)
+cal = calibrate_from_people(dets.select_frames((dets.frames >= 300) & (dets.frames < 450)), rig,
+                            SelfCalibrationOptions(min_confidence=0.8))
+h = hashlib.sha256()
+for cam in cal.rig:
+    h.update(np.ascontiguousarray(cam.R_cam_from_world).tobytes() + np.ascontiguousarray(cam.t_cam_from_world).tobytes())
+print(cal.status.name, h.hexdigest())
+"""
+
+
+def test_calibration_is_bit_identical_whatever_the_thread_counts(data_dir):
+    """Shelf 300-449 calibrated in two processes, one and two BLAS / OpenMP threads: the same cameras, bit for bit
+    (OpenBLAS's threaded kernels sum in another order; before the one-thread scope the two runs differed)."""
+    import os
+    import subprocess
+    import sys
+
+    out = []
+    for n in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n, "MKL_NUM_THREADS": n}
+        run = subprocess.run([sys.executable, "-c", _CALIBRATE_AND_HASH, str(data_dir)], env=env, capture_output=True,
+                             text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        out.append(run.stdout.split())
+    assert out[0][0] == "OK" and out[0] == out[1]

@@ -291,32 +291,49 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
     assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)
 
 
-def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys):
-    """Shelf frames 300-349 (2 s): camera 0 sees one actor and ends 126° off at 1.2 px median reprojection; the
-    joints the other four cameras triangulate put it elsewhere (other_pose_gain 1.71), so the status says so."""
-    from polypose.calibrate.from_people import CalibrationStatus, SelfCalibrationOptions, calibrate_from_people
-    from polypose.datasets.shelf import (
-        IMAGE_SIZE,
-        candidates_to_detections,
-        read_shelf_calibration,
-        read_shelf_candidates,
+@pytest.mark.parametrize("turned_deg", [10.0, 30.0, 120.0])
+def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys, turned_deg):
+    """The real Shelf rig with camera 2 turned about its centre, observing the ground truth's people as the true
+    camera does (1 px noise): the joints the other cameras triangulate put camera 2 elsewhere, so its
+    other_pose_gain is high, the other cameras' stay near 1, the status is INCONSISTENT and the CLI names it."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from polypose.calibrate.from_people import (
+        CalibrationStatus,
+        SelfCalibration,
+        SelfCalibrationOptions,
+        calibration_status,
+        other_pose_gain,
     )
-    from polypose.metrics import camera_pose_errors
+    from polypose.camera import Rig
+    from polypose.cli import _warn_calibration  # what polypose calibrate / reconstruct --calibration auto print
+    from polypose.datasets.shelf import read_shelf_calibration, read_shelf_ground_truth
 
     root = data_dir / "shelf"
     rig = read_shelf_calibration(root / "calibration_metres.json")
-    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
-    dets = candidates_to_detections(cands, rig.names)
-    cal = calibrate_from_people(dets.select_frames((dets.frames >= 300) & (dets.frames < 350)), rig,
-                                SelfCalibrationOptions(min_confidence=0.8))
-    err = camera_pose_errors(cal.rig, rig).rotation_deg
-    print("rotation errors", err.round(2), "gains", cal.other_pose_gain.round(2))
-    assert cal.status == CalibrationStatus.INCONSISTENT
-    # the flag points at the wrong camera, and only at it
-    assert np.argmax(cal.other_pose_gain) == np.argmax(err) and (cal.other_pose_gain > 1.2).sum() == 1
-    from polypose.cli import _warn_calibration  # what polypose calibrate / reconstruct --calibration auto print
-
+    gt = read_shelf_ground_truth(root / "gt_frames_300_449.txt").points_3d[::5]  # (30, 4, 14, 3)
+    X = gt.reshape(-1, 3)
+    X = X[np.isfinite(X).all(-1)]
+    rng = np.random.default_rng(3)
+    obs = rig.project(X) + rng.normal(0, 1.0, (len(rig), len(X), 2))
+    obs[~np.stack([cam.in_image(o) for cam, o in zip(rig, obs, strict=True)])] = np.nan
+    opts = SelfCalibrationOptions()
+    assert calibration_status(np.ones(5, bool), other_pose_gain(rig, obs, opts.match_error_px), np.ones(5),
+                              opts) == CalibrationStatus.OK  # the true rig: nobody is flagged
+    cam = rig[2]
+    turn = Rotation.from_rotvec(np.deg2rad(turned_deg) * np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1, 0.2]))
+    R = cam.R_cam_from_world @ turn.as_matrix()  # about the camera centre: C stays, the view turns
+    turned = Rig(tuple(replace(cam, R_cam_from_world=R, t_cam_from_world=-R @ cam.center_world) if c == 2 else rig[c]
+                       for c in range(len(rig))))
+    gain = other_pose_gain(turned, obs, opts.match_error_px)
+    print(f"turned {turned_deg}°: gains", gain.round(2))
+    assert np.argmax(gain) == 2 and gain[2] > 5 * opts.max_other_pose_gain
+    assert (gain > opts.max_other_pose_gain).sum() == 1
+    status = calibration_status(np.ones(5, bool), gain, np.ones(5), opts)
+    assert status == CalibrationStatus.INCONSISTENT
     capsys.readouterr()
-    _warn_calibration(cal)
-    said = capsys.readouterr().err
-    assert "warning" in said and "put 0 (1.7x) elsewhere" in " ".join(said.split())
+    _warn_calibration(SelfCalibration(turned, status, np.ones(5, bool), {}, {}, None, 1.0, other_pose_gain=gain))
+    said = " ".join(capsys.readouterr().err.split())
+    assert "warning" in said and f"put {rig.names[2]} ({gain[2]:.1f}x) elsewhere" in said

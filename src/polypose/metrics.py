@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 
 from .camera import Rig
 from .conventions import FloatArray, check_shape
+from .geometry.epipolar import rotation_angle_deg
 from .geometry.similarity import align_similarity
 from .skeleton import Skeleton
 
@@ -212,11 +213,8 @@ def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -
         raise ValueError(f"rigs differ in size: {len(estimate)} vs {len(reference)}")
     sim = align_similarity(estimate.centers_world, reference.centers_world, with_scale)
     centers = sim.apply(estimate.centers_world)
-    rot = []
-    for est, ref in zip(estimate, reference, strict=True):
-        R_aligned = est.R_cam_from_world @ sim.R.T
-        cos = (np.trace(ref.R_cam_from_world.T @ R_aligned) - 1.0) / 2.0
-        rot.append(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
+    rot = [rotation_angle_deg(est.R_cam_from_world @ sim.R.T, ref.R_cam_from_world)
+           for est, ref in zip(estimate, reference, strict=True)]
     return CameraPoseErrors(np.asarray(rot), np.linalg.norm(centers - reference.centers_world, axis=-1), sim.scale)
 
 

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .camera import Camera, Rig, look_at
 from .conventions import FloatArray
+from .geometry.epipolar import rotation_angles_deg
 from .sim.rigs import synthetic_dome as dome_rig  # noqa: F401 (one dome for tests, benches and the simulator)
 
 
@@ -86,9 +87,7 @@ def observe(
 
 def assert_rotation_close(R_a: ArrayLike, R_b: ArrayLike, atol_deg: float = 1e-6) -> None:
     """Raise AssertionError when two rotation matrices differ by more than ``atol_deg`` degrees."""
-    Ra, Rb = np.asarray(R_a, float), np.asarray(R_b, float)
-    cos = np.clip((np.trace(Ra.T @ Rb, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.rad2deg(np.max(np.arccos(cos)))
+    angle = float(np.max(rotation_angles_deg(R_a, R_b)))
     if angle > atol_deg:
         raise AssertionError(f"rotations differ by {angle:.3g}° (> {atol_deg}°)")
 

@@ -40,6 +40,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from threadpoolctl import threadpool_limits
 
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
@@ -539,7 +540,19 @@ def _refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatAr
 
 def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None
                           ) -> SelfCalibration:
-    """Extrinsics of ``intrinsics``' cameras (matched to ``dets`` by name) from the people they see."""
+    """Extrinsics of ``intrinsics``' cameras (matched to ``dets`` by name) from the people they see.
+
+    Deterministic for a given input: OpenCV's RANSAC and USAC seed themselves per call, and BLAS runs on one
+    thread here, because OpenBLAS's multi-threaded kernels sum in another order (Shelf 300-449 gave other bits
+    at 2 threads than at 1, and the incremental placement and the re-matching can amplify such differences
+    into another rig). The matrices are small: one thread costs nothing measurable (10.6 s vs 10.8 s).
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _calibrate_from_people(dets, intrinsics, options)
+
+
+def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None
+                           ) -> SelfCalibration:
     opts = options or SelfCalibrationOptions()
     rig = intrinsics.subset(list(dets.camera_names))
     C = len(rig)
@@ -642,13 +655,24 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     gain = np.full(C, np.nan)
     gain[sub] = other_pose_gain(ba.rig, obs[sub], opts.match_error_px)
     lap("check")
-    status = CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
-    if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
-        status = CalibrationStatus.INCONSISTENT
-    if not (np.nanmax(ba.median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
-        status = CalibrationStatus.POOR_FIT
+    status = calibration_status(placed, gain, ba.median_error_px, opts)
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
+
+
+def calibration_status(placed: NDArray[np.bool_], gain: FloatArray, median_error_px: FloatArray,
+                       opts: SelfCalibrationOptions) -> CalibrationStatus:
+    """The status of a placed and adjusted rig, worst first.
+
+    ``POOR_FIT`` when a camera's median reprojection error exceeds ``max_median_error_px`` (or nothing was
+    fitted), ``INCONSISTENT`` when a camera's :func:`other_pose_gain` exceeds ``max_other_pose_gain``,
+    ``PARTIAL`` when some camera was not placed, else ``OK``.
+    """
+    if not (np.nanmax(median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
+        return CalibrationStatus.POOR_FIT
+    if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
+        return CalibrationStatus.INCONSISTENT
+    return CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
 
 
 def other_pose_gain(rig: Rig, obs: FloatArray, max_error_px: float = 12.0) -> FloatArray:

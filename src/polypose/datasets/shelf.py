@@ -44,13 +44,21 @@ class ShelfGroundTruth:
         return np.asarray(np.isfinite(self.points_3d).all(axis=(-1, -2)))
 
 
+def _existing(path: str | Path, fix: str) -> Path:
+    """``path`` as a Path, or a MissingInputError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingInputError("no such file", path, fix)
+    return path
+
+
 def read_shelf_ground_truth(path: str | Path, first_frame: int = 300) -> ShelfGroundTruth:
     """Read ``gt_frames_*.txt`` (4D Association layout).
 
     Header ``J T``, per frame the number of people, then per person an actor-id line and 4 rows of J
     values (x, y, z in m, valid flag). Only the 14 official joints are kept.
     """
-    path = Path(path)
+    path = _existing(path, "pass --gt a Shelf ground-truth file (gt_frames_*.txt)")
     tokens = path.read_text().split()
     try:
         n_joints, n_frames = int(tokens[0]), int(tokens[1])
@@ -158,6 +166,9 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
 
     root = Path(data_dir) / "shelf"
     gt_path = Path(gt_file) if gt_file is not None else root / "gt_frames_300_449.txt"
+    fix = "pass --data the folder holding shelf/ (calibration_metres.json, detections/0.txt ... 4.txt)"
+    if not root.is_dir():
+        raise MissingInputError("no such folder", root, fix)
     first, stop = frames
     gt = read_shelf_ground_truth(gt_path, first_frame=first)
     if len(gt.frames) != stop - first:
@@ -165,8 +176,9 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
                               f"{stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
     auto = calibration is not None and str(calibration) == "auto"
     rig = read_calibration(calibration) if calibration is not None and not auto else read_shelf_calibration(
-        root / "calibration_metres.json")
-    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+        _existing(root / "calibration_metres.json", fix))
+    cands = [read_shelf_candidates(_existing(root / "detections" / f"{c}.txt", fix), IMAGE_SIZE, first_frame=300)
+             for c in range(5)]
     dets = candidates_to_detections(cands, rig.names)
     sel = np.isin(dets.frames, gt.frames)
     if sel.sum() != len(gt.frames):

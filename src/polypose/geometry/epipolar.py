@@ -121,7 +121,19 @@ def _refine(R: FloatArray, t: FloatArray, xa: FloatArray, xb: FloatArray, scale:
     return Rotation.from_rotvec(res.x[:3]).as_matrix(), tdir
 
 
+def rotation_angles_deg(R_a: ArrayLike, R_b: ArrayLike) -> FloatArray:
+    """Angles (degrees) of the rotations R_a R_bᵀ, for stacks (..., 3, 3) of rotation matrices.
+
+    ``atan2(sin, cos)`` with sin from the skew part and cos from the trace: exact near 0 and near 180°, where
+    ``arccos((trace - 1) / 2)`` alone loses half the digits (an exact rig measured 2.4e-6° off from rounding).
+    """
+    M = np.asarray(R_a, float) @ np.swapaxes(np.asarray(R_b, float), -1, -2)
+    skew = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
+    sin = 0.5 * np.linalg.norm(skew, axis=-1)
+    cos = 0.5 * (np.trace(M, axis1=-2, axis2=-1) - 1.0)
+    return np.degrees(np.arctan2(sin, cos))
+
+
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle (degrees) of the rotation R_a R_bᵀ."""
-    M = np.asarray(R_a, float) @ np.asarray(R_b, float).T
-    return float(np.degrees(np.arccos(np.clip((np.trace(M) - 1) / 2, -1.0, 1.0))))
+    """Angle (degrees) of the rotation R_a R_bᵀ (:func:`rotation_angles_deg` of one pair)."""
+    return float(rotation_angles_deg(R_a, R_b))
