@@ -22,7 +22,7 @@ its start pose and its target alone.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -136,6 +136,22 @@ def _pick_side(view: View, candidates: list[tuple[float, FloatArray]], base: Flo
 
 
 # --- constraint surfaces ---------------------------------------------------------------------------------
+def _ring(base: FloatArray, outer: FloatArray, l1: float, l2: float, current: FloatArray
+          ) -> tuple[FloatArray, float, FloatArray, FloatArray, FloatArray] | None:
+    """Centre, radius, axis and in-plane basis (e1 towards ``current``) of the ring at l1 from base, l2 from outer."""
+    n = _unit(outer - base)
+    d = float(np.linalg.norm(outer - base))
+    if d < 1e-12 or not n.any():
+        return None
+    a = (l1 * l1 - l2 * l2 + d * d) / (2 * d)
+    r = float(np.sqrt(max(l1 * l1 - a * a, 0.0)))
+    c = base + a * n
+    e1 = _unit((current - c) - np.dot(current - c, n) * n)
+    if not e1.any():
+        e1 = _unit(np.cross(n, [1.0, 0, 0]) if abs(n[0]) < 0.9 else np.cross(n, [0, 1.0, 0]))
+    return c, r, n, e1, np.cross(n, e1)
+
+
 def ring_point(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: float, current: FloatArray,
                target_px: FloatArray, start_rel_depth: float, tol_px: float = 1.0, samples: int = 720) -> FloatArray:
     """The point at distance l1 from ``base`` and l2 from ``outer`` whose projection is nearest ``target_px``.
@@ -143,17 +159,17 @@ def ring_point(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: f
     The ring is sampled, every local minimum of the 2D distance refined (bounded scalar search on the angle), and
     the side picked among the minima within ``tol_px`` of the best (:func:`_pick_side`).
     """
-    n = _unit(outer - base)
-    d = float(np.linalg.norm(outer - base))
-    if d < 1e-12 or not n.any():
-        return current
-    a = (l1 * l1 - l2 * l2 + d * d) / (2 * d)
-    r = float(np.sqrt(max(l1 * l1 - a * a, 0.0)))
-    c = base + a * n
-    e1 = _unit((current - c) - np.dot(current - c, n) * n)
-    if not e1.any():
-        e1 = _unit(np.cross(n, [1.0, 0, 0]) if abs(n[0]) < 0.9 else np.cross(n, [0, 1.0, 0]))
-    e2 = np.cross(n, e1)
+    cands = _ring_candidates(view, base, outer, l1, l2, current, target_px, samples)
+    return _pick_side(view, cands, base, start_rel_depth, tol_px) if cands else current
+
+
+def _ring_candidates(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: float, current: FloatArray,
+                     target_px: FloatArray, samples: int = 720) -> list[tuple[float, FloatArray]]:
+    """(2D distance to ``target_px``, point) of every local minimum of the ring's projected distance, refined."""
+    ring = _ring(base, outer, l1, l2, current)
+    if ring is None:
+        return []
+    c, r, _, e1, e2 = ring
 
     def point(phi: FloatArray | float) -> FloatArray:
         phi = np.asarray(phi, float)[..., None]
@@ -172,7 +188,7 @@ def ring_point(view: View, base: FloatArray, outer: FloatArray, l1: float, l2: f
                               options={"xatol": 1e-12})
         phi = _gauss_newton_angle(lambda a: view.project(point(a)) - target_px, float(res.x))
         cands.append((float(np.sqrt(dist2(phi))), point(phi)))
-    return _pick_side(view, cands, base, start_rel_depth, tol_px)
+    return cands
 
 
 def _gauss_newton_angle(residual: Callable[[float], FloatArray], phi: float, steps: int = 4) -> float:
@@ -297,3 +313,181 @@ def drag_joint(model: BodyModel, start: Pose, view: View, joint: int, target_px:
     reach = float(np.linalg.norm(P[first] - P[base]) + np.linalg.norm(P[joint] - P[first]))
     wanted = view_plane_point(view, P[joint], target_px)
     return two_bone(model, start, first, reachable_target(view, P[base], wanted, target_px, reach))
+
+
+# --- depth tools: the flip, 3D targets (side / top views, other cameras) and the torso ----------------------------
+def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: float = 2.0) -> Pose:
+    """The other side of the joint's constraint, at the same image position.
+
+    First-level joints take the other point of their ring (the parent and the second-level child stay);
+    second-level joints and end-effectors the other intersection of their pixel's ray with the sphere of the
+    bone around the parent (the parent's rotation turns; the joint's children follow it). Bone lengths are kept
+    exactly (every change is a rotation). Where no other side exists within ``tol_px`` (the ray grazes the sphere,
+    the ring's projection has a single nearest point), the pose is returned unchanged.
+    """
+    cls = JOINT_CLASS[joint]
+    if cls is JointClass.FIXED:
+        raise ValueError(f"joint {JOINTS[joint]!r} is fixed-based: it has no other side to flip to")
+    P, _ = pose.fk(model)
+    parent = parent_of(joint)
+    px = view.project(P[joint])
+    if cls is JointClass.FIRST_LEVEL:
+        outer = SECOND_OF[joint]
+        l1 = float(np.linalg.norm(P[joint] - P[parent]))
+        l2 = float(np.linalg.norm(P[outer] - P[joint]))
+        cands = [p for d, p in _ring_candidates(view, P[parent], P[outer], l1, l2, P[joint], px) if d <= tol_px]
+        if not cands:
+            return pose
+        new = max(cands, key=lambda p: float(np.linalg.norm(p - P[joint])))
+        if np.linalg.norm(new - P[joint]) < 1e-6:
+            return pose
+        flipped = _swing(model, pose, parent, P[joint], new)
+        return _swing(model, flipped, joint, flipped.fk(model)[0][outer], P[outer])
+    o, u = view.ray(px)
+    radius = float(np.linalg.norm(P[joint] - P[parent]))
+    w = o - P[parent]
+    b = float(np.dot(u, w))
+    disc = b * b - (float(np.dot(w, w)) - radius * radius)
+    if disc <= 0:
+        return pose
+    pts = [o + (-b - np.sqrt(disc)) * u, o + (-b + np.sqrt(disc)) * u]
+    new = max(pts, key=lambda p: float(np.linalg.norm(p - P[joint])))
+    return _swing(model, pose, parent, P[joint], new)
+
+
+def place_joint(model: BodyModel, start: Pose, joint: int, target: FloatArray) -> Pose:
+    """Move ``joint`` to the point of its constraint nearest a 3D ``target`` (3,).
+
+    The operation behind depth drags in the side and top views and drags in other cameras: end-effectors take the
+    sphere's point towards the target, first-level joints the ring's nearest point (parent and second-level child
+    stay), second-level joints two-bone IK (clipped to the chain's reach).
+    """
+    target = np.asarray(target, float)
+    cls = JOINT_CLASS[joint]
+    if cls is JointClass.FIXED:
+        raise ValueError(f"joint {JOINTS[joint]!r} is fixed-based: it moves with the torso (place_torso)")
+    P, _ = start.fk(model)
+    parent = parent_of(joint)
+    if cls is JointClass.END_EFFECTOR:
+        d = _unit(target - P[parent])
+        if not d.any():
+            return start
+        return _swing(model, start, parent, P[joint], P[parent] + d * float(np.linalg.norm(P[joint] - P[parent])))
+    if cls is JointClass.FIRST_LEVEL:
+        outer = SECOND_OF[joint]
+        ring = _ring(P[parent], P[outer], float(np.linalg.norm(P[joint] - P[parent])),
+                     float(np.linalg.norm(P[outer] - P[joint])), P[joint])
+        if ring is None:
+            return start
+        c, r, n, e1, _ = ring
+        v = (target - c) - np.dot(target - c, n) * n
+        new = c + r * (_unit(v) if np.linalg.norm(v) > 1e-9 else e1)
+        pose = _swing(model, start, parent, P[joint], new)
+        return _swing(model, pose, joint, pose.fk(model)[0][outer], P[outer])
+    return two_bone(model, start, parent, target)
+
+
+def at_depth(view: View, px: FloatArray, depth: float) -> FloatArray:
+    """The point (3,) that projects to ``px`` at ``depth`` along the view (depth is affine along a ray)."""
+    o, u = view.ray(np.asarray(px, float))
+    d0 = float(view.depth(o))
+    slope = float(view.depth(o + u)) - d0
+    return o + (float(depth) - d0) / slope * u
+
+
+def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: float) -> Pose:
+    """A drag in the side or top view: ``joint`` moved along the view's depth axis to ``depth``, image position kept.
+
+    The target keeps the joint's pixel in ``view``; the constraint then takes its nearest point
+    (:func:`place_joint`): second-level joints reach it exactly when within the chain's reach, sphere and ring
+    points as near as their bone lengths allow.
+    """
+    P, _ = start.fk(model)
+    return place_joint(model, start, joint, at_depth(view, view.project(P[joint]), depth))
+
+
+def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> FloatArray:
+    """(3,) the point nearest (least squares) the rays of one click in each of two or more views."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for view, px in zip(views, pixels, strict=True):
+        o, u = view.ray(np.asarray(px, float))
+        M = np.eye(3) - np.outer(u, u)
+        A += M
+        b += M @ o
+    return np.asarray(np.linalg.solve(A, b), float)
+
+
+#: The torso's body points the torso placement matches (hips and shoulders; none of them has a handle).
+TORSO = tuple(JOINTS.index(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder"))
+
+
+def place_torso(model: BodyModel, pose: Pose, targets: FloatArray, points: tuple[int, ...] = TORSO) -> Pose:
+    """Turn and move the whole body rigidly so that its torso points best match 3D ``targets`` (len(points), 3).
+
+    Least squares over rotations and translations (Kabsch); the body's own joint angles are kept. Calibrated
+    sessions get the targets from clicks in two views (:func:`triangulate_clicks`); fixed-based joints have no
+    handle, so this is how they are corrected.
+    """
+    P, _ = pose.fk(model)
+    src, dst = P[list(points)], np.asarray(targets, float)
+    ok = np.isfinite(dst).all(-1)
+    if ok.sum() < 3:
+        raise ValueError(f"place_torso needs at least 3 finite targets, got {int(ok.sum())}")
+    cs, cd = src[ok].mean(0), dst[ok].mean(0)
+    U, _, Vt = np.linalg.svd((dst[ok] - cd).T @ (src[ok] - cs))
+    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(U @ Vt)))])
+    Q = U @ D @ Vt
+    local = pose.local.copy()
+    local[0] = Q @ local[0]
+    return Pose(local, Q @ (pose.root - cs) + cd)
+
+
+def mirror_in_depth(model: BodyModel, pose: Pose, view: View) -> Pose:
+    """The whole body turned to its depth-mirrored attitude about the pelvis (the torso's Necker reversal).
+
+    With S the reflection along the viewing direction at the pelvis, the root's rotation G becomes S G S: a
+    planar torso (hips and shoulders) then projects (weak perspective: exactly) as before, with its near and far
+    sides exchanged. The joint angles are kept.
+    """
+    P, R = pose.fk(model)
+    d = view.view_direction(P[0])
+    S = np.eye(3) - 2.0 * np.outer(d, d)
+    Q = S @ R[0] @ S @ R[0].T  # the world rotation taking G to S G S
+    local = pose.local.copy()
+    local[0] = Q @ local[0]
+    return Pose(local, pose.root)
+
+
+def place_torso_2d(model: BodyModel, pose: Pose, view: View, targets_px: FloatArray,
+                   points: tuple[int, ...] = TORSO, mirrored: bool = False) -> Pose:
+    """Turn and move the whole body rigidly so that its torso points project onto ``targets_px`` (len(points), 2).
+
+    The one-view form of :func:`place_torso` (the four torso corners dragged in the image): least squares over the
+    root's rotation and position from the current pose (``mirrored``: from its depth mirror,
+    :func:`mirror_in_depth`: the other side of the torso's depth ambiguity), the body's own joint angles kept.
+    Under weak perspective the depth of the root is free (it does not change the image) and stays.
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    targets_px = np.asarray(targets_px, float)
+    ok = np.isfinite(targets_px).all(-1)
+    if ok.sum() < 3:
+        raise ValueError(f"place_torso_2d needs at least 3 finite targets, got {int(ok.sum())}")
+    if mirrored:
+        pose = mirror_in_depth(model, pose, view)
+    P, _ = pose.fk(model)
+    c = P[0]
+    rel = P[list(points)][ok] - c
+
+    def moved(x: FloatArray) -> FloatArray:
+        return np.asarray(Rotation.from_rotvec(x[:3]).apply(rel) + c + x[3:], float)
+
+    def residual(x: FloatArray) -> FloatArray:
+        return np.asarray((view.project(moved(x)) - targets_px[ok]).ravel(), float)
+
+    sol = least_squares(residual, np.zeros(6), method="trf", x_scale=np.r_[np.full(3, 0.1), np.full(3, 0.1)])
+    Q = Rotation.from_rotvec(sol.x[:3]).as_matrix()
+    local = pose.local.copy()
+    local[0] = Q @ local[0]
+    return Pose(local, c + sol.x[3:] + Q @ (pose.root - c))

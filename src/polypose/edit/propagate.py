@@ -1,32 +1,41 @@
 """Temporal propagation (iPose §5.4, Eq. 3): carry an edit at frame t_f into the next τ frames.
 
-1. The handles of the edited frame (the projections of the 15 handle joints, which the user just set) are tracked
-   into frames t_f+1 … t_f+τ: :class:`LucasKanadeTracker` (OpenCV pyramidal Lucas–Kanade, frame to frame, with a
-   forward–backward check; there is no CoTracker model offline) or any :class:`PointTracker`.
-2. For those frames, pose corrections Δθ_p (24 x 3 axis-angle, added to θ_p) and camera corrections minimise
+What is carried is the *correction* — the change the user made at t_f, not t_f's pose: a person who moves keeps
+moving. With ``base`` the track before the user's hand edits:
 
-   Σ_p Σ_i ‖Π_p(J(θ_p + Δθ_p))_i − x_{p,i}‖² + λ_smooth Σ_p ‖θ'_p − θ'_{p+1}‖² + λ_s Σ_p ‖Δs_p‖² + λ_t Σ_p ‖Δt_p‖²
+1. The correction at t_f: per joint the local rotation change ``δ_j = log(L_j(t_f) L_j^base(t_f)ᵀ)``, and the
+   change of the root position (multi-view / pinhole) or of the weak camera (monocular).
+2. Frames t_f+k, k = 1 … τ, start from their base pose with the correction faded by ``w_k`` (a half cosine from 1 at
+   t_f to 0 at t_f+τ+1): ``L_j = exp(w_k δ_j) L_j^base``, so frame t_f+τ+1 joins without a jump.
+3. Eq. 3 then refines them on tracked points: the handles of the edited frame followed into the window by a
+   :class:`PointTracker` (default :class:`DetectionOffsetTracker`: each frame's own detections shifted by the
+   user's 2D correction at t_f, faded the same way; or :class:`LucasKanadeTracker` on the video), minimising
 
-   (residuals in px, angles in rad, t in model metres; λ = 100 each, as the paper). Monocular: Δs_p, Δt_p are the
-   weak camera's (2 + 2); multi-view: Δt_p is the root position (3) and there is no Δs. The smoothness pairs are
-   (t_f, t_f+1) … (t_f+τ−1, t_f+τ): the edited frame is held fixed and anchors the chain. The paper's sum also
-   links t_f+τ to the unedited frame after it; we leave that pair out (option ``link_after``), because the frames
-   after the window keep the very errors the edit fixes.
-3. Gauss–Newton with Levenberg–Marquardt damping on the sparse problem (per-frame Jacobian blocks by batched
-   finite differences, one batched forward kinematics for all frames and parameters).
+   Σ_p Σ_i ‖Π_p(J(θ_p + Δθ_p))_i − x_{p,i}‖² + λ_smooth Σ_p ‖Δθ_p − Δθ_{p+1}‖² + λ_s Σ_p ‖Δs_p‖² + λ_t Σ_p ‖Δt_p‖²
 
-Tracks lost by the forward–backward check leave their joint out of that frame's data term.
+   (residuals in px, angles in rad, t in model metres; λ = 100 each, as the paper). The smoothness acts on the
+   refinement Δθ over the faded start, with Δθ = 0 at t_f and at t_f+τ+1: it keeps each frame's own motion where
+   the paper's smoothness of θ' itself (``carry=False``, kept for comparison) pulls every frame towards t_f's
+   pose — a raised arm stayed raised while the person moved on. Monocular: Δs_p, Δt_p are the weak camera's
+   (2 + 2); multi-view: Δt_p is the root position (3) and there is no Δs.
+4. A frame whose 2D error against its own detections (``detections_px``) is worse after than before is left as it
+   was and reported (``PropagateResult.refused``); the per-frame errors are in the result.
+
+Gauss–Newton with Levenberg–Marquardt damping on the sparse problem (per-frame Jacobian blocks by batched finite
+differences, one batched forward kinematics for all frames and parameters). Tracks lost by the tracker leave their
+joint out of that frame's data term.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import cv2
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import NDArray
 from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation
 
@@ -82,21 +91,47 @@ class LucasKanadeTracker:
         return out, valid
 
 
+def fade(n_frames: int) -> FloatArray:
+    """(n_frames,) weights of the correction in frames t_f+1 … t_f+n: a half cosine from 1 (t_f) to 0 (t_f+n+1)."""
+    k = np.arange(1, n_frames + 1)
+    return np.asarray(0.5 * (1.0 + np.cos(np.pi * k / (n_frames + 1))), float)
+
+
 @dataclass
 class DetectionOffsetTracker:
-    """The user's correction carried along the detector's own 2D joints: ``x_p = d_p + (x_tf − d_tf)``.
+    """The user's correction carried along the detector's own 2D joints: ``x_p = d_p + w_p (x_tf − d_tf)``.
 
     ``detections_px`` (T, N, 2) are the detector's positions of the same N handle joints (NaN where it has none).
-    On the Pose2Sim demo this drifts half as much as Lucas–Kanade on joint centres (bench/RESULTS_edit.md), which
-    has no texture of its own to follow.
+    ``faded``: the offset fades with :func:`fade` over the window (the default; propagation fades the correction
+    the same way), else it is carried whole. On the Pose2Sim demo this drifts half as much as Lucas–Kanade on
+    joint centres (bench/RESULTS_edit.md), which has no texture of its own to follow.
     """
 
     detections_px: FloatArray
+    faded: bool = True
 
     def track(self, start: int, points_px: FloatArray, n_frames: int) -> tuple[FloatArray, np.ndarray]:
-        """The detections of the following frames, shifted by the correction at ``start``."""
+        """The detections of the following frames, shifted by the (faded) correction at ``start``."""
         d = np.asarray(self.detections_px, float)
-        p = d[start + 1:start + 1 + n_frames] + (np.asarray(points_px, float) - d[start])
+        offset = np.asarray(points_px, float) - d[start]
+        follow = d[start + 1:start + 1 + n_frames]
+        w = fade(n_frames)[:len(follow), None, None] if self.faded else np.ones((len(follow), 1, 1))
+        p = follow + w * np.where(np.isfinite(offset), offset, 0.0)
+        return p, np.isfinite(p).all(-1)
+
+    def between(self, track: BodyTrack, start: int, n_frames: int, joints: tuple[int, ...] = HANDLES,
+                camera: int = 0) -> tuple[FloatArray, np.ndarray]:
+        """Like :meth:`track`, the offset blended with the frame after the window's (``track``'s handles there)."""
+        d = np.asarray(self.detections_px, float)
+
+        def offset(t: int) -> FloatArray:
+            o = handle_positions(track, t, joints, camera) - d[t]
+            return np.where(np.isfinite(o), o, 0.0)
+
+        end = start + n_frames + 1
+        w = fade(n_frames)[:, None, None]
+        off_end = offset(end) if end < len(d) else 0.0
+        p = d[start + 1:start + 1 + n_frames] + w * offset(start) + (1 - w) * off_end
         return p, np.isfinite(p).all(-1)
 
 
@@ -120,20 +155,33 @@ class PropagateOptions:
     lambda_s: float = 100.0
     lambda_t: float = 100.0
     lambda_theta: float = 0.0  # not in the paper: a pull of each Δθ to 0 (see bench/RESULTS_edit.md)
-    link_after: bool = False
+    link_after: bool = False  # carry=False only: the paper's pair (t_f+τ, t_f+τ+1)
+    carry: bool = True  # carry the correction (module docstring); False: the paper's smoothness of θ' itself
+    depth_keep_px_per_m: float = 1000.0  # carrying: each handle's depth relative to the pelvis kept (px per m)
     iterations: int = 10
     step: float = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
 class PropagateResult:
-    """The track after propagation, the frame indices changed, the data term before/after (mean px), tracks kept."""
+    """What a propagation did.
+
+    ``track`` after it; ``frames`` the frame indices changed; ``error_before_px`` / ``error_after_px`` the data
+    term (mean px against the tracked points); ``tracked_fraction`` of the tracks kept; ``window`` the frame indices
+    considered; ``refused`` those left unchanged because their 2D error against their own detections would have
+    grown; ``detection_error_before_px`` / ``_after_px`` (len(window),) that error per frame of the window (mean
+    over the handles detected; NaN without detections), after = as the frame is now.
+    """
 
     track: BodyTrack
     frames: np.ndarray
     error_before_px: float
     error_after_px: float
     tracked_fraction: float
+    window: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    refused: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    detection_error_before_px: FloatArray = field(default_factory=lambda: np.zeros(0))
+    detection_error_after_px: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def handle_positions(track: BodyTrack, t: int, joints: tuple[int, ...] = HANDLES, camera: int = 0) -> FloatArray:
@@ -142,15 +190,70 @@ def handle_positions(track: BodyTrack, t: int, joints: tuple[int, ...] = HANDLES
     return track.view(t, camera).project(P[list(joints)])
 
 
+def _correction(track: BodyTrack, base: BodyTrack, t: int) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    """Frame t's correction: per-joint rotation vectors (24, 3), root change (3,), weak-camera change (4,) or None."""
+    delta = Rotation.from_matrix(track.local[t] @ np.swapaxes(base.local[t], -1, -2)).as_rotvec()
+    weak = track.weak[t] - base.weak[t] if track.weak is not None and base.weak is not None else None
+    return delta, track.root[t] - base.root[t], weak
+
+
+def carry_correction(track: BodyTrack, base: BodyTrack, t_f: int, idx: NDArray[np.intp], weights: FloatArray
+                     ) -> BodyTrack:
+    """Frames ``idx`` set to their ``base`` pose with the corrections (``track`` against ``base``) carried.
+
+    The correction of t_f weighs ``w`` and that of the frame after the window (zero when it was never edited)
+    ``1 − w``: per joint ``L_j = exp(w δ_j(t_f) + (1 − w) δ_j(end)) L_j^base``; the root position (or the weak
+    camera) likewise. A window that ends at a frame edited by hand joins it without a jump.
+    """
+    w = np.asarray(weights, float)[:, None]
+    start = _correction(track, base, t_f)
+    end_t = int(idx[-1]) + 1
+    end = _correction(track, base, end_t) if end_t < track.n_frames else (
+        np.zeros((24, 3)), np.zeros(3), None if start[2] is None else np.zeros(4))
+    rot = w[:, None] * start[0][None] + (1 - w[:, None]) * end[0][None]  # (n, 24, 3)
+    corr = Rotation.from_rotvec(rot.reshape(-1, 3)).as_matrix().reshape(len(idx), 24, 3, 3)
+    local = corr @ base.local[idx]
+    root = base.root[idx] + w * start[1] + (1 - w) * end[1]
+    weak = None
+    if base.weak is not None and start[2] is not None and end[2] is not None:
+        weak = base.weak[idx] + w * start[2] + (1 - w) * end[2]
+    return track.with_frames(idx, local, root, weak)
+
+
+def detection_errors(track: BodyTrack, idx: NDArray[np.intp], detections_px: FloatArray | None,
+                     joints: tuple[int, ...] = HANDLES, camera: int = 0) -> FloatArray:
+    """(len(idx),) mean px distance of the handles' projections to the frames' own detections (NaN: none)."""
+    out = np.full(len(idx), np.nan)
+    if detections_px is None:
+        return out
+    for k, t in enumerate(idx):
+        e = np.linalg.norm(handle_positions(track, int(t), joints, camera) - detections_px[t], axis=-1)
+        if np.isfinite(e).any():
+            out[k] = float(np.nanmean(e))
+    return out
+
+
 def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joints: tuple[int, ...] = HANDLES,
-              options: PropagateOptions | None = None, camera: int = 0) -> PropagateResult:
-    """Eq. 3 over frame indices t_f+1 … t_f+τ (clipped to the sequence) from the edited frame t_f."""
+              options: PropagateOptions | None = None, camera: int = 0, base: BodyTrack | None = None,
+              detections_px: FloatArray | None = None) -> PropagateResult:
+    """Eq. 3 over frame indices t_f+1 … t_f+τ (clipped to the sequence) from the edited frame t_f.
+
+    ``base``: the track before the user's hand edits (default ``track``: nothing to carry, Eq. 3 alone);
+    ``detections_px`` (T, len(joints), 2): the frames' own detections, for the refusal rule (module docstring).
+    """
     opts = options or PropagateOptions()
     tau = min(int(tau), track.n_frames - 1 - t_f)
     if tau <= 0:
         return PropagateResult(track, np.zeros(0, int), float("nan"), float("nan"), 0.0)
-    targets, valid = tracker.track(t_f, handle_positions(track, t_f, joints, camera), tau)
-    problem = _Problem(track, t_f, tau, list(joints), targets, valid, opts, camera)
+    idx = np.arange(t_f + 1, t_f + 1 + tau)
+    start = track
+    if opts.carry:
+        start = carry_correction(track, base if base is not None else track, t_f, idx, fade(tau))
+    if isinstance(tracker, DetectionOffsetTracker) and opts.carry and tracker.faded:
+        targets, valid = tracker.between(track, t_f, tau, joints, camera)
+    else:
+        targets, valid = tracker.track(t_f, handle_positions(track, t_f, joints, camera), tau)
+    problem = _Problem(start, t_f, tau, list(joints), targets, valid, opts, camera)
     x = np.zeros(problem.n)
     r = problem.residual(x)
     before = problem.data_error(x)
@@ -171,10 +274,29 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
                 break
         if mu > 1e8 or np.linalg.norm(dx) < 1e-8 or cost - float(r @ r) < 1e-4 * cost:
             break
-    idx = np.arange(t_f + 1, t_f + 1 + tau)
     local, root, weak = problem.unpack(x)
-    new = track.with_frames(idx, local, root, weak)
-    return PropagateResult(new, idx, before, problem.data_error(x), float(valid.mean()))
+    new = start.with_frames(idx, local, root, weak)
+    # the refusal rule: against each frame's detections, shifted by the user's correction where the tracker
+    # carries it (the user moved the keyframe away from a detector they judged wrong; Pose2Sim demo cam01: the
+    # detections lie 8-19 px from the 4-camera reference)
+    if detections_px is not None and isinstance(tracker, DetectionOffsetTracker):
+        full = np.full((track.n_frames, len(joints), 2), np.nan)
+        full[idx] = np.where(valid[..., None], targets, np.nan)
+        judge: FloatArray | None = full
+    else:
+        judge = detections_px
+    ok_before = detection_errors(track, idx, judge, joints, camera)
+    ok_after = detection_errors(new, idx, judge, joints, camera)
+    worse = ok_after > ok_before  # NaN (no detections) compares False: kept
+    if worse.any():
+        keep = idx[worse]
+        new = new.with_frames(keep, track.local[keep], track.root[keep],
+                              track.weak[keep] if track.weak is not None else None)
+    det_before = detection_errors(track, idx, detections_px, joints, camera)
+    det_after = detection_errors(new, idx, detections_px, joints, camera)
+    changed = idx[~worse]
+    return PropagateResult(new, changed, before, problem.data_error(x), float(valid.mean()), idx, idx[worse],
+                           det_before, det_after)
 
 
 class _Problem:
@@ -190,12 +312,15 @@ class _Problem:
         self.theta = Rotation.from_matrix(track.local[idx].reshape(-1, 3, 3)).as_rotvec().reshape(tau, 72)
         self.theta_f = Rotation.from_matrix(track.local[t_f]).as_rotvec().ravel()
         self.theta_after = (Rotation.from_matrix(track.local[t_f + tau + 1]).as_rotvec().ravel()
-                            if opts.link_after and t_f + tau + 1 < track.n_frames else None)
+                            if opts.link_after and not opts.carry and t_f + tau + 1 < track.n_frames else None)
         self.root = track.root[idx]
         self.weak = track.weak[idx] if track.weak is not None else None
         self.nc = 4 if self.weak is not None else 3
         self.k = 72 + self.nc
         self.n = tau * self.k
+        self.depth0: FloatArray | None = None
+        if opts.carry and opts.depth_keep_px_per_m > 0:
+            self.depth0 = self._points(np.zeros((tau, 1, self.k)))[1][:, 0]
         self.J_prior = self._prior_jacobian()  # the smoothness and magnitude terms are linear: built once
 
     def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
@@ -205,8 +330,8 @@ class _Problem:
             return local, self.root, self.weak + X[:, 72:]
         return local, self.root + X[:, 72:], None
 
-    def _project(self, X: FloatArray) -> FloatArray:
-        """(τ, B, N, 2) projections for parameter sets X (τ, B, k)."""
+    def _points(self, X: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(τ, B, N, 2) projections and (τ, B, N) depths relative to the pelvis, for parameter sets X (τ, B, k)."""
         tau, B = X.shape[:2]
         theta = self.theta[:, None] + X[..., :72]
         L = Rotation.from_rotvec(theta.reshape(-1, 3)).as_matrix().reshape(tau * B, 24, 3, 3)
@@ -214,17 +339,31 @@ class _Problem:
             root = np.repeat(self.root, B, axis=0)
         else:
             root = (self.root[:, None] + X[..., 72:]).reshape(-1, 3)
-        P = forward_kinematics(self.model, L, root)[0][:, self.joints].reshape(tau, B, len(self.joints), 3)
+        allp = forward_kinematics(self.model, L, root)[0]
+        P = allp[:, self.joints].reshape(tau, B, len(self.joints), 3)
+        pelvis = allp[:, 0].reshape(tau, B, 1, 3)
         if self.weak is not None:
             w = self.weak[:, None] + X[..., 72:]  # (τ, B, 4)
             t, s = w[..., None, :2], w[..., None, 2:]
-            return ((P[..., :2] + t) * s + 1.0) * (self.track.image_size[0] / 2.0)
+            return ((P[..., :2] + t) * s + 1.0) * (self.track.image_size[0] / 2.0), P[..., 2] - pelvis[..., 2]
         view = self.track.view(0, self.camera)
-        return view.project(P)
+        return view.project(P), view.depth(P) - view.depth(pelvis)
+
+    def _project(self, X: FloatArray) -> FloatArray:
+        """(τ, B, N, 2) projections for parameter sets X (τ, B, k)."""
+        return self._points(X)[0]
+
+    def _block(self, X: FloatArray) -> FloatArray:
+        """(τ, B, R) each frame's data residuals: 2D (px) and, carrying, the depth kept (px per m)."""
+        proj, depth = self._points(X)
+        r2 = ((proj - self.targets[:, None]) * self.valid[:, None, :, None]).reshape(*proj.shape[:2], -1)
+        if self.depth0 is None:
+            return r2
+        rd = self.opts.depth_keep_px_per_m * (depth - self.depth0[:, None])
+        return np.concatenate([r2, rd], axis=-1)
 
     def data_residual(self, x: FloatArray) -> FloatArray:
-        proj = self._project(x.reshape(self.tau, 1, self.k))[:, 0]
-        return ((proj - self.targets) * self.valid[..., None]).ravel()
+        return self._block(x.reshape(self.tau, 1, self.k))[:, 0].ravel()
 
     def data_error(self, x: FloatArray) -> float:
         proj = self._project(x.reshape(self.tau, 1, self.k))[:, 0]
@@ -233,8 +372,12 @@ class _Problem:
 
     def _prior(self, x: FloatArray) -> FloatArray:
         X = x.reshape(self.tau, self.k)
-        th = self.theta + X[:, :72]
-        chain = np.vstack([self.theta_f, th] + ([self.theta_after] if self.theta_after is not None else []))
+        if self.opts.carry:  # the refinement is smooth, 0 at t_f and at t_f+τ+1
+            zero = np.zeros((1, 72))
+            chain = np.vstack([zero, X[:, :72], zero])
+        else:
+            th = self.theta + X[:, :72]
+            chain = np.vstack([self.theta_f, th] + ([self.theta_after] if self.theta_after is not None else []))
         smooth = np.sqrt(self.opts.lambda_smooth) * np.diff(chain, axis=0).ravel()
         cam = X[:, 72:]
         if self.weak is not None:
@@ -252,15 +395,15 @@ class _Problem:
         X = x.reshape(self.tau, 1, self.k)
         h = self.opts.step
         Xs = np.concatenate([X, X + h * np.eye(self.k)[None]], axis=1)  # (τ, 1 + k, k)
-        proj = self._project(Xs)  # (τ, 1 + k, N, 2)
-        d = (proj[:, 1:] - proj[:, :1]) / h * self.valid[:, None, :, None]  # (τ, k, N, 2)
-        blocks = [d[p].reshape(self.k, -1).T for p in range(self.tau)]
+        res = self._block(Xs)  # (τ, 1 + k, R)
+        d = (res[:, 1:] - res[:, :1]) / h  # (τ, k, R)
+        blocks = [d[p].T for p in range(self.tau)]
         J_data = sp.block_diag(blocks, format="csr")
         return sp.vstack([J_data, self.J_prior], format="csr")
 
     def _prior_jacobian(self) -> sp.csr_matrix:
         tau, k = self.tau, self.k
-        n_pairs = tau + (1 if self.theta_after is not None else 0)
+        n_pairs = tau + (1 if self.theta_after is not None or self.opts.carry else 0)
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         vals: list[np.ndarray] = []

@@ -23,13 +23,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from ..body.model import JOINTS
+from ..body.model import JOINTS, PARENTS
 from ..conventions import FloatArray
 from ..metrics import pa_mpjpe
-from .pose import HANDLES
+from .pose import HANDLES, TORSO, parent_of
 from .propagate import PointTracker, PropagateOptions
 from .session import EditSession
+
+
+def _depth_in_tree(j: int) -> int:
+    d = 0
+    while j > 0:
+        j = parent_of(j) if j >= 24 else int(PARENTS[j])
+        d += 1
+    return d
+
 
 #: Body points compared (the skeleton joints both sides have): hips, knees, ankles, shoulders, elbows, wrists,
 #: neck, head.
@@ -38,9 +48,23 @@ EVAL_POINTS = tuple(JOINTS.index(n) for n in (
     "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "neck", "head"))
 
 
+#: The scripted users and what each may know of the reference (``--user``).
+USERS = {
+    "2d": "clicks each handle's image position (the reference's projection + click noise)",
+    "2d+order": "2d, and knows for each handle whether the joint is nearer the camera than its parent (where the "
+                "two differ by more than order_min_cm); flips the joint when the model disagrees",
+    "2d+side": "2d+order, and drags each handle in the side view to the reference's depth relative to the pelvis "
+               "plus Gaussian noise of depth_noise_cm",
+}
+
+
 @dataclass(frozen=True)
 class ScriptedUserOptions:
-    """The scripted user's habits."""
+    """The scripted user's abilities and habits.
+
+    ``user`` is one of :data:`USERS`; clicks in several views come from the session's cameras
+    (:func:`run_scripted_user`'s ``views``).
+    """
 
     keyframe_every: int = 10
     drags_per_keyframe: int = 6
@@ -48,6 +72,17 @@ class ScriptedUserOptions:
     snap: bool = True
     propagate: bool = True
     align_box: bool = True  # weak-perspective sessions only (camera mode)
+    user: str = "2d+order"
+    click_noise_px: float = 2.0
+    order_min_cm: float = 5.0  # nearer than 5 cm in depth, a person cannot tell which joint is in front
+    depth_noise_cm: float = 5.0
+    flips_per_keyframe: int = 8
+    torso: bool = True  # drag the torso's four corners first (the body turned and moved rigidly onto them)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.user not in USERS:
+            raise ValueError(f"unknown scripted user {self.user!r}: choose one of {', '.join(USERS)}")
 
 
 @dataclass
@@ -87,7 +122,7 @@ class ScriptedUserReport:
                 "error_2d_after_px": round(self.error_2d_after_px, 1),
                 "keyframe_error_2d_before_px": round(self.keyframe_error_2d_before_px, 1),
                 "keyframe_error_2d_after_px": round(self.keyframe_error_2d_after_px, 1), "frames": self.n_frames,
-                **self.extra}
+                **{k: (round(v, 1) if isinstance(v, float) else v) for k, v in self.extra.items()}}
 
 
 def pose_errors_mm(pred_cam: FloatArray, ref_cam: FloatArray) -> tuple[float, float]:
@@ -95,17 +130,19 @@ def pose_errors_mm(pred_cam: FloatArray, ref_cam: FloatArray) -> tuple[float, fl
     p = pred_cam - pred_cam[:, :1]
     r = ref_cam - ref_cam[:, :1]
     ok = np.isfinite(r[:, list(EVAL_POINTS)]).all((1, 2)) & np.isfinite(p[:, list(EVAL_POINTS)]).all((1, 2))
+    if not ok.any():
+        return float("nan"), float("nan")
     e = np.linalg.norm(p[ok][:, list(EVAL_POINTS)] - r[ok][:, list(EVAL_POINTS)], axis=-1)
     return float(e.mean() * 1e3), pa_mpjpe(p[ok][:, list(EVAL_POINTS)], r[ok][:, list(EVAL_POINTS)]) * 1e3
 
 
-def _handle_errors(session: EditSession, t: int, ref_px: FloatArray) -> FloatArray:
+def _handle_errors(session: EditSession, t: int, ref_px: FloatArray, camera: int = 0) -> FloatArray:
     """(15,) px error of every handle against the reference (NaN where the reference lacks it)."""
-    return np.linalg.norm(session.handles_px(t) - ref_px[t, list(HANDLES)], axis=-1)
+    return np.linalg.norm(session.handles_px(t, camera) - ref_px[t, list(HANDLES)], axis=-1)
 
 
 #: Fixed-based body points the camera-mode alignment matches (no handle moves them): hips and shoulders.
-TORSO_POINTS = tuple(JOINTS.index(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder"))
+TORSO_POINTS = TORSO
 
 
 def _align_box(session: EditSession, t: int, ref_px: FloatArray, min_px: float = 2.0) -> bool:
@@ -134,65 +171,219 @@ def _align_box(session: EditSession, t: int, ref_px: FloatArray, min_px: float =
     return True
 
 
+#: Handles from the torso outwards (a person fixes the elbow before the wrist it carries).
+_OUTWARDS = tuple(sorted(HANDLES, key=lambda j: (_depth_in_tree(j), j)))
+
+
+def _order_disagreements(session: EditSession, t: int, ref_cam: FloatArray, min_m: float) -> list[int]:
+    """Handles whose depth order against their parent differs from the reference's (where it is judgeable)."""
+    pos = session.positions(t)
+    view = session.track.view(t, 0)
+    out = []
+    for j in _OUTWARDS:
+        p = parent_of(j)
+        want = ref_cam[t, j, 2] - ref_cam[t, p, 2]
+        if not np.isfinite(want) or abs(want) < min_m:
+            continue
+        have = float(view.depth(pos[j]) - view.depth(pos[p]))
+        if np.sign(have) != np.sign(want):
+            out.append(j)
+    return out
+
+
+def _torso_order_wrong(session: EditSession, t: int, ref_cam: FloatArray, min_m: float) -> bool:
+    """Whether the body's near and far sides disagree with the reference's.
+
+    Which hip and which shoulder is in front, each judged where the two differ in depth by ``min_m`` or more;
+    False when neither can be judged.
+    """
+    pos = session.positions(t)
+    view = session.track.view(t, 0)
+    votes = 0
+    for a, b in ((TORSO[0], TORSO[1]), (TORSO[2], TORSO[3])):
+        want = ref_cam[t, a, 2] - ref_cam[t, b, 2]
+        if np.isfinite(want) and abs(want) >= min_m:
+            have = float(view.depth(pos[a]) - view.depth(pos[b]))
+            votes += 1 if np.sign(have) != np.sign(want) else -1
+    return votes > 0
+
+
+@dataclass
+class _Counts:
+    drags: int = 0
+    flips: int = 0
+    depth_drags: int = 0
+    placements: int = 0
+    snaps_applied: int = 0
+    snaps_declined: int = 0
+    ms_drag: list[float] = field(default_factory=list)
+    ms_recorded: list[float] = field(default_factory=list)
+    ms_snap: list[float] = field(default_factory=list)
+
+
+def _edit_keyframe_2d(session: EditSession, key: int, ref_px: FloatArray, ref_cam: FloatArray,
+                      opts: ScriptedUserOptions, rng: np.random.Generator, n: _Counts) -> bool:
+    """One keyframe by a user of one view: drags (largest 2D error first), flips (order users), side-view drags."""
+    edited = False
+    flips = 0
+    ordered = opts.user in ("2d+order", "2d+side")
+    torso = ref_px[key, list(TORSO)] + rng.normal(0.0, opts.click_noise_px, (len(TORSO), 2))
+    if opts.torso and np.isfinite(torso).all():
+        session.place_torso_2d(key, torso)
+        n.placements += 1
+        edited = True
+        if ordered and _torso_order_wrong(session, key, ref_cam, opts.order_min_cm / 100.0):
+            session.undo()
+            session.place_torso_2d(key, torso, mirrored=True)
+            n.flips += 1
+    drags = 0
+    while True:
+        if ordered and flips < opts.flips_per_keyframe:
+            wrong = _order_disagreements(session, key, ref_cam, opts.order_min_cm / 100.0)
+            if wrong:
+                session.flip(key, wrong[0])
+                n.flips += 1
+                flips += 1
+                edited = True
+                continue
+        err = _handle_errors(session, key, ref_px)
+        if drags >= opts.drags_per_keyframe or not np.isfinite(err).any() or np.nanmax(err) < opts.stop_px:
+            break
+        j = HANDLES[int(np.nanargmax(err))]
+        target = ref_px[key, j] + rng.normal(0.0, opts.click_noise_px, 2)
+        t0 = time.perf_counter()
+        session.preview_drag(key, j, target)
+        n.ms_drag.append((time.perf_counter() - t0) * 1e3)
+        n.ms_recorded.append(session.drag(key, j, target).ms)
+        n.drags += 1
+        drags += 1
+        edited = True
+        if opts.snap:
+            t0 = time.perf_counter()
+            _, res = session.snap(key, j)
+            n.ms_snap.append((time.perf_counter() - t0) * 1e3)
+            n.snaps_applied += int(res.applied)
+            n.snaps_declined += int(not res.applied)
+    if opts.user == "2d+side":
+        pelvis = JOINTS.index("pelvis")
+        for j in _OUTWARDS:
+            want = ref_cam[key, j, 2] - ref_cam[key, pelvis, 2]
+            if not np.isfinite(want):
+                continue
+            depth = session.depth(key, pelvis) + want + rng.normal(0.0, opts.depth_noise_cm / 100.0)
+            session.drag_depth(key, j, depth)
+            n.depth_drags += 1
+            edited = True
+    return edited
+
+
+def _edit_keyframe_views(session: EditSession, key: int, ref_px: FloatArray, opts: ScriptedUserOptions,
+                         rng: np.random.Generator, n: _Counts) -> bool:
+    """One keyframe by a user who clicks each joint in every calibrated view of the session.
+
+    The torso first (its hips and shoulders clicked in each view: the body placed rigidly on them), then every
+    handle from the torso outwards, twice (a wrist's two-bone solve moves the elbow placed before it).
+    """
+    cams = range(ref_px.shape[0])
+
+    def click(j: int, c: int) -> FloatArray:
+        return ref_px[c, key, j] + rng.normal(0.0, opts.click_noise_px, 2)
+
+    torso = {c: [click(j, c) for j in TORSO] for c in cams}
+    if not all(np.isfinite(np.asarray(v)).all() for v in torso.values()):
+        return False
+    session.place_torso(key, torso)
+    n.placements += 1
+    for _ in range(2):
+        for j in _OUTWARDS:
+            err = max(float(np.nanmax(_handle_errors(session, key, ref_px[c], c)[[HANDLES.index(j)]]))
+                      for c in cams)
+            if not np.isfinite(err) or err < opts.stop_px:
+                continue
+            session.place(key, j, {c: click(j, c) for c in cams})
+            n.placements += 1
+    return True
+
+
 def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_cam: FloatArray,
                       to_camera: Any = None, options: ScriptedUserOptions | None = None,
-                      tracker: PointTracker | None = None) -> ScriptedUserReport:
-    """Edit a monocular session towards a reference and report the figures.
+                      tracker: PointTracker | None = None, views: int = 1) -> ScriptedUserReport:
+    """Edit a session towards a reference and report the figures.
 
-    Edit ``session`` (monocular) towards a reference (body points (T, 25, 2) px in the edited camera, and
-    (T, 25, 3) m in its camera frame); ``to_camera`` maps the session's model points into that frame
-    (default: identity, the monocular model frame is camera-aligned).
+    ``reference_px``: body points (T, 25, 2) px in the edited camera, or (V, T, 25, 2) in the session's first V
+    cameras; ``reference_cam``: (T, 25, 3) m in the edited camera's frame. ``to_camera`` maps the session's model
+    points into that frame (default: identity; the monocular model frame is camera-aligned). ``views`` ≥ 2: the
+    user clicks each joint in that many calibrated views of the session (:func:`_edit_keyframe_views`).
     """
     opts = options or ScriptedUserOptions()
+    rng = np.random.default_rng(opts.seed)
     T = session.track.n_frames
     conv = to_camera or (lambda X: X)
+    ref_views = reference_px if np.ndim(reference_px) == 4 else np.asarray(reference_px)[None]
+    ref_px = ref_views[0]
 
-    def errors() -> tuple[float, float, float]:
+    def errors(frames: NDArray[np.intp] | None = None) -> tuple[float, float, float]:
         pos = session.track.positions()
-        m, pa = pose_errors_mm(conv(pos), reference_cam)
-        e2 = np.nanmean([np.nanmean(_handle_errors(session, t, reference_px)) for t in range(T)])
+        sel = np.arange(T) if frames is None else frames
+        m, pa = pose_errors_mm(conv(pos)[sel], reference_cam[sel])
+        e2 = np.nanmean([np.nanmean(_handle_errors(session, t, ref_px)) for t in sel]) if len(sel) else np.nan
         return m, pa, float(e2)
 
     m0, pa0, e0 = errors()
-    t_drag, t_rec, t_snap, t_prop = [], [], [], []
-    drags = applied = declined = keyframes = 0
+    before_track = session.track
+    t_prop: list[float] = []
+    n = _Counts()
+    keyframes = 0
     key_before, key_after = [], []
+    propagated: list[int] = []
+    refused: list[int] = []
+    edited_keys: list[int] = []
     for key in range(0, T, opts.keyframe_every):
-        key_before.append(float(np.nanmean(_handle_errors(session, key, reference_px))))
+        key_before.append(float(np.nanmean(_handle_errors(session, key, ref_px))))
         edited = False
         if opts.align_box and session.track.weak is not None:
-            edited |= _align_box(session, key, reference_px)
-        for _ in range(opts.drags_per_keyframe):
-            err = _handle_errors(session, key, reference_px)
-            if not np.isfinite(err).any() or np.nanmax(err) < opts.stop_px:
-                break
-            j = HANDLES[int(np.nanargmax(err))]
-            target = reference_px[key, j]
-            t0 = time.perf_counter()
-            session.preview_drag(key, j, target)
-            t_drag.append((time.perf_counter() - t0) * 1e3)
-            t_rec.append(session.drag(key, j, target).ms)
-            drags += 1
-            edited = True
-            if opts.snap:
-                t0 = time.perf_counter()
-                _, res = session.snap(key, j)
-                t_snap.append((time.perf_counter() - t0) * 1e3)
-                applied += int(res.applied)
-                declined += int(not res.applied)
+            edited |= _align_box(session, key, ref_px)
+        if views >= 2:
+            edited |= _edit_keyframe_views(session, key, ref_views[:views], opts, rng, n)
+        else:
+            edited |= _edit_keyframe_2d(session, key, ref_px, reference_cam, opts, rng, n)
         keyframes += int(edited)
-        key_after.append(float(np.nanmean(_handle_errors(session, key, reference_px))))
-        if edited and opts.propagate:
-            tau = min(opts.keyframe_every - 1, T - 1 - key)
+        key_after.append(float(np.nanmean(_handle_errors(session, key, ref_px))))
+        if edited:
+            edited_keys.append(key)
+    if opts.propagate:  # each keyframe into the frames up to the next (whose correction the window ends on)
+        for a, b in zip(edited_keys, [*edited_keys[1:], None], strict=True):
+            tau = (b - a - 1) if b is not None else min(opts.keyframe_every - 1, T - 1 - a)
             if tau > 0:
-                t_prop.append(session.propagate(key, tau, tracker).ms)
+                out = session.propagate(a, tau, tracker)
+                t_prop.append(out.ms)
+                propagated += [int(f) for f in out.frames]
+                refused += [int(f) for f in out.details.get("refused", [])]
     m1, pa1, e1 = errors()
+    idx = np.asarray(sorted(set(propagated)), np.intp)
+    now = session.track
+    session.track = before_track  # measure the propagated frames as they were before any edit
+    mp0 = errors(idx)[0] if len(idx) else float("nan")
+    session.track = now
+    mp1 = errors(idx)[0] if len(idx) else float("nan")
+    keys = np.arange(0, T, opts.keyframe_every)
+    session.track = before_track
+    mk0 = errors(keys)[0]
+    session.track = now
+    mk1 = errors(keys)[0]
 
     def med(x: list[float]) -> float:
         return statistics.median(x) if x else float("nan")
 
-    return ScriptedUserReport(m0, m1, pa0, pa1, keyframes, drags, applied, declined, T, med(t_drag), med(t_rec),
-                              med(t_snap), med(t_prop), e0, e1, float(np.mean(key_before)), float(np.mean(key_after)))
+    report = ScriptedUserReport(m0, m1, pa0, pa1, keyframes, n.drags + n.depth_drags + n.placements,
+                                n.snaps_applied, n.snaps_declined, T, med(n.ms_drag), med(n.ms_recorded),
+                                med(n.ms_snap), med(t_prop), e0, e1, float(np.mean(key_before)),
+                                float(np.mean(key_after)))
+    report.extra.update(user=opts.user, flips=n.flips, depth_drags=n.depth_drags, placements=n.placements,
+                        handle_drags=n.drags, propagated_frames=len(idx), refused_frames=len(set(refused)),
+                        mpjpe_propagated_frames_before_mm=mp0, mpjpe_propagated_frames_after_mm=mp1,
+                        mpjpe_keyframes_before_mm=mk0, mpjpe_keyframes_after_mm=mk1)
+    return report
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,18 +404,41 @@ class EditCase:
     reference_px: FloatArray
     reference_cam: FloatArray
     fps: float
+    rig: Any = None
+    reference_world: FloatArray | None = None
+
+    def views_of(self, names: tuple[str, ...]) -> tuple[Any, FloatArray]:
+        """The cameras ``names`` (the edited one first) in the edited camera's frame, and the reference in each.
+
+        Returns a Rig and the reference's projection (V, T, 25, 2) px.
+        """
+        from dataclasses import replace as _replace
+
+        from ..camera import Rig
+
+        if self.rig is None or self.reference_world is None:
+            raise ValueError("this case has no calibrated rig: edits in several views need one")
+        if not names or names[0] != self.camera.name:
+            raise ValueError(f"the first view must be the edited camera {self.camera.name!r}, got {names}")
+        missing = [n for n in names if n not in self.rig.names]
+        if missing:
+            raise ValueError(f"cameras {missing} are not in the rig (cameras: {list(self.rig.names)})")
+        R0, t0 = self.camera.R_cam_from_world, self.camera.t_cam_from_world
+        cams = []
+        for name in names:
+            cam = self.rig[name]
+            R = cam.R_cam_from_world @ R0.T  # x_c = R_c (R0ᵀ (x_0 − t0)) + t_c
+            cams.append(_replace(cam, R_cam_from_world=R, t_cam_from_world=cam.t_cam_from_world - R @ t0))
+        px = np.stack([self.rig[name].project(self.reference_world) for name in names])
+        return Rig(tuple(cams)), px
 
     def handle_detections_px(self) -> FloatArray:
         """(T, 15, 2) px the detector's own positions of the handle joints (NaN where it has none)."""
-        from ..body.fit import body_points
-        from ..skeleton import BLAZEPOSE33
-        from .init import person_slots
+        from .session import VideoMedia
 
-        slot = person_slots(self.detections)
-        T = len(slot)
-        kp = self.detections.keypoints[np.arange(T), np.maximum(slot, 0)].astype(float)
-        kp[slot < 0] = np.nan
-        return body_points(kp, BLAZEPOSE33)[:, list(HANDLES)]
+        out = VideoMedia(self.source, self.detections).handle_detections_px()
+        assert out is not None
+        return out
 
 
 def load_pose2sim_case(camera: str = "cam01") -> EditCase:
@@ -249,19 +463,25 @@ def load_pose2sim_case(camera: str = "cam01") -> EditCase:
     if len(det.frames) != len(recon.frames) or not np.array_equal(det.frames, recon.frames):
         raise ValueError(f"{camera}: detections and reconstruction cover different frames")
     ref_world = body_points(recon.points_3d[:, 0], recon.skeleton)
-    return EditCase(src, det, cam, cam.project(ref_world), cam.world_to_cam(ref_world), recon.fps)
+    return EditCase(src, det, cam, cam.project(ref_world), cam.world_to_cam(ref_world), recon.fps, recon.rig,
+                    ref_world)
 
 
 def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: ScriptedUserOptions | None = None,
                            projection: str = "weak", propagate_options: PropagateOptions | None = None,
-                           tracker: str = "lk", case: EditCase | None = None) -> ScriptedUserReport:
+                           tracker: str = "lk", case: EditCase | None = None,
+                           views: tuple[str, ...] | None = None) -> ScriptedUserReport:
     """The issue's experiment on the Pose2Sim single-person demo.
 
     Edit ``camera``'s monocular reconstruction with the 4-camera calibrated reconstruction as the reference;
     ``work_dir`` receives the edit log. ``projection``: ``weak`` (iPose's weak-perspective camera, the default)
     or ``pinhole`` (the camera's calibrated intrinsics, the body placed in its frame). ``tracker``: ``lk``
     (Lucas–Kanade on the video) or ``detections`` (:class:`~polypose.edit.propagate.DetectionOffsetTracker`).
+    ``views`` (``camera`` first, two or more): the user clicks in those calibrated cameras; the session is then
+    pinhole, the body in ``camera``'s frame, seen by all of them.
     """
+    from dataclasses import replace as _replace
+
     from .init import monocular_pinhole_track, monocular_track
     from .log import EditLog
     from .propagate import DetectionOffsetTracker
@@ -272,8 +492,14 @@ def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: Scrip
     if tracker not in ("lk", "detections"):
         raise ValueError(f"tracker must be lk or detections, got {tracker!r}")
     case = case or load_pose2sim_case(camera)
+    ref_px: FloatArray = case.reference_px
+    if views is not None and len(views) >= 2:
+        projection = "pinhole"
+        rig, ref_px = case.views_of(tuple(views))
     track = (monocular_track(case.detections, fps=case.fps) if projection == "weak"
              else monocular_pinhole_track(case.detections, case.camera, fps=case.fps))
+    if views is not None and len(views) >= 2:
+        track = _replace(track, rig=rig)
     work_dir.mkdir(parents=True, exist_ok=True)
     db = work_dir / f"edit_{camera}.sqlite"
     if db.exists():
@@ -281,8 +507,9 @@ def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: Scrip
     log = EditLog(db, track, {"source": str(case.source.path.name), "camera": camera})
     edit = EditSession(log, VideoMedia(case.source, case.detections), propagate_options=propagate_options)
     trk = DetectionOffsetTracker(case.handle_detections_px()) if tracker == "detections" else None
-    report = run_scripted_user(edit, case.reference_px, case.reference_cam, options=options, tracker=trk)
+    report = run_scripted_user(edit, ref_px, case.reference_cam, options=options, tracker=trk,
+                               views=len(views) if views else 1)
     report.extra.update(camera=camera, projection=projection, tracker=tracker, edit_log=db.name,
-                        versions=edit.version)
+                        versions=edit.version, views=list(views) if views else [camera])
     log.close()
     return report

@@ -26,8 +26,20 @@ from ..io.video import FrameSource
 from .camera_mode import body_box, drag_box, scale_box
 from .init import person_slots
 from .log import Diff, EditLog
-from .pose import HANDLES, Pose, drag_joint, rotate_joint
-from .propagate import LucasKanadeTracker, PointTracker, PropagateOptions, propagate
+from .pose import (
+    HANDLES,
+    TORSO,
+    Pose,
+    drag_depth,
+    drag_joint,
+    flip_joint,
+    place_joint,
+    place_torso,
+    place_torso_2d,
+    rotate_joint,
+    triangulate_clicks,
+)
+from .propagate import DetectionOffsetTracker, LucasKanadeTracker, PointTracker, PropagateOptions, propagate
 from .snap import SnapOptions, SnapResult, snap_joint
 from .state import BodyTrack
 
@@ -41,6 +53,10 @@ class Media(Protocol):
 
     def mask(self, t: int, camera: int = 0) -> np.ndarray | None:
         """(h, w) uint8 person mask (0-255) of frame index t, None when the person is not there."""
+        ...
+
+    def handle_detections_px(self, camera: int = 0) -> FloatArray | None:
+        """(T, 15, 2) px the detector's positions of the handle joints (NaN where none), or None."""
         ...
 
 
@@ -68,6 +84,18 @@ class VideoMedia:
             raise IndexError(f"frame index {t} cannot be decoded from {self.source.path}")
         self._cache.move_to_end(t)
         return self._cache[t]
+
+    def handle_detections_px(self, camera: int = 0) -> FloatArray | None:
+        """(T, 15, 2) px the detector's own positions of the handle joints (NaN where it has none)."""
+        from ..body.fit import body_points
+        from ..skeleton import BLAZEPOSE33
+
+        if camera != 0:
+            return None
+        T = len(self.slot)
+        kp = self.det.keypoints[np.arange(T), np.maximum(self.slot, 0)].astype(float)
+        kp[self.slot < 0] = np.nan
+        return np.asarray(body_points(kp, BLAZEPOSE33)[:, list(HANDLES)], float)
 
     def mask(self, t: int, camera: int = 0) -> np.ndarray | None:
         """The person's BlazePose segmentation put back into the frame."""
@@ -99,6 +127,7 @@ class EditSession:
         self.snap_options = snap_options or SnapOptions()
         self.propagate_options = propagate_options or PropagateOptions()
         self.track = log.current()
+        self._base = log.base()  # the automatic track: what a keyframe's correction is measured against
         self.version = log.version
         self.snap_enabled: set[int] = set(HANDLES)
 
@@ -173,6 +202,79 @@ class EditSession:
         params = {"t": t, "joint": JOINTS[joint], "camera": camera, "message": res.message}
         return self._commit("snap", params, self._set_pose(t, res.pose), t0, expected_version), res
 
+    # --- depth tools ---------------------------------------------------------------------------------
+    def flip(self, t: int, joint: int, camera: int = 0, expected_version: int | None = None) -> EditOutcome:
+        """The other side of the joint's ring or sphere, the same image position in ``camera`` (bones kept)."""
+        t0 = time.perf_counter()
+        pose = flip_joint(self.track.model, self.track.pose(t), self.track.view(t, camera), joint)
+        return self._commit("flip", {"t": t, "joint": JOINTS[joint], "camera": camera}, self._set_pose(t, pose), t0,
+                            expected_version)
+
+    def preview_depth(self, t: int, joint: int, depth_m: float, camera: int = 0) -> Pose:
+        """The live update of a side- or top-view drag: ``joint`` at ``depth_m`` along ``camera``'s view."""
+        return drag_depth(self.track.model, self.track.pose(t), self.track.view(t, camera), joint, depth_m)
+
+    def drag_depth(self, t: int, joint: int, depth_m: float, camera: int = 0, expected_version: int | None = None
+                   ) -> EditOutcome:
+        """A released side- or top-view drag: the joint moved along ``camera``'s depth axis (image position kept)."""
+        t0 = time.perf_counter()
+        pose = self.preview_depth(t, joint, depth_m, camera)
+        params = {"t": t, "joint": JOINTS[joint], "depth_m": float(depth_m), "camera": camera}
+        return self._commit("drag_depth", params, self._set_pose(t, pose), t0, expected_version)
+
+    def depth(self, t: int, joint: int, camera: int = 0) -> float:
+        """The joint's depth (m) along ``camera``'s view in frame index t."""
+        return float(self.track.view(t, camera).depth(self.positions(t)[joint]))
+
+    def place(self, t: int, joint: int, clicks_px: dict[int, Sequence[float]], expected_version: int | None = None
+              ) -> EditOutcome:
+        """Clicks of one joint in two or more cameras (camera index → px).
+
+        The joint moves to the point their rays meet, under its constraint (calibrated sessions).
+        """
+        t0 = time.perf_counter()
+        target = self._triangulate(t, clicks_px)
+        pose = place_joint(self.track.model, self.track.pose(t), joint, target)
+        params = {"t": t, "joint": JOINTS[joint], "clicks_px": {str(c): [float(v) for v in p]
+                                                              for c, p in clicks_px.items()}}
+        return self._commit("place", params, self._set_pose(t, pose), t0, expected_version,
+                            {"target_m": [float(v) for v in target]})
+
+    def place_torso(self, t: int, clicks_px: dict[int, Sequence[Sequence[float]]],
+                    expected_version: int | None = None) -> EditOutcome:
+        """Clicks of the hips and shoulders (``TORSO`` order, (4, 2) px per camera) in two or more cameras.
+
+        The body turns and moves rigidly onto the points their rays meet (the torso has no handle of its own).
+        """
+        t0 = time.perf_counter()
+        cams = sorted(clicks_px)
+        targets = np.stack([self._triangulate(t, {c: clicks_px[c][k] for c in cams}) for k in range(len(TORSO))])
+        pose = place_torso(self.track.model, self.track.pose(t), targets)
+        params = {"t": t, "clicks_px": {str(c): np.asarray(clicks_px[c], float).tolist() for c in cams}}
+        return self._commit("place_torso", params, self._set_pose(t, pose), t0, expected_version)
+
+    def place_torso_2d(self, t: int, targets_px: Sequence[Sequence[float]], camera: int = 0, mirrored: bool = False,
+                       expected_version: int | None = None) -> EditOutcome:
+        """The torso's four corners (``TORSO`` order: hips, shoulders; (4, 2) px) dragged in one camera.
+
+        The body turns and moves rigidly so that they project there; ``mirrored``: from the other side of the
+        torso's depth ambiguity (which shoulder and hip are in front).
+        """
+        t0 = time.perf_counter()
+        pose = place_torso_2d(self.track.model, self.track.pose(t), self.track.view(t, camera),
+                              np.asarray(targets_px, float), mirrored=mirrored)
+        params = {"t": t, "targets_px": np.asarray(targets_px, float).tolist(), "camera": camera,
+                  "mirrored": mirrored}
+        return self._commit("place_torso_2d", params, self._set_pose(t, pose), t0, expected_version)
+
+    def _triangulate(self, t: int, clicks_px: dict[int, Sequence[float]]) -> FloatArray:
+        if len(clicks_px) < 2 or self.track.rig is None or len(self.track.rig) < 2:
+            raise ValueError("a 3D click needs two or more calibrated cameras of the session, got "
+                             f"{sorted(clicks_px)} of {list(self.track.camera_names)}")
+        cams = sorted(clicks_px)
+        return triangulate_clicks([self.track.view(t, c) for c in cams], [np.asarray(clicks_px[c], float)
+                                                                           for c in cams])
+
     # --- camera and shape modes ------------------------------------------------------------------------
     def _weak(self, t: int) -> WeakPerspectiveCamera:
         if self.track.weak is None:
@@ -212,16 +314,37 @@ class EditSession:
     # --- propagation -----------------------------------------------------------------------------------
     def propagate(self, t: int, tau: int, tracker: PointTracker | None = None, camera: int = 0,
                   expected_version: int | None = None) -> EditOutcome:
-        """Eq. 3: carry frame index t's pose into the next ``tau`` frames (tracker: Lucas–Kanade on the video)."""
+        """Eq. 3: carry frame index t's correction into the next ``tau`` frames (τ = 0: none).
+
+        The correction is the change of t against the track before any hand edit (the log's base); the window
+        stops before the next frame edited by hand (its own keyframe). Tracker: the frames' own detections
+        shifted by the faded 2D correction when the media has detections, else Lucas–Kanade on the video. The
+        outcome's details say what changed: ``frames`` touched, ``refused`` (their 2D error against their
+        detections would have grown), and the per-frame ``detection_error_before_px`` / ``_after_px``.
+        """
         t0 = time.perf_counter()
+        if tau <= 0:
+            return EditOutcome("propagate", np.zeros(0, int), self.version, 0.0,
+                               {"frames": [], "refused": [], "message": "τ = 0: nothing propagated"})
+        hand = [f for f in self.edited_frames() if t < f <= t + tau]
+        if hand:
+            tau = hand[0] - t - 1
+        detections = self.media.handle_detections_px(camera) if self.media is not None else None
         if tracker is None:
-            if self.media is None:
+            if detections is not None:
+                tracker = DetectionOffsetTracker(detections)
+            elif self.media is not None:
+                media = self.media
+                tracker = LucasKanadeTracker(lambda i: media.gray(i, camera))
+            else:
                 raise ValueError("this session has no video: propagation needs a point tracker")
-            media = self.media
-            tracker = LucasKanadeTracker(lambda i: media.gray(i, camera))
-        res = propagate(self.track, t, tau, tracker, options=self.propagate_options, camera=camera)
+        res = propagate(self.track, t, tau, tracker, options=self.propagate_options, camera=camera,
+                        base=self._base, detections_px=detections)
         details = {"error_before_px": res.error_before_px, "error_after_px": res.error_after_px,
-                   "tracked_fraction": res.tracked_fraction}
+                   "tracked_fraction": res.tracked_fraction, "frames": [int(f) for f in res.frames],
+                   "refused": [int(f) for f in res.refused], "stopped_before": hand[0] if hand else None,
+                   "detection_error_before_px": [round(float(v), 2) for v in res.detection_error_before_px],
+                   "detection_error_after_px": [round(float(v), 2) for v in res.detection_error_after_px]}
         return self._commit("propagate", {"from_t": t, "tau": tau, **details}, res.track, t0, expected_version,
                             details)
 
