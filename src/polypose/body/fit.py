@@ -191,7 +191,11 @@ def fit_shape(points: FloatArray, skeleton: Skeleton) -> Shape:
     The semantic shape (height, leg/arm/torso scales, shoulder and hip width) whose T-pose best matches the
     sequence's median distances (``SHAPE_MEASURES``) between the joints of (T, J, 3) m ``points``.
     """
-    bp = body_points(np.asarray(points, float), skeleton)
+    return fit_shape_to_body_points(body_points(np.asarray(points, float), skeleton))
+
+
+def fit_shape_to_body_points(bp: FloatArray) -> Shape:
+    """:func:`fit_shape` of body points (T, 25, 3) m directly (NaN where not seen)."""
     a, b = np.array(SHAPE_MEASURES).T
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # measures never seen

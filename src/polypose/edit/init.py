@@ -20,6 +20,7 @@ from ..body.model import BodyModel, forward_kinematics
 from ..camera import Camera, Rig
 from ..detect.run import CameraDetections
 from ..errors import PolyposeError
+from ..geometry.temporal import lowpass
 from ..reconstruction import Reconstruction
 from ..skeleton import BLAZEPOSE33
 from .state import BodyTrack
@@ -41,8 +42,16 @@ def person_slots(det: CameraDetections, track: int | None = None) -> np.ndarray:
     return np.where(hit.any(1), hit.argmax(1), -1)
 
 
-def monocular_track(det: CameraDetections, track: int | None = None, fps: float = 30.0) -> BodyTrack:
-    """A body track for one person of one camera's BlazePose output (see the module docstring)."""
+def _smoothed(x: np.ndarray, fps: float, smooth_hz: float | None) -> np.ndarray:
+    """``x`` (T, ...) low-passed over time at ``smooth_hz`` (None, or a cut-off at or above Nyquist: unchanged)."""
+    if smooth_hz is None or not 0 < smooth_hz < fps / 2:
+        return x
+    return lowpass(x, fps, smooth_hz)
+
+
+def _observations(det: CameraDetections, track: int | None, fps: float, smooth_hz: float | None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Slots (T,), seen (T,), world landmarks (T, 33, 3), pixels (T, 33, 2), visibility (T, 33); low-passed."""
     slot = person_slots(det, track)
     seen = slot >= 0
     T = len(det.frames)
@@ -51,6 +60,19 @@ def monocular_track(det: CameraDetections, track: int | None = None, fps: float 
     px = det.keypoints[np.arange(T), s].astype(float)
     vis = det.visibility[np.arange(T), s].astype(float)
     world[~seen], px[~seen], vis[~seen] = np.nan, np.nan, 0.0
+    return slot, seen, _smoothed(world, fps, smooth_hz), _smoothed(px, fps, smooth_hz), vis
+
+
+#: Temporal low-pass of the detector's output before the body fit (Hz; Pose2Sim's default Butterworth cut-off).
+#: Pose2Sim demo cam01 (60 fps, 100 frames), MPJPE against the 4-camera reference: bench/RESULTS_edit.md.
+SMOOTH_HZ = 6.0
+
+
+def monocular_track(det: CameraDetections, track: int | None = None, fps: float = 30.0,
+                    smooth_hz: float | None = SMOOTH_HZ) -> BodyTrack:
+    """A body track for one person of one camera's BlazePose output (see the module docstring)."""
+    _, seen, world, px, vis = _observations(det, track, fps, smooth_hz)
+    T = len(det.frames)
     z_up = world @ Z_UP_TO_MODEL  # row vectors: X_zup = Q^T X_model
     shape = fit_shape(z_up[seen], BLAZEPOSE33)
     fit = fit_to_joints(z_up, BLAZEPOSE33, BodyModel.from_shape(shape), fixed_model=True)
@@ -110,7 +132,7 @@ def fit_root_pinhole(positions: np.ndarray, px: np.ndarray, weights: np.ndarray,
 
 
 def monocular_pinhole_track(det: CameraDetections, camera: Camera, track: int | None = None,
-                            fps: float = 30.0) -> BodyTrack:
+                            fps: float = 30.0, smooth_hz: float | None = SMOOTH_HZ) -> BodyTrack:
     """A monocular body track seen through a pinhole camera of known intrinsics.
 
     Like :func:`monocular_track`, but seen through a pinhole ``camera`` with known intrinsics (its frame is the
@@ -118,13 +140,9 @@ def monocular_pinhole_track(det: CameraDetections, camera: Camera, track: int | 
     a weak-perspective camera. Near cameras (a person spanning a large depth range, wide lenses) need this: the
     weak-perspective model cannot match their projections.
     """
-    weak_track = monocular_track(det, track, fps)
+    weak_track = monocular_track(det, track, fps, smooth_hz)
     cam = Camera(camera.name, camera.K, camera.dist, np.eye(3), np.zeros(3), camera.image_size)
-    slot = person_slots(det, track)
-    T = len(det.frames)
-    s = np.maximum(slot, 0)
-    px = det.keypoints[np.arange(T), s].astype(float)
-    vis = np.where(slot[:, None] >= 0, det.visibility[np.arange(T), s].astype(float), 0.0)
+    _, _, _, px, vis = _observations(det, track, fps, smooth_hz)
     pos = forward_kinematics(weak_track.model, weak_track.local, weak_track.root)[0]
     root = fit_root_pinhole(pos, *body_points_confidence(px, BLAZEPOSE33, vis), cam)
     ok = np.isfinite(root).all(-1)

@@ -283,11 +283,16 @@ def two_bone(model: BodyModel, pose: Pose, first: int, target: FloatArray) -> Po
     return pose
 
 
-def drag_joint(model: BodyModel, start: Pose, view: View, joint: int, target_px: FloatArray) -> Pose:
+def drag_joint(model: BodyModel, start: Pose, view: View, joint: int, target_px: FloatArray,
+               chain: bool = False) -> Pose:
     """The pose-mode update of a handle drag.
 
     The pose-mode update of a handle drag: ``joint`` moved towards ``target_px`` (2,) under its class's
-    constraint, from the pose at the start of the drag.
+    constraint, from the pose at the start of the drag. ``chain``: every class moves like an end-effector — on
+    the sphere of its bone around its parent, the joints below it following (the parent's rotation turns; the
+    other handles above it keep their image positions). Dragged from the torso outwards, each handle then lands
+    exactly on its pixel with its bone lengths kept (the paper's constraints keep the second-level joint still
+    while a first-level joint moves, and move the first-level joint while a second-level one does).
     """
     target_px = np.asarray(target_px, float)
     cls = JOINT_CLASS[joint]
@@ -297,7 +302,7 @@ def drag_joint(model: BodyModel, start: Pose, view: View, joint: int, target_px:
                          f"{[JOINTS[j] for j in HANDLES]})")
     parent = parent_of(joint)
     rel0 = float(view.depth(P[joint]) - view.depth(P[parent]))
-    if cls is JointClass.END_EFFECTOR:
+    if cls is JointClass.END_EFFECTOR or chain:
         new = sphere_point(view, P[parent], float(np.linalg.norm(P[joint] - P[parent])), target_px, rel0)
         return _swing(model, start, parent, P[joint], new)
     if cls is JointClass.FIRST_LEVEL:
@@ -316,14 +321,16 @@ def drag_joint(model: BodyModel, start: Pose, view: View, joint: int, target_px:
 
 
 # --- depth tools: the flip, 3D targets (side / top views, other cameras) and the torso ----------------------------
-def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: float = 2.0) -> Pose:
+def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: float = 2.0, chain: bool = False
+               ) -> Pose:
     """The other side of the joint's constraint, at the same image position.
 
-    First-level joints take the other point of their ring (the parent and the second-level child stay);
-    second-level joints and end-effectors the other intersection of their pixel's ray with the sphere of the
-    bone around the parent (the parent's rotation turns; the joint's children follow it). Bone lengths are kept
-    exactly (every change is a rotation). Where no other side exists within ``tol_px`` (the ray grazes the sphere,
-    the ring's projection has a single nearest point), the pose is returned unchanged.
+    First-level joints take the other point of their ring (the parent and the second-level child stay; with
+    ``chain``, like the others, the sphere); second-level joints and end-effectors the other intersection of
+    their pixel's ray with the sphere of the bone around the parent (the parent's rotation turns; the joint's
+    children follow it). Bone lengths are kept exactly (every change is a rotation). Where no other side exists
+    within ``tol_px`` (the ray grazes the sphere, the ring's projection has a single nearest point), the pose is
+    returned unchanged.
     """
     cls = JOINT_CLASS[joint]
     if cls is JointClass.FIXED:
@@ -331,7 +338,7 @@ def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: flo
     P, _ = pose.fk(model)
     parent = parent_of(joint)
     px = view.project(P[joint])
-    if cls is JointClass.FIRST_LEVEL:
+    if cls is JointClass.FIRST_LEVEL and not chain:
         outer = SECOND_OF[joint]
         l1 = float(np.linalg.norm(P[joint] - P[parent]))
         l2 = float(np.linalg.norm(P[outer] - P[joint]))
@@ -355,12 +362,14 @@ def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: flo
     return _swing(model, pose, parent, P[joint], new)
 
 
-def place_joint(model: BodyModel, start: Pose, joint: int, target: FloatArray) -> Pose:
+def place_joint(model: BodyModel, start: Pose, joint: int, target: FloatArray, chain: bool = False) -> Pose:
     """Move ``joint`` to the point of its constraint nearest a 3D ``target`` (3,).
 
     The operation behind depth drags in the side and top views and drags in other cameras: end-effectors take the
     sphere's point towards the target, first-level joints the ring's nearest point (parent and second-level child
-    stay), second-level joints two-bone IK (clipped to the chain's reach).
+    stay), second-level joints two-bone IK (clipped to the chain's reach). ``chain``: every class takes its
+    sphere's point, the joints below following (placed from the torso outwards, each bone then points exactly at
+    its target).
     """
     target = np.asarray(target, float)
     cls = JOINT_CLASS[joint]
@@ -368,7 +377,7 @@ def place_joint(model: BodyModel, start: Pose, joint: int, target: FloatArray) -
         raise ValueError(f"joint {JOINTS[joint]!r} is fixed-based: it moves with the torso (place_torso)")
     P, _ = start.fk(model)
     parent = parent_of(joint)
-    if cls is JointClass.END_EFFECTOR:
+    if cls is JointClass.END_EFFECTOR or chain:
         d = _unit(target - P[parent])
         if not d.any():
             return start
@@ -395,15 +404,31 @@ def at_depth(view: View, px: FloatArray, depth: float) -> FloatArray:
     return o + (float(depth) - d0) / slope * u
 
 
-def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: float) -> Pose:
+def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: float, chain: bool = False) -> Pose:
     """A drag in the side or top view: ``joint`` moved along the view's depth axis to ``depth``, image position kept.
 
     The target keeps the joint's pixel in ``view``; the constraint then takes its nearest point
-    (:func:`place_joint`): second-level joints reach it exactly when within the chain's reach, sphere and ring
-    points as near as their bone lengths allow.
+    (:func:`place_joint`, ``chain`` as there): second-level joints reach it exactly when within the chain's
+    reach, sphere and ring points as near as their bone lengths allow. With ``chain`` the image position is kept
+    exactly where the bone allows it: of the two points of the parent's sphere on the pixel's ray, the one whose
+    depth is nearest ``depth`` (the side of the sphere the drag points to).
     """
     P, _ = start.fk(model)
-    return place_joint(model, start, joint, at_depth(view, view.project(P[joint]), depth))
+    px = view.project(P[joint])
+    if chain and JOINT_CLASS[joint] is not JointClass.FIXED:
+        # the sphere of the bone around the parent meets the pixel's ray at most twice: the point whose depth is
+        # nearest keeps the image position exactly; a ray that misses the sphere takes the point nearest
+        parent = parent_of(joint)
+        o, u = view.ray(px)
+        radius = float(np.linalg.norm(P[joint] - P[parent]))
+        w = o - P[parent]
+        b = float(np.dot(u, w))
+        disc = b * b - (float(np.dot(w, w)) - radius * radius)
+        if disc > 0:
+            pts = [o + (-b - np.sqrt(disc)) * u, o + (-b + np.sqrt(disc)) * u]
+            new = min(pts, key=lambda p: abs(float(view.depth(p)) - depth))
+            return _swing(model, start, parent, P[joint], new)
+    return place_joint(model, start, joint, at_depth(view, px, depth), chain)
 
 
 def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> FloatArray:
@@ -419,6 +444,10 @@ def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> F
 
 #: The torso's body points the torso placement matches (hips and shoulders; none of them has a handle).
 TORSO = tuple(JOINTS.index(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder"))
+#: The torso points the chest carries (the spine turned at spine3 matches them after the rigid fit).
+CHEST_POINTS = frozenset(JOINTS.index(n) for n in ("left_shoulder", "right_shoulder", "neck"))
+#: The torso's points with the neck: what the one-view torso placement takes when the neck is clicked too.
+TORSO_NECK = (*TORSO, JOINTS.index("neck"))
 
 
 def place_torso(model: BodyModel, pose: Pose, targets: FloatArray, points: tuple[int, ...] = TORSO) -> Pose:
@@ -490,4 +519,19 @@ def place_torso_2d(model: BodyModel, pose: Pose, view: View, targets_px: FloatAr
     Q = Rotation.from_rotvec(sol.x[:3]).as_matrix()
     local = pose.local.copy()
     local[0] = Q @ local[0]
-    return Pose(local, c + sol.x[3:] + Q @ (pose.root - c))
+    placed = Pose(local, c + sol.x[3:] + Q @ (pose.root - c))
+    # the chest: the spine turned at spine3 so the shoulders (and the neck, when given) land on theirs (the rigid
+    # fit is a compromise when the model's spine bends otherwise than the person's)
+    shoulders = [k for k, j in enumerate(points) if j in CHEST_POINTS and ok[k]]
+    if len(shoulders) < 2:
+        return placed
+    chest = JOINTS.index("spine3")
+    R_all = placed.fk(model)[1]
+
+    def chest_residual(v: FloatArray) -> FloatArray:
+        turned = rotate_global(model, placed, chest, Rotation.from_rotvec(v).as_matrix(), R_all)
+        Pn = turned.fk(model)[0]
+        return np.asarray((view.project(Pn[[points[k] for k in shoulders]]) - targets_px[shoulders]).ravel(), float)
+
+    v = least_squares(chest_residual, np.zeros(3), method="trf", x_scale=0.1).x
+    return rotate_global(model, placed, chest, Rotation.from_rotvec(v).as_matrix(), R_all)

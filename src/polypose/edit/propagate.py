@@ -151,7 +151,8 @@ class FixedTracks:
 class PropagateOptions:
     """Eq. 3's weights (the paper's λ = 100) and the solver's limits."""
 
-    lambda_smooth: float = 100.0
+    lambda_smooth: float = 100.0  # the paper's weight (carry=False)
+    lambda_refine_smooth: float = 1e4  # carrying: the smoothness of the refinement Δθ (bench/RESULTS_edit.md)
     lambda_s: float = 100.0
     lambda_t: float = 100.0
     lambda_theta: float = 0.0  # not in the paper: a pull of each Δθ to 0 (see bench/RESULTS_edit.md)
@@ -318,6 +319,7 @@ class _Problem:
         self.nc = 4 if self.weak is not None else 3
         self.k = 72 + self.nc
         self.n = tau * self.k
+        self._lambda_smooth = opts.lambda_refine_smooth if opts.carry else opts.lambda_smooth
         self.depth0: FloatArray | None = None
         if opts.carry and opts.depth_keep_px_per_m > 0:
             self.depth0 = self._points(np.zeros((tau, 1, self.k)))[1][:, 0]
@@ -378,7 +380,7 @@ class _Problem:
         else:
             th = self.theta + X[:, :72]
             chain = np.vstack([self.theta_f, th] + ([self.theta_after] if self.theta_after is not None else []))
-        smooth = np.sqrt(self.opts.lambda_smooth) * np.diff(chain, axis=0).ravel()
+        smooth = np.sqrt(self._lambda_smooth) * np.diff(chain, axis=0).ravel()
         cam = X[:, 72:]
         if self.weak is not None:
             mag = np.concatenate([np.sqrt(self.opts.lambda_t) * cam[:, :2], np.sqrt(self.opts.lambda_s) * cam[:, 2:]],
@@ -414,7 +416,7 @@ class _Problem:
                     rows.append(r)
                     cols.append(frame * k + np.arange(72))
                     vals.append(np.full(72, sign))
-        D = sp.csr_matrix((np.concatenate(vals) * np.sqrt(self.opts.lambda_smooth),
+        D = sp.csr_matrix((np.concatenate(vals) * np.sqrt(self._lambda_smooth),
                            (np.concatenate(rows), np.concatenate(cols))), shape=(n_pairs * 72, self.n))
         if self.weak is not None:
             wts = np.r_[np.full(2, np.sqrt(self.opts.lambda_t)), np.full(2, np.sqrt(self.opts.lambda_s))]

@@ -67,7 +67,7 @@ class ScriptedUserOptions:
     """
 
     keyframe_every: int = 10
-    drags_per_keyframe: int = 6
+    drags_per_keyframe: int = 15
     stop_px: float = 10.0
     snap: bool = True
     propagate: bool = True
@@ -76,8 +76,9 @@ class ScriptedUserOptions:
     click_noise_px: float = 2.0
     order_min_cm: float = 5.0  # nearer than 5 cm in depth, a person cannot tell which joint is in front
     depth_noise_cm: float = 5.0
-    flips_per_keyframe: int = 8
+    flips_per_keyframe: int = 15
     torso: bool = True  # drag the torso's four corners first (the body turned and moved rigidly onto them)
+    shape: bool = True  # users who can measure 3D (2d+side, several views) set the body's shape from it first
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -171,6 +172,7 @@ def _align_box(session: EditSession, t: int, ref_px: FloatArray, min_px: float =
     return True
 
 
+PELVIS = JOINTS.index("pelvis")
 #: Handles from the torso outwards (a person fixes the elbow before the wrist it carries).
 _OUTWARDS = tuple(sorted(HANDLES, key=lambda j: (_depth_in_tree(j), j)))
 
@@ -208,6 +210,14 @@ def _torso_order_wrong(session: EditSession, t: int, ref_cam: FloatArray, min_m:
     return votes > 0
 
 
+def _torso_depth_misfit(session: EditSession, t: int, estimate: FloatArray) -> float:
+    """Squared misfit (m²) of the torso points' depths relative to the pelvis to a person's estimate (side view)."""
+    view = session.track.view(t, 0)
+    P = session.positions(t)
+    rel = view.depth(P[list(TORSO)]) - view.depth(P[PELVIS])
+    return float(np.sum((rel - estimate) ** 2))
+
+
 @dataclass
 class _Counts:
     drags: int = 0
@@ -223,57 +233,71 @@ class _Counts:
 
 def _edit_keyframe_2d(session: EditSession, key: int, ref_px: FloatArray, ref_cam: FloatArray,
                       opts: ScriptedUserOptions, rng: np.random.Generator, n: _Counts) -> bool:
-    """One keyframe by a user of one view: drags (largest 2D error first), flips (order users), side-view drags."""
+    """One keyframe by a user of one view.
+
+    The torso's corners first (order users take the mirrored torso when its near side is wrong); then passes
+    from the torso outwards, each handle off by ``stop_px`` or more dragged to its click (chain drags: the joints
+    below follow, so a handle set stays set), order users flipping a joint whose depth order against its parent
+    is wrong; ``2d+side`` users last drag each handle in the side view to the reference's depth relative to the
+    pelvis plus noise. At most ``drags_per_keyframe`` drags.
+    """
     edited = False
-    flips = 0
-    ordered = opts.user in ("2d+order", "2d+side")
+    ordered = opts.user == "2d+order"
     torso = ref_px[key, list(TORSO)] + rng.normal(0.0, opts.click_noise_px, (len(TORSO), 2))
     if opts.torso and np.isfinite(torso).all():
         session.place_torso_2d(key, torso)
         n.placements += 1
         edited = True
-        if ordered and _torso_order_wrong(session, key, ref_cam, opts.order_min_cm / 100.0):
+        if opts.user == "2d+side":  # the side view shows which way the torso turns: the nearer attitude
+            est = ref_cam[key, list(TORSO), 2] - ref_cam[key, PELVIS, 2] + rng.normal(
+                0.0, opts.depth_noise_cm / 100.0, len(TORSO))
+            misfit = _torso_depth_misfit(session, key, est)
+            session.undo()
+            session.place_torso_2d(key, torso, mirrored=True)
+            if _torso_depth_misfit(session, key, est) > misfit:
+                session.undo()
+                session.place_torso_2d(key, torso)
+            else:
+                n.flips += 1
+        elif ordered and _torso_order_wrong(session, key, ref_cam, opts.order_min_cm / 100.0):
             session.undo()
             session.place_torso_2d(key, torso, mirrored=True)
             n.flips += 1
-    drags = 0
-    while True:
-        if ordered and flips < opts.flips_per_keyframe:
-            wrong = _order_disagreements(session, key, ref_cam, opts.order_min_cm / 100.0)
-            if wrong:
-                session.flip(key, wrong[0])
+    drags = flips = 0
+    for _ in range(3):
+        moved = False
+        for j in _OUTWARDS:
+            err = float(_handle_errors(session, key, ref_px)[HANDLES.index(j)])
+            if np.isfinite(err) and err >= opts.stop_px and drags < opts.drags_per_keyframe:
+                target = ref_px[key, j] + rng.normal(0.0, opts.click_noise_px, 2)
+                t0 = time.perf_counter()
+                session.preview_drag(key, j, target, chain=True)
+                n.ms_drag.append((time.perf_counter() - t0) * 1e3)
+                n.ms_recorded.append(session.drag(key, j, target, chain=True).ms)
+                n.drags += 1
+                drags += 1
+                moved = edited = True
+                if opts.snap:
+                    t0 = time.perf_counter()
+                    _, res = session.snap(key, j)
+                    n.ms_snap.append((time.perf_counter() - t0) * 1e3)
+                    n.snaps_applied += int(res.applied)
+                    n.snaps_declined += int(not res.applied)
+            if opts.user == "2d+side" and moved:  # the side view: this joint's depth, its children following
+                want = ref_cam[key, j, 2] - ref_cam[key, PELVIS, 2]
+                if np.isfinite(want):
+                    depth = session.depth(key, PELVIS) + want + rng.normal(0.0, opts.depth_noise_cm / 100.0)
+                    session.drag_depth(key, j, depth, chain=True)
+                    n.depth_drags += 1
+                continue
+            if ordered and flips < opts.flips_per_keyframe and j in _order_disagreements(
+                    session, key, ref_cam, opts.order_min_cm / 100.0):
+                session.flip(key, j, chain=True)
                 n.flips += 1
                 flips += 1
-                edited = True
-                continue
-        err = _handle_errors(session, key, ref_px)
-        if drags >= opts.drags_per_keyframe or not np.isfinite(err).any() or np.nanmax(err) < opts.stop_px:
+                moved = edited = True
+        if not moved:
             break
-        j = HANDLES[int(np.nanargmax(err))]
-        target = ref_px[key, j] + rng.normal(0.0, opts.click_noise_px, 2)
-        t0 = time.perf_counter()
-        session.preview_drag(key, j, target)
-        n.ms_drag.append((time.perf_counter() - t0) * 1e3)
-        n.ms_recorded.append(session.drag(key, j, target).ms)
-        n.drags += 1
-        drags += 1
-        edited = True
-        if opts.snap:
-            t0 = time.perf_counter()
-            _, res = session.snap(key, j)
-            n.ms_snap.append((time.perf_counter() - t0) * 1e3)
-            n.snaps_applied += int(res.applied)
-            n.snaps_declined += int(not res.applied)
-    if opts.user == "2d+side":
-        pelvis = JOINTS.index("pelvis")
-        for j in _OUTWARDS:
-            want = ref_cam[key, j, 2] - ref_cam[key, pelvis, 2]
-            if not np.isfinite(want):
-                continue
-            depth = session.depth(key, pelvis) + want + rng.normal(0.0, opts.depth_noise_cm / 100.0)
-            session.drag_depth(key, j, depth)
-            n.depth_drags += 1
-            edited = True
     return edited
 
 
@@ -294,14 +318,48 @@ def _edit_keyframe_views(session: EditSession, key: int, ref_px: FloatArray, opt
         return False
     session.place_torso(key, torso)
     n.placements += 1
-    for _ in range(2):
-        for j in _OUTWARDS:
-            err = max(float(np.nanmax(_handle_errors(session, key, ref_px[c], c)[[HANDLES.index(j)]]))
-                      for c in cams)
-            if not np.isfinite(err) or err < opts.stop_px:
+    for j in _OUTWARDS:
+        errs = [float(_handle_errors(session, key, ref_px[c], c)[HANDLES.index(j)]) for c in cams]
+        if not np.isfinite(errs).all() or max(errs) < opts.stop_px:
+            continue
+        session.place(key, j, {c: click(j, c) for c in cams}, chain=True)
+        n.placements += 1
+    return True
+
+
+def _measure_shape(session: EditSession, keys: range, ref_views: FloatArray, ref_cam: FloatArray,
+                   opts: ScriptedUserOptions, rng: np.random.Generator, views: int) -> bool:
+    """Shape mode from what the user can measure at the keyframes.
+
+    Every body point's 3D position — its clicks triangulated (two or more views), or its click in the image at
+    the depth read off the side view (``2d+side``) — then the semantic shape fitted to their distances
+    (:func:`~polypose.body.fit.fit_shape_to_body_points`).
+
+    Bone lengths are what a single view cannot give and what limits its depth (the BlazePose fit's forearm is
+    21 cm where the reference's is 26). False when the user cannot measure (``2d``, ``2d+order``) or the fit fails.
+    """
+    from ..body.fit import fit_shape_to_body_points
+    from .pose import at_depth, triangulate_clicks
+
+    if views < 2 and opts.user != "2d+side":
+        return False
+    pts = np.full((len(keys), ref_cam.shape[1], 3), np.nan)
+    for k, t in enumerate(keys):
+        for j in range(ref_cam.shape[1]):
+            clicks = ref_views[:views, t, j] + rng.normal(0.0, opts.click_noise_px, (views if views >= 2 else 1, 2))
+            if not np.isfinite(clicks).all():
                 continue
-            session.place(key, j, {c: click(j, c) for c in cams})
-            n.placements += 1
+            if views >= 2:
+                pts[k, j] = triangulate_clicks([session.track.view(t, c) for c in range(views)], list(clicks))
+            else:
+                want = ref_cam[t, j, 2] - ref_cam[t, PELVIS, 2] + rng.normal(0.0, opts.depth_noise_cm / 100.0)
+                view = session.track.view(t, 0)
+                pts[k, j] = at_depth(view, clicks[0], float(view.depth(session.positions(t)[PELVIS])) + want)
+    try:
+        shape = fit_shape_to_body_points(pts)
+    except ValueError:
+        return False
+    session.set_shape(shape)
     return True
 
 
@@ -338,6 +396,8 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
     propagated: list[int] = []
     refused: list[int] = []
     edited_keys: list[int] = []
+    measured = opts.shape and _measure_shape(session, range(0, T, opts.keyframe_every), ref_views, reference_cam,
+                                             opts, rng, views)
     for key in range(0, T, opts.keyframe_every):
         key_before.append(float(np.nanmean(_handle_errors(session, key, ref_px))))
         edited = False
@@ -379,7 +439,8 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
                                 n.snaps_applied, n.snaps_declined, T, med(n.ms_drag), med(n.ms_recorded),
                                 med(n.ms_snap), med(t_prop), e0, e1, float(np.mean(key_before)),
                                 float(np.mean(key_after)))
-    report.extra.update(user=opts.user, flips=n.flips, depth_drags=n.depth_drags, placements=n.placements,
+    report.extra.update(user=opts.user, shape_measured=bool(measured), flips=n.flips, depth_drags=n.depth_drags,
+                        placements=n.placements,
                         handle_drags=n.drags, propagated_frames=len(idx), refused_frames=len(set(refused)),
                         mpjpe_propagated_frames_before_mm=mp0, mpjpe_propagated_frames_after_mm=mp1,
                         mpjpe_keyframes_before_mm=mk0, mpjpe_keyframes_after_mm=mk1)

@@ -29,6 +29,7 @@ from .log import Diff, EditLog
 from .pose import (
     HANDLES,
     TORSO,
+    TORSO_NECK,
     Pose,
     drag_depth,
     drag_joint,
@@ -164,18 +165,19 @@ class EditSession:
         return self.track.with_frames(np.array([t]), pose.local[None], pose.root[None], None)
 
     # --- pose mode -----------------------------------------------------------------------------------
-    def preview_drag(self, t: int, joint: int, target_px: Sequence[float], camera: int = 0) -> Pose:
-        """The kinematic-only update while a handle is dragged (nothing recorded)."""
+    def preview_drag(self, t: int, joint: int, target_px: Sequence[float], camera: int = 0, chain: bool = False
+                     ) -> Pose:
+        """The kinematic-only update while a handle is dragged (nothing recorded; ``chain``: see drag_joint)."""
         return drag_joint(self.track.model, self.track.pose(t), self.track.view(t, camera), joint,
-                          np.asarray(target_px, float))
+                          np.asarray(target_px, float), chain)
 
     def drag(self, t: int, joint: int, target_px: Sequence[float], camera: int = 0,
-             expected_version: int | None = None) -> EditOutcome:
+             expected_version: int | None = None, chain: bool = False) -> EditOutcome:
         """A released handle drag, recorded (snap it with :meth:`snap`, which is a separate, undoable edit)."""
         t0 = time.perf_counter()
-        pose = self.preview_drag(t, joint, target_px, camera)
+        pose = self.preview_drag(t, joint, target_px, camera, chain)
         params = {"t": t, "joint": JOINTS[joint] if joint < 24 else "head_top",
-                  "target_px": [float(v) for v in target_px], "camera": camera}
+                  "target_px": [float(v) for v in target_px], "camera": camera, "chain": chain}
         return self._commit("drag", params, self._set_pose(t, pose), t0, expected_version)
 
     def rotate(self, t: int, joint: int, rotvec_world: Sequence[float], expected_version: int | None = None
@@ -203,40 +205,41 @@ class EditSession:
         return self._commit("snap", params, self._set_pose(t, res.pose), t0, expected_version), res
 
     # --- depth tools ---------------------------------------------------------------------------------
-    def flip(self, t: int, joint: int, camera: int = 0, expected_version: int | None = None) -> EditOutcome:
+    def flip(self, t: int, joint: int, camera: int = 0, expected_version: int | None = None, chain: bool = False
+             ) -> EditOutcome:
         """The other side of the joint's ring or sphere, the same image position in ``camera`` (bones kept)."""
         t0 = time.perf_counter()
-        pose = flip_joint(self.track.model, self.track.pose(t), self.track.view(t, camera), joint)
-        return self._commit("flip", {"t": t, "joint": JOINTS[joint], "camera": camera}, self._set_pose(t, pose), t0,
-                            expected_version)
+        pose = flip_joint(self.track.model, self.track.pose(t), self.track.view(t, camera), joint, chain=chain)
+        return self._commit("flip", {"t": t, "joint": JOINTS[joint], "camera": camera, "chain": chain},
+                            self._set_pose(t, pose), t0, expected_version)
 
-    def preview_depth(self, t: int, joint: int, depth_m: float, camera: int = 0) -> Pose:
+    def preview_depth(self, t: int, joint: int, depth_m: float, camera: int = 0, chain: bool = False) -> Pose:
         """The live update of a side- or top-view drag: ``joint`` at ``depth_m`` along ``camera``'s view."""
-        return drag_depth(self.track.model, self.track.pose(t), self.track.view(t, camera), joint, depth_m)
+        return drag_depth(self.track.model, self.track.pose(t), self.track.view(t, camera), joint, depth_m, chain)
 
-    def drag_depth(self, t: int, joint: int, depth_m: float, camera: int = 0, expected_version: int | None = None
-                   ) -> EditOutcome:
+    def drag_depth(self, t: int, joint: int, depth_m: float, camera: int = 0, expected_version: int | None = None,
+                   chain: bool = False) -> EditOutcome:
         """A released side- or top-view drag: the joint moved along ``camera``'s depth axis (image position kept)."""
         t0 = time.perf_counter()
-        pose = self.preview_depth(t, joint, depth_m, camera)
-        params = {"t": t, "joint": JOINTS[joint], "depth_m": float(depth_m), "camera": camera}
+        pose = self.preview_depth(t, joint, depth_m, camera, chain)
+        params = {"t": t, "joint": JOINTS[joint], "depth_m": float(depth_m), "camera": camera, "chain": chain}
         return self._commit("drag_depth", params, self._set_pose(t, pose), t0, expected_version)
 
     def depth(self, t: int, joint: int, camera: int = 0) -> float:
         """The joint's depth (m) along ``camera``'s view in frame index t."""
         return float(self.track.view(t, camera).depth(self.positions(t)[joint]))
 
-    def place(self, t: int, joint: int, clicks_px: dict[int, Sequence[float]], expected_version: int | None = None
-              ) -> EditOutcome:
+    def place(self, t: int, joint: int, clicks_px: dict[int, Sequence[float]], expected_version: int | None = None,
+              chain: bool = False) -> EditOutcome:
         """Clicks of one joint in two or more cameras (camera index → px).
 
         The joint moves to the point their rays meet, under its constraint (calibrated sessions).
         """
         t0 = time.perf_counter()
         target = self._triangulate(t, clicks_px)
-        pose = place_joint(self.track.model, self.track.pose(t), joint, target)
-        params = {"t": t, "joint": JOINTS[joint], "clicks_px": {str(c): [float(v) for v in p]
-                                                              for c, p in clicks_px.items()}}
+        pose = place_joint(self.track.model, self.track.pose(t), joint, target, chain)
+        params = {"t": t, "joint": JOINTS[joint], "chain": chain,
+                  "clicks_px": {str(c): [float(v) for v in p] for c, p in clicks_px.items()}}
         return self._commit("place", params, self._set_pose(t, pose), t0, expected_version,
                             {"target_m": [float(v) for v in target]})
 
@@ -255,14 +258,17 @@ class EditSession:
 
     def place_torso_2d(self, t: int, targets_px: Sequence[Sequence[float]], camera: int = 0, mirrored: bool = False,
                        expected_version: int | None = None) -> EditOutcome:
-        """The torso's four corners (``TORSO`` order: hips, shoulders; (4, 2) px) dragged in one camera.
+        """The torso's four corners (``TORSO``: hips, shoulders; (4, 2) px; a fifth row: the neck) dragged.
 
-        The body turns and moves rigidly so that they project there; ``mirrored``: from the other side of the
-        torso's depth ambiguity (which shoulder and hip are in front).
+        The body turns and moves rigidly so that they project there, then the chest turns at spine3 so that the
+        shoulders (and neck) do; ``mirrored``: from the other side of the torso's depth ambiguity (which
+        shoulder and hip are in front).
         """
         t0 = time.perf_counter()
-        pose = place_torso_2d(self.track.model, self.track.pose(t), self.track.view(t, camera),
-                              np.asarray(targets_px, float), mirrored=mirrored)
+        targets = np.asarray(targets_px, float)
+        points = TORSO_NECK if len(targets) == len(TORSO_NECK) else TORSO
+        pose = place_torso_2d(self.track.model, self.track.pose(t), self.track.view(t, camera), targets, points,
+                              mirrored=mirrored)
         params = {"t": t, "targets_px": np.asarray(targets_px, float).tolist(), "camera": camera,
                   "mirrored": mirrored}
         return self._commit("place_torso_2d", params, self._set_pose(t, pose), t0, expected_version)
