@@ -205,7 +205,7 @@ def test_propagation_with_a_perfect_tracker_reproduces_a_known_edit(rng):
     truth = track.with_frames(np.arange(T), np.repeat(edited.local[None], T, 0), np.zeros((T, 3)), None)
     start = track.with_frames(np.array([0]), edited.local[None], np.zeros((1, 3)), None)
     tracks = np.stack([handle_positions(truth, t) for t in range(T)])
-    res = propagate(start, 0, 10, FixedTracks(tracks))
+    res = propagate(start, 0, 10, FixedTracks(tracks), options=PropagateOptions(carry=False))  # the paper's Eq. 3
     assert res.error_before_px > 5 and res.error_after_px < 1e-6
     np.testing.assert_allclose(res.track.positions()[1:11], truth.positions()[1:11], atol=1e-6)
     np.testing.assert_allclose(res.track.local[11], track.local[11])  # outside the window: untouched
@@ -214,7 +214,7 @@ def test_propagation_with_a_perfect_tracker_reproduces_a_known_edit(rng):
 def test_equation_3_terms_and_jacobian(rng):
     track = _static_track(rng, T=6)
     targets = np.stack([handle_positions(track, t) for t in range(6)]) + rng.normal(0, 3, (6, 15, 2))
-    opts = PropagateOptions(lambda_smooth=100, lambda_s=100, lambda_t=100)
+    opts = PropagateOptions(lambda_smooth=100, lambda_s=100, lambda_t=100, carry=False)
     prob = _Problem(track, 0, 4, list(HANDLES), targets[1:5], np.ones((4, 15), bool), opts, 0)
     x = rng.normal(0, 0.01, prob.n)
     r = prob.residual(x)

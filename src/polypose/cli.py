@@ -572,35 +572,56 @@ def edit(
 @eval_app.command("edit")
 def eval_edit(
     camera: Annotated[str, typer.Option(help="the camera whose monocular reconstruction is edited")] = "cam01",
-    projection: Annotated[str, typer.Option(help="weak (iPose's weak perspective) or pinhole (known intrinsics)")]
-    = "weak",
+    user: Annotated[str, typer.Option(help="the scripted user's abilities: 2d (image clicks), 2d+order (also which "
+                                           "joint is in front), 2d+side (also a side-view depth, --depth-noise-cm)")]
+    = "2d+order",
+    views: Annotated[str | None, typer.Option(help="clicks in these calibrated cameras, the edited one first "
+                                                   "(e.g. cam01,cam03)")] = None,
+    depth_noise_cm: Annotated[float, typer.Option(help="2d+side: the user's depth error (Gaussian, cm)")] = 5.0,
+    projection: Annotated[str, typer.Option(help="pinhole (the camera's intrinsics) or weak (iPose's weak "
+                                                 "perspective)")] = "pinhole",
     keyframe_every: Annotated[int, typer.Option(help="frames between keyframes (propagation spans them)")] = 10,
-    drags: Annotated[int, typer.Option(help="drags per keyframe at most")] = 6,
+    drags: Annotated[int, typer.Option(help="drags per keyframe at most")] = 15,
     snap: Annotated[bool, typer.Option(help="snap each dragged part to the person mask")] = True,
     propagate: Annotated[bool, typer.Option(help="propagate each keyframe to the frames up to the next")] = True,
-    tracker: Annotated[str, typer.Option(help="propagation's point tracker: lk (Lucas-Kanade) or detections")]
-    = "lk",
-    lambda_theta: Annotated[float, typer.Option(help="propagation's pull of each rotation to its value (0: paper)")]
-    = 0.0,
+    tracker: Annotated[str, typer.Option(help="propagation's point tracker: detections (the frames' own, shifted by "
+                                              "the correction) or lk (Lucas-Kanade)")] = "detections",
+    carry: Annotated[bool, typer.Option(help="propagation carries the correction (off: the paper's smoothness of "
+                                             "the pose itself)")] = True,
+    seed: Annotated[int, typer.Option(help="the scripted user's noise")] = 0,
     work: Annotated[Path, typer.Option(help="folder for the edit log")] = Path("out/eval_edit"),
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
-    """The editing engine's scripted user on the Pose2Sim single-person demo (reference: the 4-camera rig)."""
-    from .edit.propagate import PropagateOptions
-    from .edit.scripted_user import ScriptedUserOptions, pose2sim_scripted_user
+    """The editing engine's scripted user on the Pose2Sim single-person demo (reference: the 4-camera rig).
 
-    opts = ScriptedUserOptions(keyframe_every=keyframe_every, drags_per_keyframe=drags, snap=snap, propagate=propagate)
-    report = pose2sim_scripted_user(work, camera, opts, projection, PropagateOptions(lambda_theta=lambda_theta),
-                                    tracker).as_json()
+    MPJPE (pelvis-aligned, cam01's frame) before and after the edits, over all frames, the keyframes and the frames
+    propagation touched; the reference's metric depth is never used by 2d and 2d+order.
+    """
+    from .edit.propagate import PropagateOptions
+    from .edit.scripted_user import USERS, ScriptedUserOptions, pose2sim_scripted_user
+
+    if user not in USERS:
+        raise PolyposeError(f"--user {user!r} is not a scripted user", fix=f"choose one of {', '.join(USERS)}")
+    view_names = tuple(v.strip() for v in views.split(",")) if views else None
+    if view_names is not None and (len(view_names) < 2 or view_names[0] != camera):
+        raise PolyposeError(f"--views {views!r} must name two or more cameras, {camera} first",
+                            fix=f"e.g. --views {camera},cam03")
+    opts = ScriptedUserOptions(keyframe_every=keyframe_every, drags_per_keyframe=drags, snap=snap, propagate=propagate,
+                               user=user, depth_noise_cm=depth_noise_cm, seed=seed)
+    report = pose2sim_scripted_user(work, camera, opts, projection, PropagateOptions(carry=carry), tracker,
+                                    views=view_names).as_json()
     if as_json:
         print(json.dumps(report))
         return
-    console.print(f"{camera} ({projection}): MPJPE {report['mpjpe_before_mm']} → {report['mpjpe_after_mm']} mm, "
+    console.print(f"{camera} ({projection}, user {user}, views {','.join(report['views'])}): MPJPE "
+                  f"{report['mpjpe_before_mm']} → {report['mpjpe_after_mm']} mm (keyframes "
+                  f"{report['mpjpe_keyframes_before_mm']} → {report['mpjpe_keyframes_after_mm']}, propagated frames "
+                  f"{report['mpjpe_propagated_frames_before_mm']} → {report['mpjpe_propagated_frames_after_mm']}), "
                   f"PA-MPJPE {report['pa_mpjpe_before_mm']} → {report['pa_mpjpe_after_mm']} mm, 2D "
                   f"{report['error_2d_before_px']} → {report['error_2d_after_px']} px; "
                   f"{report['edits_per_100_frames']} keyframes and {report['drags_per_100_frames']} drags per 100 "
-                  f"frames; {report['ms_per_drag']} ms per drag, {report['ms_per_snap']} ms per snap, "
-                  f"{report['ms_per_propagation']} ms per propagation")
+                  f"frames, {report['refused_frames']} propagated frames refused; {report['ms_per_drag']} ms per "
+                  f"drag, {report['ms_per_snap']} ms per snap, {report['ms_per_propagation']} ms per propagation")
 
 
 @app.command()

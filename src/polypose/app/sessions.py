@@ -54,6 +54,10 @@ class SessionMedia:
         """None: no masks for a calibrated session."""
         return None
 
+    def handle_detections_px(self, camera: int = 0) -> np.ndarray | None:
+        """None: propagation in a calibrated session follows the video (Lucas–Kanade)."""
+        return None
+
 
 class VideoFrames:
     """RGB frames of a single video for display, next to its :class:`VideoMedia` (gray frames, masks)."""

@@ -500,7 +500,7 @@ def place_torso_2d(model: BodyModel, pose: Pose, view: View, targets_px: FloatAr
     from scipy.spatial.transform import Rotation
 
     targets_px = np.asarray(targets_px, float)
-    ok = np.isfinite(targets_px).all(-1)
+    ok = np.asarray(np.isfinite(targets_px).all(-1), bool)
     if ok.sum() < 3:
         raise ValueError(f"place_torso_2d needs at least 3 finite targets, got {int(ok.sum())}")
     if mirrored:

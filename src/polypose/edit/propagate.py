@@ -117,7 +117,7 @@ class DetectionOffsetTracker:
         follow = d[start + 1:start + 1 + n_frames]
         w = fade(n_frames)[:len(follow), None, None] if self.faded else np.ones((len(follow), 1, 1))
         p = follow + w * np.where(np.isfinite(offset), offset, 0.0)
-        return p, np.isfinite(p).all(-1)
+        return p, np.asarray(np.isfinite(p).all(-1), bool)
 
     def between(self, track: BodyTrack, start: int, n_frames: int, joints: tuple[int, ...] = HANDLES,
                 camera: int = 0) -> tuple[FloatArray, np.ndarray]:
@@ -132,7 +132,7 @@ class DetectionOffsetTracker:
         w = fade(n_frames)[:, None, None]
         off_end = offset(end) if end < len(d) else 0.0
         p = d[start + 1:start + 1 + n_frames] + w * offset(start) + (1 - w) * off_end
-        return p, np.isfinite(p).all(-1)
+        return p, np.asarray(np.isfinite(p).all(-1), bool)
 
 
 @dataclass
@@ -144,7 +144,7 @@ class FixedTracks:
     def track(self, start: int, points_px: FloatArray, n_frames: int) -> tuple[FloatArray, np.ndarray]:
         """The stored positions of the frames after ``start``."""
         p = np.asarray(self.positions_px[start + 1:start + 1 + n_frames], float)
-        return p, np.isfinite(p).all(-1)
+        return p, np.asarray(np.isfinite(p).all(-1), bool)
 
 
 @dataclass(frozen=True)

@@ -529,15 +529,15 @@ def load_pose2sim_case(camera: str = "cam01") -> EditCase:
 
 
 def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: ScriptedUserOptions | None = None,
-                           projection: str = "weak", propagate_options: PropagateOptions | None = None,
-                           tracker: str = "lk", case: EditCase | None = None,
+                           projection: str = "pinhole", propagate_options: PropagateOptions | None = None,
+                           tracker: str = "detections", case: EditCase | None = None,
                            views: tuple[str, ...] | None = None) -> ScriptedUserReport:
     """The issue's experiment on the Pose2Sim single-person demo.
 
     Edit ``camera``'s monocular reconstruction with the 4-camera calibrated reconstruction as the reference;
-    ``work_dir`` receives the edit log. ``projection``: ``weak`` (iPose's weak-perspective camera, the default)
-    or ``pinhole`` (the camera's calibrated intrinsics, the body placed in its frame). ``tracker``: ``lk``
-    (Lucas–Kanade on the video) or ``detections`` (:class:`~polypose.edit.propagate.DetectionOffsetTracker`).
+    ``work_dir`` receives the edit log. ``projection``: ``weak`` (iPose's weak-perspective camera) or ``pinhole``
+    (the camera's calibrated intrinsics, the body placed in its frame). ``tracker``: ``lk`` (Lucas–Kanade on the
+    video) or ``detections`` (:class:`~polypose.edit.propagate.DetectionOffsetTracker`).
     ``views`` (``camera`` first, two or more): the user clicks in those calibrated cameras; the session is then
     pinhole, the body in ``camera``'s frame, seen by all of them.
     """
@@ -545,7 +545,7 @@ def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: Scrip
 
     from .init import monocular_pinhole_track, monocular_track
     from .log import EditLog
-    from .propagate import DetectionOffsetTracker
+    from .propagate import DetectionOffsetTracker, LucasKanadeTracker
     from .session import VideoMedia
 
     if projection not in ("weak", "pinhole"):
@@ -566,8 +566,10 @@ def pose2sim_scripted_user(work_dir: Path, camera: str = "cam01", options: Scrip
     if db.exists():
         db.unlink()
     log = EditLog(db, track, {"source": str(case.source.path.name), "camera": camera})
-    edit = EditSession(log, VideoMedia(case.source, case.detections), propagate_options=propagate_options)
-    trk = DetectionOffsetTracker(case.handle_detections_px()) if tracker == "detections" else None
+    media = VideoMedia(case.source, case.detections)
+    edit = EditSession(log, media, propagate_options=propagate_options)
+    trk: PointTracker = (DetectionOffsetTracker(case.handle_detections_px()) if tracker == "detections"
+                         else LucasKanadeTracker(lambda i: media.gray(i)))
     report = run_scripted_user(edit, ref_px, case.reference_cam, options=options, tracker=trk,
                                views=len(views) if views else 1)
     report.extra.update(camera=camera, projection=projection, tracker=tracker, edit_log=db.name,

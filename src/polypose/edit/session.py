@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..body.model import JOINTS, Shape
 from ..camera import WeakPerspectiveCamera
@@ -229,7 +230,7 @@ class EditSession:
         """The joint's depth (m) along ``camera``'s view in frame index t."""
         return float(self.track.view(t, camera).depth(self.positions(t)[joint]))
 
-    def place(self, t: int, joint: int, clicks_px: dict[int, Sequence[float]], expected_version: int | None = None,
+    def place(self, t: int, joint: int, clicks_px: Mapping[int, ArrayLike], expected_version: int | None = None,
               chain: bool = False) -> EditOutcome:
         """Clicks of one joint in two or more cameras (camera index → px).
 
@@ -239,11 +240,11 @@ class EditSession:
         target = self._triangulate(t, clicks_px)
         pose = place_joint(self.track.model, self.track.pose(t), joint, target, chain)
         params = {"t": t, "joint": JOINTS[joint], "chain": chain,
-                  "clicks_px": {str(c): [float(v) for v in p] for c, p in clicks_px.items()}}
+                  "clicks_px": {str(c): np.asarray(p, float).tolist() for c, p in clicks_px.items()}}
         return self._commit("place", params, self._set_pose(t, pose), t0, expected_version,
                             {"target_m": [float(v) for v in target]})
 
-    def place_torso(self, t: int, clicks_px: dict[int, Sequence[Sequence[float]]],
+    def place_torso(self, t: int, clicks_px: Mapping[int, ArrayLike],
                     expected_version: int | None = None) -> EditOutcome:
         """Clicks of the hips and shoulders (``TORSO`` order, (4, 2) px per camera) in two or more cameras.
 
@@ -251,12 +252,13 @@ class EditSession:
         """
         t0 = time.perf_counter()
         cams = sorted(clicks_px)
-        targets = np.stack([self._triangulate(t, {c: clicks_px[c][k] for c in cams}) for k in range(len(TORSO))])
+        clicks = {c: np.asarray(clicks_px[c], float) for c in cams}
+        targets = np.stack([self._triangulate(t, {c: clicks[c][k] for c in cams}) for k in range(len(TORSO))])
         pose = place_torso(self.track.model, self.track.pose(t), targets)
         params = {"t": t, "clicks_px": {str(c): np.asarray(clicks_px[c], float).tolist() for c in cams}}
         return self._commit("place_torso", params, self._set_pose(t, pose), t0, expected_version)
 
-    def place_torso_2d(self, t: int, targets_px: Sequence[Sequence[float]], camera: int = 0, mirrored: bool = False,
+    def place_torso_2d(self, t: int, targets_px: ArrayLike, camera: int = 0, mirrored: bool = False,
                        expected_version: int | None = None) -> EditOutcome:
         """The torso's four corners (``TORSO``: hips, shoulders; (4, 2) px; a fifth row: the neck) dragged.
 
@@ -273,7 +275,7 @@ class EditSession:
                   "mirrored": mirrored}
         return self._commit("place_torso_2d", params, self._set_pose(t, pose), t0, expected_version)
 
-    def _triangulate(self, t: int, clicks_px: dict[int, Sequence[float]]) -> FloatArray:
+    def _triangulate(self, t: int, clicks_px: Mapping[int, ArrayLike]) -> FloatArray:
         if len(clicks_px) < 2 or self.track.rig is None or len(self.track.rig) < 2:
             raise ValueError("a 3D click needs two or more calibrated cameras of the session, got "
                              f"{sorted(clicks_px)} of {list(self.track.camera_names)}")
