@@ -43,7 +43,7 @@ def test_initialisation_puts_the_body_on_the_detections(case, projection):
 
 
 def test_masks_and_snapping_on_real_frames(case, tmp_path):
-    track = monocular_track(case.detections, fps=case.fps)
+    track = monocular_track(case.detections, fps=case.fps, smooth_hz=None)  # the per-frame fit the figures are of
     session = EditSession(EditLog(tmp_path / "e.sqlite", track), VideoMedia(case.source, case.detections))
     mask = session.media.mask(50)
     assert mask is not None and mask.shape == (1920, 1080)
@@ -63,12 +63,28 @@ def test_scripted_user_drags_reduce_keyframe_error_and_the_log_replays(case, tmp
     track = monocular_track(case.detections, fps=case.fps)
     path = tmp_path / "edit.sqlite"
     session = EditSession(EditLog(path, track), VideoMedia(case.source, case.detections))
-    opts = ScriptedUserOptions(keyframe_every=25, drags_per_keyframe=4)
+    opts = ScriptedUserOptions(keyframe_every=25, user="2d")
     report = run_scripted_user(session, case.reference_px, case.reference_cam, options=opts)
     j = report.as_json()
     assert j["edits_per_100_frames"] <= 10
     assert report.keyframe_error_2d_after_px < 0.8 * report.keyframe_error_2d_before_px
-    assert np.isfinite([report.mpjpe_after_mm, report.pa_mpjpe_after_mm, report.ms_per_drag]).all()
     again = EditLog(path).current()
     np.testing.assert_allclose(again.local, session.track.local, atol=1e-12)
     np.testing.assert_allclose(again.weak, session.track.weak, atol=1e-12)
+
+
+@pytest.mark.parametrize("user, views, at_most", [
+    ("2d+order", None, 0.85),  # measured 106.5 -> 82.8 mm (0.78)
+    ("2d+order", ("cam01", "cam03"), 0.5),  # measured 106.5 -> 39.9 mm (0.37)
+])
+def test_edits_make_the_3d_pose_better(case, tmp_path, user, views, at_most):
+    """The issue's outcome on the real demo: ten keyframes per 100 frames make the 3D pose (against the 4-camera
+    reference, never shown to these users) better over every frame, and the frames propagation touched too."""
+    from polypose.edit.scripted_user import pose2sim_scripted_user
+
+    r = pose2sim_scripted_user(tmp_path, case=case, options=ScriptedUserOptions(user=user), views=views).as_json()
+    print(r)
+    assert r["edits_per_100_frames"] <= 10
+    assert r["mpjpe_after_mm"] < at_most * r["mpjpe_before_mm"]
+    assert r["mpjpe_propagated_frames_after_mm"] <= r["mpjpe_propagated_frames_before_mm"]
+    assert r["propagated_frames"] + r["refused_frames"] >= 80  # the windows between the keyframes
