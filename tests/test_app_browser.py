@@ -382,3 +382,100 @@ def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
         assert answered >= 3  # the server kept answering while the propagation ran
     finally:
         server.stop()
+
+
+def _errors_to_detections(state: dict) -> float:
+    """Mean px distance of the handles to the frame's own detections (the handles the detector gives)."""
+    h = np.array(state["handles_px"], float)
+    d = np.array([[np.nan if v is None else v for v in row] for row in state["detections_px"]], float)
+    return float(np.nanmean(np.linalg.norm(h - d, axis=-1)))
+
+
+def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, browser):
+    """Issue 23 in the browser: a wrist put on its detection at frame 39 of the moving arm, propagated τ = 5:
+    no propagated frame ends farther from its detections, frame 45 joins without a jump beyond the video's own
+    motion and the notice says what changed; a side-view drag changes a joint's depth only; a flip keeps its image
+    position and the bone lengths."""
+    port = _free_port()
+    server = Server(video, tmp_path / "edit", port)
+    server.start()
+    try:
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(server.url())
+        page.wait_for_selector("#h-left_wrist", timeout=30000)
+        page.locator("#auto-snap").click()
+        t_f, tau = 39, 5
+        for _ in range(t_f):
+            page.keyboard.press("ArrowRight")
+        _wait(lambda: "frame" in page.inner_text("body") and f"({t_f + 1}/" in page.inner_text("body"),
+              what="frame 39")
+        before = {t: server.state(t) for t in range(t_f, t_f + tau + 2)}
+        k = before[t_f]["handles"].index("left_wrist")
+        det = np.array(before[t_f]["detections_px"][k], float)
+        hand = np.array(before[t_f]["handles_px"][k], float)
+        img = page.locator("#frame-view img").first.bounding_box()
+        assert img is not None
+        scale = img["height"] / 1920
+        _drag(page, "left_wrist", *((det - hand) * scale))
+        _wait(lambda: server.state(t_f)["version"] == before[t_f]["version"] + 1, what="the wrist drag")
+        corrected = server.state(t_f)
+        assert _errors_to_detections(corrected) < _errors_to_detections(before[t_f])
+        page.get_by_label("τ frames").fill(str(tau))
+        page.locator("#propagate").click()
+        _wait(lambda: server.state(t_f + 1)["version"] == corrected["version"] + 1, timeout_s=60,
+              what="the propagation")
+        notice = page.inner_text("#propagation-notice")
+        assert "propagated to" in notice and "2D px against the detections" in notice, notice
+        after = {t: server.state(t) for t in range(t_f + 1, t_f + tau + 2)}
+        for t in range(t_f + 1, t_f + tau + 1):
+            assert _errors_to_detections(after[t]) <= _errors_to_detections(before[t]) + 1e-6, t
+        moved = [t for t in range(t_f + 1, t_f + tau + 1)
+                 if not np.allclose(after[t]["positions_m"], before[t]["positions_m"])]
+        assert moved, "the correction reached no frame"
+        end = t_f + tau
+        h = {t: np.array(after[t]["handles_px"]) for t in (end, end + 1)}
+        h0 = {t: np.array(before[t]["handles_px"]) for t in (end, end + 1)}
+        jump, own = np.linalg.norm(h[end + 1] - h[end], axis=-1).max(), np.linalg.norm(h0[end + 1] - h0[end],
+                                                                                          axis=-1).max()
+        assert jump <= own + 0.1 * np.linalg.norm(det - hand) + 1.0, (jump, own)
+        np.testing.assert_allclose(after[end + 1]["positions_m"], before[end + 1]["positions_m"])  # outside
+        # the side view: the knee dragged to the other side of its sphere (depth →), its image position kept
+        page.locator("#chain").click()
+        state = server.state(t_f)
+        knee, hip = state["joints"].index("left_knee"), state["joints"].index("left_hip")
+        P = np.array(state["positions_m"])
+        other = P[hip, 2] - (P[knee, 2] - P[hip, 2])  # the mirrored depth about the hip
+        side = page.locator("#side-view img").first.bounding_box()
+        assert side is not None
+        s = side["width"] / 220 * 100.0  # 220 px show 2.2 m
+        x0 = side["x"] + side["width"] / 2 + (P[knee, 2] - P[0, 2]) * s
+        y0 = side["y"] + side["height"] / 2 + (P[knee, 1] - P[0, 1]) * s
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + (other - P[knee, 2]) * s, y0, steps=4)
+        page.mouse.up()
+        _wait(lambda: server.state(t_f)["version"] == state["version"] + 1, what="the side-view drag")
+        now = server.state(t_f)
+        kh = state["handles"].index("left_knee")
+        assert np.abs(np.array(now["handles_px"][kh]) - state["handles_px"][kh]).max() < 0.5
+        assert abs(now["positions_m"][knee][2] - P[knee, 2]) > 0.01
+        np.testing.assert_allclose(now["bone_lengths_m"], state["bone_lengths_m"], atol=1e-9)
+        # the flip: the joint most in front of or behind its parent selected (pressed without moving), flipped
+        parent = {"left_wrist": "left_elbow", "right_wrist": "right_elbow", "left_ankle": "left_knee",
+                  "right_ankle": "right_knee", "left_elbow": "left_shoulder", "right_elbow": "right_shoulder"}
+        Pn, names = np.array(now["positions_m"]), now["joints"]
+        joint = max(parent, key=lambda j: abs(Pn[names.index(j), 2] - Pn[names.index(parent[j]), 2]))
+        x, y = _handle_centre(page, joint)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.up()
+        page.locator("#flip").click()
+        _wait(lambda: server.state(t_f)["version"] == now["version"] + 1, what="the flip")
+        flipped = server.state(t_f)
+        e, ke = flipped["joints"].index(joint), flipped["handles"].index(joint)
+        assert np.abs(np.array(flipped["handles_px"][ke]) - now["handles_px"][ke]).max() < 2.0
+        assert np.linalg.norm(np.array(flipped["positions_m"][e]) - now["positions_m"][e]) > 0.01
+        np.testing.assert_allclose(flipped["bone_lengths_m"], now["bone_lengths_m"], atol=1e-9)
+        page.screenshot(path=str(tmp_path / "depth_tools.png"))
+    finally:
+        server.stop()

@@ -76,20 +76,34 @@ def box_corner(box_px: FloatArray, x_px: float, y_px: float, max_px: float) -> s
     return None
 
 
+def ortho_uv(positions: FloatArray, axes: tuple[int, int], size_px: int = 220, flip: tuple[bool, bool]
+             = (False, False), extent_m: float = 2.2) -> FloatArray:
+    """(25, 2) px of the body points in a fixed orthographic view about the pelvis (:func:`ortho_view_svg`)."""
+    P = np.asarray(positions, float)
+    c = P[0]
+    s = size_px / extent_m
+    return np.stack([(P[:, axes[0]] - c[axes[0]]) * (-1 if flip[0] else 1),
+                     (P[:, axes[1]] - c[axes[1]]) * (-1 if flip[1] else 1)], axis=-1) * s + size_px / 2
+
+
+def ortho_coordinate(positions: FloatArray, axis: int, value_px: float, size_px: int = 220, flip: bool = False,
+                     extent_m: float = 2.2) -> float:
+    """The body-frame coordinate (m) along ``axis`` of a pixel coordinate of :func:`ortho_uv`'s view."""
+    c = float(np.asarray(positions, float)[0, axis])
+    return c + (value_px - size_px / 2) / (size_px / extent_m) * (-1 if flip else 1)
+
+
 def ortho_view_svg(positions: FloatArray, axes: tuple[int, int], size_px: int = 220, flip: tuple[bool, bool]
-                   = (False, False), extent_m: float = 2.2, title: str = "") -> str:
+                   = (False, False), extent_m: float = 2.2, title: str = "", selected: int | None = None) -> str:
     """A fixed orthographic view of the body points (25, 3) about the pelvis, as a standalone SVG.
 
     ``axes``: the (horizontal, vertical) axes of the body's frame; ``extent_m`` metres across.
     """
-    P = np.asarray(positions, float)
-    c = P[0]
-    s = size_px / extent_m
-    uv = np.stack([(P[:, axes[0]] - c[axes[0]]) * (-1 if flip[0] else 1),
-                   (P[:, axes[1]] - c[axes[1]]) * (-1 if flip[1] else 1)], axis=-1) * s + size_px / 2
+    uv = ortho_uv(positions, axes, size_px, flip, extent_m)
     lines = "".join(f'<line x1="{a[0]:.1f}" y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}"/>'
                     for a, b in _bones(uv))
-    dots = "".join(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3"/>' for x, y in uv[list(HANDLES)])
+    dots = "".join(f'<circle cx="{uv[j, 0]:.1f}" cy="{uv[j, 1]:.1f}" r="{6 if j == selected else 3}"'
+                   + (' fill="#ff7043"' if j == selected else "") + "/>" for j in HANDLES)
     return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{size_px}" height="{size_px}" '
             f'style="background:#263238"><text x="6" y="16" fill="#eceff1" font-size="12">{title}</text>'
             f'<g stroke="#80cbc4" stroke-width="2">{lines}</g><g fill="#ffcc80">{dots}</g></svg>')

@@ -14,6 +14,7 @@ then a cookie). Request bodies over 1 MiB are refused.
 
 from __future__ import annotations
 
+import base64
 import hmac
 import json
 import time
@@ -31,7 +32,7 @@ from ..body.surface import sample_surface
 from ..edit.camera_mode import drag_box, scale_box
 from ..edit.pose import HANDLES, Pose, drag_joint
 from ..edit.views import WeakView
-from .render import box_corner, nearest_handle, ortho_view_svg, overlay_svg
+from .render import box_corner, nearest_handle, ortho_coordinate, ortho_uv, ortho_view_svg, overlay_svg
 from .sessions import OpenedSession
 
 MAX_BODY_BYTES = 1 << 20
@@ -103,6 +104,9 @@ class ViewState:
     tau: int = 5
     playing: bool = False
     last_drag_ms: float = 0.0
+    chain: bool = False  # drags move the joints below the dragged one with it (the limb follows)
+    last_drag: tuple[int, int, int, tuple[float, float]] | None = None  # (t, joint, camera, px) of the last drag
+    ortho_drag: tuple[str, int] | None = None  # ("side" | "top", joint) while a depth handle is held
 
 
 class Editor:
@@ -149,7 +153,16 @@ class Editor:
                 "bone_lengths_m": bones.tolist(), "handles": [JOINTS[j] for j in HANDLES],
                 "handles_px": self.session.handles_px(t, camera).tolist(),
                 "edited_frames": self.session.edited_frames(), "shape": vars(track.shape),
-                "weak": None if track.weak is None else track.weak[t].tolist()}
+                "weak": None if track.weak is None else track.weak[t].tolist(),
+                "detections_px": self._detections_px(t, camera)}
+
+    def _detections_px(self, t: int, camera: int) -> list[list[float | None]] | None:
+        """The detector's positions of the handles in frame index t (``HANDLES`` order; None where missing)."""
+        media = self.session.media
+        det = media.handle_detections_px(camera) if media is not None else None
+        if det is None:
+            return None
+        return [[None if not np.isfinite(v) else float(v) for v in row] for row in det[t]]
 
     def points_px(self, t: int, camera: int, pose: Pose | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Body points (25, 2) and surface samples (M, 2) in image px for frame t (a preview pose if given)."""
@@ -232,14 +245,23 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                 frame_label = ui.label()
             markers = ui.row().classes("gap-1")
             status = ui.label().classes("text-xs text-gray-500").props("id=status")
+            notice = ui.label().classes("text-xs text-gray-700").props("id=propagation-notice").style(
+                "max-width: 600px")
         with ui.column().classes("gap-2"):
             with ui.row().classes("items-center"):
                 mode = ui.toggle(["camera", "shape", "pose"], value="pose").props("id=mode")
                 ui.button("undo", on_click=lambda: do(session.undo)).props("id=undo dense")
                 ui.button("redo", on_click=lambda: do(session.redo)).props("id=redo dense")
             with ui.row().classes("items-center"):
+                chain_box = ui.checkbox("limb follows", value=False).props("id=chain").tooltip(
+                    "a dragged joint carries the joints below it (off: the paper's ring / two-bone constraints "
+                    "keep them)")
+                ui.button("flip", on_click=lambda: flip()).props("id=flip dense").tooltip(
+                    "the selected joint to the other side of its ring or sphere: same image position, the other "
+                    "depth")
+            with ui.row().classes("items-center"):
                 snap_box = ui.checkbox("auto-snap", value=True).props("id=auto-snap")
-                tau_in = ui.number("τ frames", value=5, min=1, max=60, step=1).props("dense").classes("w-24")
+                tau_in = ui.number("τ frames", value=5, min=0, max=60, step=1).props("dense").classes("w-24")
                 ui.button("propagate", on_click=lambda: propagate()).props("id=propagate dense")
                 ui.button("export", on_click=lambda: export()).props("id=export dense")
             scene = ui.scene(width=380, height=300, grid=(4, 8)).props("id=scene3d")
@@ -293,7 +315,7 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
         others.clear()
         track = session.track
         with others:
-            if track.rig is not None:
+            if track.rig is not None and len(track.rig) > 1:
                 for c, name in enumerate(editor.opened.camera_names):
                     if c == vs.camera:
                         continue
@@ -304,10 +326,15 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                         f"width: {editor.camera_size(c)[0] * s:.0f}px")
                     img.on_mouse(lambda _e, c=c: switch_camera(c))
                     img.tooltip(f"{name} (click to edit in this view)")
-            else:
+            else:  # drag a handle here to move it along the depth axis (its image position kept)
                 P = session.positions(vs.t)
-                ui.html(ortho_view_svg(P, (2, 1), title="side (depth →, y down)"))
-                ui.html(ortho_view_svg(P, (0, 2), flip=(False, True), title="top (x →, depth ↑)"))
+                for name, axes, flip_v, title in (("side", (2, 1), False, "side: drag = depth (→ far)"),
+                                                  ("top", (0, 2), True, "top: drag = depth (↑ far)")):
+                    svg = ortho_view_svg(P, axes, flip=(False, flip_v), title=title, selected=vs.selected)
+                    img = ui.interactive_image("data:image/svg+xml;base64," + base64.b64encode(svg.encode()).decode(),
+                                               events=["mousedown", "mouseup"], cross=False)
+                    img.props(f"id={name}-view").style("width: 220px")
+                    img.on_mouse(lambda e, name=name, axes=axes, flip_v=flip_v: on_ortho(e, name, axes, flip_v))
 
     def draw_timeline() -> None:
         frame_label.set_text(f"frame {int(session.track.frames[vs.t])} ({vs.t + 1}/{T})")
@@ -363,7 +390,7 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
             t0 = time.perf_counter()
             if vs.drag_joint is not None:
                 pose = drag_joint(track.model, track.pose(vs.t), track.view(vs.t, vs.camera), vs.drag_joint,
-                                  np.array([x, y]))
+                                  np.array([x, y]), vs.chain)
                 draw_overlay(pose)
             else:
                 draw_overlay(weak_preview=_box_camera(session, vs, x, y))
@@ -372,7 +399,18 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
             if vs.drag_joint is not None:
                 j, vs.drag_joint = vs.drag_joint, None
                 if np.hypot(x - vs.drag_from[0], y - vs.drag_from[1]) > 0.5:
-                    do(session.drag, vs.t, j, [x, y], vs.camera)
+                    last = vs.last_drag
+                    if (track.rig is not None and len(track.rig) > 1 and last is not None and last[0] == vs.t
+                            and last[1] == j and last[2] != vs.camera):
+                        # the same joint dragged in a second calibrated view: its 3D position from both rays
+                        out = do(session.place, vs.t, j, {last[2]: last[3], vs.camera: (x, y)}, None, vs.chain)
+                        if out is not None:
+                            ui.notify(f"{JOINTS[j]} placed from two views ({editor.opened.camera_names[last[2]]}, "
+                                      f"{editor.opened.camera_names[vs.camera]})")
+                        vs.last_drag = None
+                        return
+                    vs.last_drag = (vs.t, j, vs.camera, (x, y))
+                    do(session.drag, vs.t, j, [x, y], vs.camera, None, vs.chain)
                     if vs.auto_snap and session.track.rig is None:
                         out = do(session.snap, vs.t, j, vs.camera)
                         if out is not None and not out[1].applied:
@@ -388,16 +426,37 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                     do(session.scale_box, vs.t, kind, dx, dy)
 
     async def propagate() -> None:
-        tau = int(tau_in.value or 5)
-        ui.notify(f"propagating frame {vs.t} to the next {tau} frames …")
+        tau = int(tau_in.value if tau_in.value is not None else 5)
+        ui.notify(f"propagating frame {vs.t}'s correction to the next {tau} frames …")
         try:  # off the event loop: the editor stays responsive
             out = await run.io_bound(session.propagate, vs.t, tau, None, vs.camera)
         except Exception as exc:
             ui.notify(str(exc), type="negative")
             return
-        ui.notify(f"propagated to {len(out.frames)} frames: 2D {out.details['error_before_px']:.1f} → "
-                  f"{out.details['error_after_px']:.1f} px ({out.ms:.0f} ms)")
+        ui.notify(propagation_notice(out.details, out.ms), multi_line=True, timeout=10000)
+        notice.set_text(propagation_notice(out.details, out.ms))
         redraw_all()
+
+    def flip() -> None:
+        if vs.selected is None:
+            ui.notify("select a joint first (click its handle)", type="warning")
+            return
+        do(session.flip, vs.t, vs.selected, vs.camera, None, vs.chain)
+
+    def on_ortho(e: Any, name: str, axes: tuple[int, int], flip_v: bool) -> None:
+        P = session.positions(vs.t)
+        uv = ortho_uv(P, axes, flip=(False, flip_v))
+        if e.type == "mousedown":
+            j = nearest_handle(uv, e.image_x, e.image_y, 12)
+            vs.ortho_drag = (name, j) if j is not None else None
+            vs.selected = j if j is not None else vs.selected
+            draw_overlay()
+        elif e.type == "mouseup" and vs.ortho_drag is not None and vs.ortho_drag[0] == name:
+            j = vs.ortho_drag[1]
+            vs.ortho_drag = None
+            value = e.image_x if axes[0] == 2 else e.image_y  # the depth axis of this view (model z)
+            depth = ortho_coordinate(P, 2, value, flip=flip_v and axes[1] == 2)
+            do(session.drag_depth, vs.t, j, depth, vs.camera, None, vs.chain)
 
     def export() -> None:
         try:
@@ -443,11 +502,33 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
         draw_overlay()
 
     mode.on_value_change(set_mode)
+    chain_box.on_value_change(lambda e: setattr(vs, "chain", bool(e.value)))
     snap_box.on_value_change(lambda e: setattr(vs, "auto_snap", bool(e.value)))
     play.on_click(toggle_play)
     ui.keyboard(on_key=on_key)
     ui.timer(0.2, tick)
     redraw_all()
+
+
+def propagation_notice(details: dict[str, Any], ms: float) -> str:
+    """What a propagation did, in one line.
+
+    Frames changed, refused, the 2D error against the frames' detections before → after per frame (mean over the
+    handles detected).
+    """
+    frames, refused = details.get("frames", []), details.get("refused", [])
+    if not frames and not refused:
+        return details.get("message", "nothing propagated")
+    before, after = details.get("detection_error_before_px", []), details.get("detection_error_after_px", [])
+    window = sorted([*frames, *refused])
+    per = ", ".join(f"{t}: {b:.1f}→{a:.1f}" for t, b, a in zip(window, before, after, strict=False)
+                    if np.isfinite(b))
+    text = f"propagated to {len(frames)} frames ({ms:.0f} ms)"
+    if refused:
+        text += f"; refused {refused} (their 2D error against their detections would have grown)"
+    if details.get("stopped_before") is not None:
+        text += f"; stopped before frame {details['stopped_before']} (edited by hand)"
+    return text + (f"; 2D px against the detections: {per}" if per else "")
 
 
 def _box_camera(session: Any, vs: ViewState, x: float, y: float) -> Any:

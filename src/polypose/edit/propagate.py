@@ -119,20 +119,27 @@ class DetectionOffsetTracker:
         p = follow + w * np.where(np.isfinite(offset), offset, 0.0)
         return p, np.asarray(np.isfinite(p).all(-1), bool)
 
-    def between(self, track: BodyTrack, start: int, n_frames: int, joints: tuple[int, ...] = HANDLES,
-                camera: int = 0) -> tuple[FloatArray, np.ndarray]:
-        """Like :meth:`track`, the offset blended with the frame after the window's (``track``'s handles there)."""
+    def between(self, track: BodyTrack, base: BodyTrack, start: int, n_frames: int,
+                joints: tuple[int, ...] = HANDLES, camera: int = 0) -> tuple[FloatArray, np.ndarray]:
+        """Carrying: each frame's handles where its own fit puts them, moved by the user's 2D change.
+
+        The change of the handles at ``start`` (``track`` against ``base``) weighs w and that of the frame after
+        the window 1 − w (:func:`fade`); handles the user did not move stay where the frame's own detections put
+        them. Where the detector lost a handle the frame keeps no target for it.
+        """
         d = np.asarray(self.detections_px, float)
 
-        def offset(t: int) -> FloatArray:
-            o = handle_positions(track, t, joints, camera) - d[t]
-            return np.where(np.isfinite(o), o, 0.0)
+        def change(t: int) -> FloatArray:
+            c = handle_positions(track, t, joints, camera) - handle_positions(base, t, joints, camera)
+            return np.where(np.isfinite(c), c, 0.0)
 
         end = start + n_frames + 1
         w = fade(n_frames)[:, None, None]
-        off_end = offset(end) if end < len(d) else 0.0
-        p = d[start + 1:start + 1 + n_frames] + w * offset(start) + (1 - w) * off_end
-        return p, np.asarray(np.isfinite(p).all(-1), bool)
+        change_end = change(end) if end < track.n_frames else 0.0
+        own = np.stack([handle_positions(track, t, joints, camera) for t in range(start + 1, start + 1 + n_frames)])
+        p = own + w * change(start) + (1 - w) * change_end
+        seen = np.isfinite(d[start + 1:start + 1 + n_frames]).all(-1)
+        return p, np.asarray(np.isfinite(p).all(-1) & seen, bool)
 
 
 @dataclass
@@ -234,6 +241,35 @@ def detection_errors(track: BodyTrack, idx: NDArray[np.intp], detections_px: Flo
     return out
 
 
+def _judged_detections(track: BodyTrack, base: BodyTrack, t_f: int, idx: NDArray[np.intp],
+                       detections_px: FloatArray | None, joints: tuple[int, ...], camera: int,
+                       moved_px: float = 1.0) -> FloatArray | None:
+    """The detections the refusal rule judges frames ``idx`` against.
+
+    A handle the user moved at t_f (by ``moved_px`` or more against ``base``) has its detections shifted by the
+    user's disagreement with the detector there (faded like the correction; likewise at the frame after the window
+    when that one was edited): the user said where that joint is, the detector did not. The other handles keep the
+    frame's own detections. On the Pose2Sim demo cam01 the detections lie 8-19 px from the 4-camera reference: a
+    user who corrects towards the person moves away from them, and judged against them unshifted 87 of 90
+    propagated frames were refused.
+    """
+    if detections_px is None:
+        return None
+    d = np.asarray(detections_px, float)
+    out = d.copy()
+    w = fade(len(idx))[:, None, None]
+
+    def disagreement(t: int) -> FloatArray:
+        now = handle_positions(track, t, joints, camera)
+        moved = np.linalg.norm(now - handle_positions(base, t, joints, camera), axis=-1) >= moved_px
+        off = np.where(moved[:, None], now - d[t], 0.0)
+        return np.where(np.isfinite(off), off, 0.0)
+
+    end = int(idx[-1]) + 1
+    out[idx] = d[idx] + w * disagreement(t_f) + (1 - w) * (disagreement(end) if end < len(d) else 0.0)
+    return out
+
+
 def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joints: tuple[int, ...] = HANDLES,
               options: PropagateOptions | None = None, camera: int = 0, base: BodyTrack | None = None,
               detections_px: FloatArray | None = None) -> PropagateResult:
@@ -251,7 +287,7 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
     if opts.carry:
         start = carry_correction(track, base if base is not None else track, t_f, idx, fade(tau))
     if isinstance(tracker, DetectionOffsetTracker) and opts.carry and tracker.faded:
-        targets, valid = tracker.between(track, t_f, tau, joints, camera)
+        targets, valid = tracker.between(track, base if base is not None else track, t_f, tau, joints, camera)
     else:
         targets, valid = tracker.track(t_f, handle_positions(track, t_f, joints, camera), tau)
     problem = _Problem(start, t_f, tau, list(joints), targets, valid, opts, camera)
@@ -277,18 +313,12 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
             break
     local, root, weak = problem.unpack(x)
     new = start.with_frames(idx, local, root, weak)
-    # the refusal rule: against each frame's detections, shifted by the user's correction where the tracker
-    # carries it (the user moved the keyframe away from a detector they judged wrong; Pose2Sim demo cam01: the
-    # detections lie 8-19 px from the 4-camera reference)
-    if detections_px is not None and isinstance(tracker, DetectionOffsetTracker):
-        full = np.full((track.n_frames, len(joints), 2), np.nan)
-        full[idx] = np.where(valid[..., None], targets, np.nan)
-        judge: FloatArray | None = full
-    else:
-        judge = detections_px
+    # the refusal rule: a frame whose 2D error against its own detections would grow stays as it was; the
+    # detections of the handles the user moved at the keyframe are taken as the user corrected them there
+    judge = _judged_detections(track, base if base is not None else track, t_f, idx, detections_px, joints, camera)
     ok_before = detection_errors(track, idx, judge, joints, camera)
     ok_after = detection_errors(new, idx, judge, joints, camera)
-    worse = ok_after > ok_before  # NaN (no detections) compares False: kept
+    worse = ok_after > ok_before + 1e-9  # NaN (no detections) compares False: kept
     if worse.any():
         keep = idx[worse]
         new = new.with_frames(keep, track.local[keep], track.root[keep],
