@@ -5,9 +5,10 @@
 1. Speed on the demo's cam01 body track (1080x1920, the BlazePose initialisation): a drag update per joint class
    (the live preview: target ≤ 5 ms), a snap to the person mask (≤ 200 ms), a propagation over 10 frames
    (≤ 500 ms; Lucas–Kanade included, and the Eq. 3 solve alone with given tracks).
-2. The scripted user (``polypose eval edit``), cam01 edited, the 4-camera calibrated reconstruction as reference:
-   the paper's configuration, then the variants that isolate what limits it (camera model, tracker, a pull of Δθ to
-   0, snapping, propagation).
+2. The scripted users (``polypose eval edit``), cam01 edited, the 4-camera calibrated reconstruction as reference:
+   every user (2d, 2d+order, 2d+side over S = 2, 5, 10 cm) and view set, then the variants that isolate what each
+   part contributes (propagation, the paper's propagation, the Eq. 3 refinement, the torso, the camera model, the
+   measured shape).
 3. Diagnostics: how well a weak-perspective camera can match the reference's own projection, and how far the two
    trackers drift from the reference's 2D joints over 9 frames.
 """
@@ -27,7 +28,7 @@ from polypose.body.fit import fit_weak_camera
 from polypose.body.model import JOINTS
 from polypose.edit.init import monocular_track
 from polypose.edit.log import EditLog
-from polypose.edit.pose import HANDLES, JOINT_CLASS, JointClass
+from polypose.edit.pose import HANDLES, JOINT_CLASS, JointClass, flip_joint
 from polypose.edit.propagate import (
     DetectionOffsetTracker,
     FixedTracks,
@@ -68,6 +69,19 @@ def speed(case: EditCase, work: Path) -> list[str]:
     ms = _median_ms(lambda: session.snap(*next(it2)), len(snaps))
     rows.append(f"| snap (mask split, contours, RANSAC, two pose-mode updates; recorded when applied) | {ms:.1f} | "
                 f"{len(snaps)} | ≤ 200 |")
+    flips = [(int(t), j) for t in rng.integers(0, track.n_frames, 20) for j in HANDLES]
+    it_f = iter(flips)
+    ms = _median_ms(lambda: flip_joint(track.model, session.pose(flips[0][0]), session.track.view(0),
+                                       next(it_f)[1]), len(flips))
+    rows.append(f"| flip (the other side of the ring or sphere) | {ms:.2f} | {len(flips)} | ≤ 5 |")
+    deps = [(int(t), j, session.depth(int(t), j) + rng.normal(0, 0.1)) for t in rng.integers(0, track.n_frames, 20)
+            for j in HANDLES]
+    it_d = iter(deps)
+    ms = _median_ms(lambda: session.preview_depth(*next(it_d), chain=True), len(deps))
+    rows.append(f"| side-view depth drag preview (limb follows) | {ms:.2f} | {len(deps)} | ≤ 5 |")
+    it_c = iter(calls)
+    ms = _median_ms(lambda: session.preview_drag(*next(it_c), chain=True), len(calls))
+    rows.append(f"| drag preview, limb follows ({cls.value} of the last row) | {ms:.2f} | {len(calls)} | ≤ 5 |")
     starts = [0, 20, 40, 60, 80]
     it3 = iter(starts)
     ms = _median_ms(lambda: propagate(session.track, next(it3), 10,
@@ -77,36 +91,48 @@ def speed(case: EditCase, work: Path) -> list[str]:
     it4 = iter(starts)
     ms = _median_ms(lambda: propagate(session.track, next(it4), 10, fixed), len(starts))
     rows.append(f"| propagation over 10 frames, Eq. 3 solve alone (given tracks) | {ms:.0f} | {len(starts)} | |")
+    it5 = iter(starts)
+    ms = _median_ms(lambda: session.propagate(next(it5), 9), len(starts))
+    rows.append(f"| propagation over 9 frames as the editor runs it (correction carried, detections, refusal) | "
+                f"{ms:.0f} | {len(starts)} | ≤ 500 |")
     session.log.close()
     return rows
 
 
+U = ScriptedUserOptions
+#: (label, pose2sim_scripted_user keywords, PropagateOptions keywords)
 VARIANTS = (
-    ("paper: weak perspective, Lucas–Kanade, snapping on", dict(), {}),
-    ("  snapping off", dict(options=ScriptedUserOptions(snap=False)), {}),
-    ("  no propagation (keyframes only)", dict(options=ScriptedUserOptions(propagate=False)), {}),
-    ("  detection-offset tracker", dict(tracker="detections"), {}),
-    ("pinhole camera (cam01's intrinsics), Lucas–Kanade", dict(projection="pinhole"), {}),
-    ("  + λ_θ = 100 (pull of Δθ to 0)", dict(projection="pinhole"), {"lambda_theta": 100.0}),
-    ("  + detection-offset tracker", dict(projection="pinhole", tracker="detections"), {}),
-    ("  + detection-offset tracker + λ_θ = 100", dict(projection="pinhole", tracker="detections"),
-     {"lambda_theta": 100.0}),
-    ("every frame a keyframe (600 drags / 100 frames), no propagation, pinhole",
-     dict(projection="pinhole", options=ScriptedUserOptions(keyframe_every=1, propagate=False)), {}),
+    ("2d (image clicks only)", dict(options=U(user="2d")), {}),
+    ("2d+order (default)", dict(options=U(user="2d+order")), {}),
+    ("2d+side, S = 2 cm", dict(options=U(user="2d+side", depth_noise_cm=2.0)), {}),
+    ("2d+side, S = 5 cm", dict(options=U(user="2d+side", depth_noise_cm=5.0)), {}),
+    ("2d+side, S = 10 cm", dict(options=U(user="2d+side", depth_noise_cm=10.0)), {}),
+    ("views cam01,cam03", dict(views=("cam01", "cam03")), {}),
+    ("views cam01,cam02", dict(views=("cam01", "cam02")), {}),
+    ("views cam01,cam02,cam03,cam04", dict(views=("cam01", "cam02", "cam03", "cam04")), {}),
+    ("2d+order, keyframes only (no propagation)", dict(options=U(propagate=False)), {}),
+    ("2d+order, the paper's propagation (smoothness of θ', Lucas–Kanade)", dict(tracker="lk"), {"carry": False}),
+    ("2d+order, carried correction without the Eq. 3 refinement", dict(), {"iterations": 0}),
+    ("2d+order, no torso placement", dict(options=U(torso=False)), {}),
+    ("2d+order, weak perspective (iPose's camera)", dict(projection="weak"), {}),
+    ("views cam01,cam03, no shape measured", dict(views=("cam01", "cam03"), options=U(shape=False)), {}),
 )
 
 
 def scripted(case: EditCase, work: Path) -> list[str]:
-    rows = ["| variant | MPJPE before → after mm | PA-MPJPE before → after mm | 2D before → after px | "
-            "keyframes / 100 frames | drags / 100 frames | snaps applied / declined | wall s |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = ["| user / variant | MPJPE before → after mm | keyframes | propagated frames (refused) | PA-MPJPE after | "
+            "2D before → after px | keyframes / 100 frames | drags / 100 frames | flips | wall s |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for label, kw, prop in VARIANTS:
         t0 = time.perf_counter()
         r = pose2sim_scripted_user(work, case=case, propagate_options=PropagateOptions(**prop), **kw).as_json()
-        rows.append(f"| {label} | {r['mpjpe_before_mm']} → {r['mpjpe_after_mm']} | {r['pa_mpjpe_before_mm']} → "
-                    f"{r['pa_mpjpe_after_mm']} | {r['error_2d_before_px']} → {r['error_2d_after_px']} | "
-                    f"{r['edits_per_100_frames']} | {r['drags_per_100_frames']} | {r['snaps_applied']} / "
-                    f"{r['snaps_declined']} | {time.perf_counter() - t0:.0f} |")
+        rows.append(f"| {label} | {r['mpjpe_before_mm']} → **{r['mpjpe_after_mm']}** "
+                    f"({100 * (r['mpjpe_after_mm'] / r['mpjpe_before_mm'] - 1):+.0f}%) | "
+                    f"{r['mpjpe_keyframes_before_mm']} → {r['mpjpe_keyframes_after_mm']} | "
+                    f"{r['mpjpe_propagated_frames_before_mm']} → {r['mpjpe_propagated_frames_after_mm']} "
+                    f"({r['refused_frames']}) | {r['pa_mpjpe_after_mm']} | {r['error_2d_before_px']} → "
+                    f"{r['error_2d_after_px']} | {r['edits_per_100_frames']} | {r['drags_per_100_frames']} | "
+                    f"{r['flips']} | {time.perf_counter() - t0:.0f} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -167,10 +193,20 @@ def main() -> None:
                  "Demo_SinglePerson cam01 (1080x1920, 100 frames at 60 fps), BlazePose initialisation.", "",
                  "## Time per operation", "", *speed(case, work), "",
                  "## Scripted user (cam01 edited; reference: the 4-camera calibrated reconstruction)", "",
-                 "Keyframe every 10 frames, up to 6 drags each (largest 2D error first, until all < 10 px), "
-                 "camera-mode box alignment first on weak-perspective tracks, propagation to the next keyframe. "
-                 "MPJPE pelvis-aligned in cam01's frame over hips, knees, ankles, shoulders, elbows, wrists, neck "
-                 "and head; 2D: mean over the handles the reference has.", "",
+                 "`polypose eval edit --user U [--views ...] --json`. Keyframe every 10 frames (10 edits per 100 "
+                 "frames). One view: the torso's four corners first (order users take the mirrored torso when "
+                 "its near side is wrong), then up to 15 chain drags from the torso outwards to the reference's "
+                 "projection + 2 px noise (order users flip a joint whose depth order against its parent differs "
+                 "from the reference's by 5 cm or more; side users set each dragged joint's depth from the "
+                 "reference's relative to the pelvis + N(0, S)). Users who can measure 3D (side, views) set the "
+                 "body's shape from their measurements at the keyframes first. Views: the hips and shoulders "
+                 "clicked in each view (torso placed on their triangulation), then every handle. Propagation: "
+                 "each keyframe's correction carried to the next keyframe (faded), Eq. 3 refinement with the "
+                 "depth kept, refusal of frames that end farther from their detections. MPJPE pelvis-aligned in "
+                 "cam01's frame over hips, knees, ankles, shoulders, elbows, wrists, neck and head, over all 100 "
+                 "frames; then over the 10 keyframes and the frames propagation changed (refused frames in "
+                 "brackets); 2D: mean over the handles the reference has. The reference's metric depth is never "
+                 "used by 2d and 2d+order.", "",
                  *scripted(case, work), "", "## Diagnostics", "", *diagnostics(case), ""]
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))

@@ -224,12 +224,17 @@ def test_equation_3_terms_and_jacobian(rng):
     mag = 100 * np.sum(X[:, 72:] ** 2)
     data = np.sum(prob.data_residual(x) ** 2)
     assert r @ r == pytest.approx(data + smooth + mag, rel=1e-10)
+    check_jacobian(prob, x, rng, atol=2e-3)
+
+
+def check_jacobian(prob: _Problem, x: np.ndarray, rng: np.random.Generator, atol: float) -> None:
+    """The problem's Jacobian against central differences of its residual, on 12 random columns."""
     J = prob.jacobian(x).toarray()
     h = 1e-6
     for i in rng.choice(prob.n, 12, replace=False):
         e = np.zeros(prob.n)
         e[i] = h
-        np.testing.assert_allclose(J[:, i], (prob.residual(x + e) - prob.residual(x - e)) / (2 * h), atol=2e-3)
+        np.testing.assert_allclose(J[:, i], (prob.residual(x + e) - prob.residual(x - e)) / (2 * h), atol=atol)
 
 
 def _mask_of(track: BodyTrack, t: int, pose: Pose, size=(1000, 1000)) -> np.ndarray:

@@ -222,12 +222,9 @@ def test_carry_mode_jacobian(rng):
     smooth = 1e4 * np.sum(np.diff(np.vstack([np.zeros(72), X[:, :72], np.zeros(72)]), axis=0) ** 2)
     prior = prob._prior(x)
     assert np.sum(prior[: 6 * 72] ** 2) == pytest.approx(smooth, rel=1e-10)
-    J = prob.jacobian(x).toarray()
-    h = 1e-6
-    for i in rng.choice(prob.n, 12, replace=False):
-        e = np.zeros(prob.n)
-        e[i] = h
-        np.testing.assert_allclose(J[:, i], (prob.residual(x + e) - prob.residual(x - e)) / (2 * h), atol=5e-2)
+    from test_edit import check_jacobian
+
+    check_jacobian(prob, x, rng, atol=5e-2)
 
 
 def test_at_depth_and_chain_drags(rng):

@@ -225,6 +225,17 @@ def sphere_point(view: View, centre: FloatArray, radius: float, target_px: Float
     return _pick_side(view, [(0.0, p) for p in pts], centre, start_rel_depth, tol_px=0.0)
 
 
+def _ray_sphere(view: View, px: FloatArray, centre: FloatArray, radius: float) -> list[FloatArray]:
+    """The points (0 or 2) where the ray of pixel ``px`` meets the sphere about ``centre``."""
+    o, u = view.ray(px)
+    w = o - centre
+    b = float(np.dot(u, w))
+    disc = b * b - (float(np.dot(w, w)) - radius * radius)
+    if disc <= 0:
+        return []
+    return [o + (-b - np.sqrt(disc)) * u, o + (-b + np.sqrt(disc)) * u]
+
+
 def view_plane_point(view: View, through: FloatArray, target_px: FloatArray) -> FloatArray:
     """Lift a pixel onto the minimum-skew view plane: the plane through ``through`` facing the camera."""
     o, u = view.ray(target_px)
@@ -350,14 +361,9 @@ def flip_joint(model: BodyModel, pose: Pose, view: View, joint: int, tol_px: flo
             return pose
         flipped = _swing(model, pose, parent, P[joint], new)
         return _swing(model, flipped, joint, flipped.fk(model)[0][outer], P[outer])
-    o, u = view.ray(px)
-    radius = float(np.linalg.norm(P[joint] - P[parent]))
-    w = o - P[parent]
-    b = float(np.dot(u, w))
-    disc = b * b - (float(np.dot(w, w)) - radius * radius)
-    if disc <= 0:
+    pts = _ray_sphere(view, px, P[parent], float(np.linalg.norm(P[joint] - P[parent])))
+    if not pts:
         return pose
-    pts = [o + (-b - np.sqrt(disc)) * u, o + (-b + np.sqrt(disc)) * u]
     new = max(pts, key=lambda p: float(np.linalg.norm(p - P[joint])))
     return _swing(model, pose, parent, P[joint], new)
 
@@ -419,13 +425,8 @@ def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: flo
         # the sphere of the bone around the parent meets the pixel's ray at most twice: the point whose depth is
         # nearest keeps the image position exactly; a ray that misses the sphere takes the point nearest
         parent = parent_of(joint)
-        o, u = view.ray(px)
-        radius = float(np.linalg.norm(P[joint] - P[parent]))
-        w = o - P[parent]
-        b = float(np.dot(u, w))
-        disc = b * b - (float(np.dot(w, w)) - radius * radius)
-        if disc > 0:
-            pts = [o + (-b - np.sqrt(disc)) * u, o + (-b + np.sqrt(disc)) * u]
+        pts = _ray_sphere(view, px, P[parent], float(np.linalg.norm(P[joint] - P[parent])))
+        if pts:
             new = min(pts, key=lambda p: abs(float(view.depth(p)) - depth))
             return _swing(model, start, parent, P[joint], new)
     return place_joint(model, start, joint, at_depth(view, px, depth), chain)
