@@ -424,8 +424,9 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
         page.locator("#propagate").click()
         _wait(lambda: server.state(t_f + 1)["version"] == corrected["version"] + 1, timeout_s=60,
               what="the propagation")
+        _wait(lambda: "propagated" in page.inner_text("#propagation-notice"), what="the propagation's notice")
         notice = page.inner_text("#propagation-notice")
-        assert "propagated to" in notice and "2D px against the detections" in notice, notice
+        assert "propagated to" in notice and "2D px to the detections" in notice, notice
         after = {t: server.state(t) for t in range(t_f + 1, t_f + tau + 2)}
         for t in range(t_f + 1, t_f + tau + 1):
             assert _errors_to_detections(after[t]) <= _errors_to_detections(before[t]) + 1e-6, t
@@ -439,26 +440,26 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
                                                                                           axis=-1).max()
         assert jump <= own + 0.1 * np.linalg.norm(det - hand) + 1.0, (jump, own)
         np.testing.assert_allclose(after[end + 1]["positions_m"], before[end + 1]["positions_m"])  # outside
-        # the side view: the knee dragged to the other side of its sphere (depth →), its image position kept
-        page.locator("#chain").click()
+        # the side view: the wrist dragged 5 cm in depth towards its elbow (which bends), its image position kept
         state = server.state(t_f)
-        knee, hip = state["joints"].index("left_knee"), state["joints"].index("left_hip")
+        names = state["joints"]
+        wrist, elbow = names.index("left_wrist"), names.index("left_elbow")
         P = np.array(state["positions_m"])
-        other = P[hip, 2] - (P[knee, 2] - P[hip, 2])  # the mirrored depth about the hip
+        step = float(np.clip(P[elbow, 2] - P[wrist, 2], -0.05, 0.05))
         side = page.locator("#side-view img").first.bounding_box()
         assert side is not None
         s = side["width"] / 220 * 100.0  # 220 px show 2.2 m
-        x0 = side["x"] + side["width"] / 2 + (P[knee, 2] - P[0, 2]) * s
-        y0 = side["y"] + side["height"] / 2 + (P[knee, 1] - P[0, 1]) * s
+        x0 = side["x"] + side["width"] / 2 + (P[wrist, 2] - P[0, 2]) * s
+        y0 = side["y"] + side["height"] / 2 + (P[wrist, 1] - P[0, 1]) * s
         page.mouse.move(x0, y0)
         page.mouse.down()
-        page.mouse.move(x0 + (other - P[knee, 2]) * s, y0, steps=4)
+        page.mouse.move(x0 + step * s, y0, steps=4)
         page.mouse.up()
         _wait(lambda: server.state(t_f)["version"] == state["version"] + 1, what="the side-view drag")
         now = server.state(t_f)
-        kh = state["handles"].index("left_knee")
+        kh = state["handles"].index("left_wrist")
         assert np.abs(np.array(now["handles_px"][kh]) - state["handles_px"][kh]).max() < 0.5
-        assert abs(now["positions_m"][knee][2] - P[knee, 2]) > 0.01
+        assert abs(now["positions_m"][wrist][2] - (P[wrist, 2] + step)) < 0.012  # the mouse's pixel grid: 1 cm
         np.testing.assert_allclose(now["bone_lengths_m"], state["bone_lengths_m"], atol=1e-9)
         # the flip: the joint most in front of or behind its parent selected (pressed without moving), flipped
         parent = {"left_wrist": "left_elbow", "right_wrist": "right_elbow", "left_ankle": "left_knee",

@@ -19,6 +19,7 @@ from polypose.edit.pose import (
     drag_depth,
     drag_joint,
     flip_joint,
+    nearer_side,
     parent_of,
     place_joint,
     place_torso,
@@ -88,20 +89,32 @@ def test_flip_keeps_the_image_position_and_bones_and_turns_the_relative_depth(rn
 
 @pytest.mark.parametrize("kind", ["weak", "pinhole"])
 def test_a_side_view_drag_changes_depth_only(rng, kind):
+    """A wrist, ankle or neck dragged in depth keeps its pixel (its elbow, knee or chest bends) and reaches the
+    depth; a joint on a single bone takes its constraint's point nearest the target and keeps its bones; the
+    nearer side (a flip judged from the side view) keeps the pixel."""
     view = _views()[kind]
-    moved = 0
+    second = [j for j in HANDLES if JOINT_CLASS[j] is JointClass.SECOND_LEVEL]
+    reached = 0
     for _ in range(5):
         pose = _pose(rng, root=(0.0, 0.0, 0.0) if kind == "weak" else (0.0, 0.1, 3.0))
         P = pose.fk(MODEL)[0]
         for j in HANDLES:
-            flipped = flip_joint(MODEL, pose, view, j, chain=True).fk(MODEL)[0][j]
-            target = float(view.depth(flipped))  # the other side's depth: reachable at the same pixel
-            Q = drag_depth(MODEL, pose, view, j, target, chain=True).fk(MODEL)[0]
+            first = parent_of(j)
+            toward = float(view.depth(P[first]) - view.depth(P[j]))
+            target = float(view.depth(P[j])) + float(np.clip(toward, -0.05, 0.05))
+            Q = drag_depth(MODEL, pose, view, j, target).fk(MODEL)[0]
             np.testing.assert_allclose(_bones(Q), _bones(P), atol=1e-9)
-            np.testing.assert_allclose(view.project(Q[j]), view.project(P[j]), atol=1e-6)
-            assert abs(float(view.depth(Q[j])) - target) < 1e-6
-            moved += int(np.linalg.norm(Q[j] - P[j]) > 1e-4)
-    assert moved > 10
+            base = parent_of(first)
+            l1, l2 = np.linalg.norm(P[first] - P[base]), np.linalg.norm(P[j] - P[first])
+            reach = np.linalg.norm(at_depth(view, view.project(P[j]), target) - P[base])
+            if j in second and abs(l1 - l2) + 1e-3 < reach < l1 + l2 - 1e-3:  # within the chain's reach
+                np.testing.assert_allclose(view.project(Q[j]), view.project(P[j]), atol=1e-6)
+                assert abs(float(view.depth(Q[j])) - target) < 1e-6
+                reached += 1
+            side = nearer_side(MODEL, pose, view, j, float(view.depth(P[j])) + 5.0 * toward)
+            S = side.fk(MODEL)[0]
+            np.testing.assert_allclose(view.project(S[j]), view.project(P[j]), atol=2.0)
+    assert reached >= 2 * len(second)
 
 
 def test_place_joint_reaches_targets_its_bones_allow(rng):

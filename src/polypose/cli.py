@@ -620,8 +620,10 @@ def eval_edit(
                   f"PA-MPJPE {report['pa_mpjpe_before_mm']} → {report['pa_mpjpe_after_mm']} mm, 2D "
                   f"{report['error_2d_before_px']} → {report['error_2d_after_px']} px; "
                   f"{report['edits_per_100_frames']} keyframes and {report['drags_per_100_frames']} drags per 100 "
-                  f"frames, {report['refused_frames']} propagated frames refused; {report['ms_per_drag']} ms per "
-                  f"drag, {report['ms_per_snap']} ms per snap, {report['ms_per_propagation']} ms per propagation")
+                  f"frames, {report['refused_frames']} propagated frame(s) refused"
+                  + "".join(f"; {report[k]} ms per {what}" for k, what in (
+                      ("ms_per_drag", "drag"), ("ms_per_snap", "snap"), ("ms_per_propagation", "propagation"))
+                      if report[k] == report[k]))  # NaN: the user made no such operation
 
 
 @app.command()

@@ -261,7 +261,7 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                     "depth")
             with ui.row().classes("items-center"):
                 snap_box = ui.checkbox("auto-snap", value=True).props("id=auto-snap")
-                tau_in = ui.number("τ frames", value=5, min=0, max=60, step=1).props("dense").classes("w-24")
+                tau_in = ui.number("τ frames", value=5, min=0, max=60, step=1).props("dense id=tau").classes("w-24")
                 ui.button("propagate", on_click=lambda: propagate()).props("id=propagate dense")
                 ui.button("export", on_click=lambda: export()).props("id=export dense")
             scene = ui.scene(width=380, height=300, grid=(4, 8)).props("id=scene3d")
@@ -332,8 +332,12 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
                                                   ("top", (0, 2), True, "top: drag = depth (↑ far)")):
                     svg = ortho_view_svg(P, axes, flip=(False, flip_v), title=title, selected=vs.selected)
                     img = ui.interactive_image("data:image/svg+xml;base64," + base64.b64encode(svg.encode()).decode(),
-                                               events=["mousedown", "mouseup"], cross=False)
-                    img.props(f"id={name}-view").style("width: 220px")
+                                               events=["mousedown", "mousemove", "mouseup"], cross=False)
+                    img.props(f"id={name}-view").style("width: 220px").tooltip(
+                        "drag a joint here to move it in depth: a wrist, ankle or neck keeps its image position "
+                        "(the elbow or knee bends); a joint on a single bone can only take the depths where its "
+                        "pixel's ray meets the bone, and moves in the image as the bone requires (flip: the other "
+                        "depth, same pixel)")
                     img.on_mouse(lambda e, name=name, axes=axes, flip_v=flip_v: on_ortho(e, name, axes, flip_v))
 
     def draw_timeline() -> None:
@@ -379,7 +383,9 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
             if vs.mode == "pose":
                 p2, _ = editor.points_px(vs.t, vs.camera)
                 vs.drag_joint = nearest_handle(p2, x, y, 18 / sc())
-                vs.selected = vs.drag_joint
+                if vs.drag_joint is not None and vs.drag_joint != vs.selected:
+                    vs.selected = vs.drag_joint
+                    draw_others()  # the side and top views show the selection too
             elif vs.mode == "camera" and track.weak is not None:
                 box = session.box(vs.t)
                 vs.drag_box = box_corner(box, x, y, 12 / sc()) or (
@@ -446,16 +452,21 @@ def _page(editor: Editor, ui: Any, run: Any) -> None:
     def on_ortho(e: Any, name: str, axes: tuple[int, int], flip_v: bool) -> None:
         P = session.positions(vs.t)
         uv = ortho_uv(P, axes, flip=(False, flip_v))
+        value = e.image_x if axes[0] == 2 else e.image_y  # the depth axis of this view (model z)
+        depth = ortho_coordinate(P, 2, value, flip=flip_v and axes[1] == 2)
         if e.type == "mousedown":
             j = nearest_handle(uv, e.image_x, e.image_y, 12)
             vs.ortho_drag = (name, j) if j is not None else None
             vs.selected = j if j is not None else vs.selected
             draw_overlay()
+            draw_others()
+        elif e.type == "mousemove" and vs.ortho_drag is not None and vs.ortho_drag[0] == name and e.buttons:
+            t0 = time.perf_counter()  # the live preview in the frame (the side view redraws on release)
+            draw_overlay(session.preview_depth(vs.t, vs.ortho_drag[1], depth, vs.camera, vs.chain))
+            vs.last_drag_ms = (time.perf_counter() - t0) * 1e3
         elif e.type == "mouseup" and vs.ortho_drag is not None and vs.ortho_drag[0] == name:
             j = vs.ortho_drag[1]
             vs.ortho_drag = None
-            value = e.image_x if axes[0] == 2 else e.image_y  # the depth axis of this view (model z)
-            depth = ortho_coordinate(P, 2, value, flip=flip_v and axes[1] == 2)
             do(session.drag_depth, vs.t, j, depth, vs.camera, None, vs.chain)
 
     def export() -> None:
@@ -523,12 +534,14 @@ def propagation_notice(details: dict[str, Any], ms: float) -> str:
     window = sorted([*frames, *refused])
     per = ", ".join(f"{t}: {b:.1f}→{a:.1f}" for t, b, a in zip(window, before, after, strict=False)
                     if np.isfinite(b))
-    text = f"propagated to {len(frames)} frames ({ms:.0f} ms)"
+    text = f"propagated to {len(frames)} frame{'s' if len(frames) != 1 else ''} ({ms:.0f} ms)"
     if refused:
-        text += f"; refused {refused} (their 2D error against their detections would have grown)"
+        text += (f"; left frame{'s' if len(refused) > 1 else ''} {', '.join(str(t) for t in refused)} unchanged "
+                 "(would have ended farther from the detections)")
     if details.get("stopped_before") is not None:
         text += f"; stopped before frame {details['stopped_before']} (edited by hand)"
-    return text + (f"; 2D px against the detections: {per}" if per else "")
+    return text + (f"; mean 2D px to the detections (the joints you moved: where you put them), frame index: "
+                   f"before→after {per}" if per else "")
 
 
 def _box_camera(session: Any, vs: ViewState, x: float, y: float) -> Any:

@@ -413,23 +413,25 @@ def at_depth(view: View, px: FloatArray, depth: float) -> FloatArray:
 def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: float, chain: bool = False) -> Pose:
     """A drag in the side or top view: ``joint`` moved along the view's depth axis to ``depth``, image position kept.
 
-    The target keeps the joint's pixel in ``view``; the constraint then takes its nearest point
-    (:func:`place_joint`, ``chain`` as there): second-level joints reach it exactly when within the chain's
-    reach, sphere and ring points as near as their bone lengths allow. With ``chain`` the image position is kept
-    exactly where the bone allows it: of the two points of the parent's sphere on the pixel's ray, the one whose
-    depth is nearest ``depth`` (the side of the sphere the drag points to).
+    The target is the joint's pixel in ``view`` at ``depth``; the constraint takes its nearest point
+    (:func:`place_joint`, ``chain`` as there). A second-level joint (wrist, ankle, neck) reaches it exactly within
+    its chain's reach — the elbow or knee bends: depth only. A joint on the sphere or ring of a bone whose other
+    end stays (a knee or elbow below the fixed torso, a hand, a foot; every joint with ``chain``) can only meet its
+    pixel's ray at two depths: it takes the constraint's point nearest the target, so its pixel moves as far as
+    the bone requires (the flip, :func:`flip_joint`, takes the other of the two depths with the pixel kept).
     """
     P, _ = start.fk(model)
-    px = view.project(P[joint])
-    if chain and JOINT_CLASS[joint] is not JointClass.FIXED:
-        # the sphere of the bone around the parent meets the pixel's ray at most twice: the point whose depth is
-        # nearest keeps the image position exactly; a ray that misses the sphere takes the point nearest
-        parent = parent_of(joint)
-        pts = _ray_sphere(view, px, P[parent], float(np.linalg.norm(P[joint] - P[parent])))
-        if pts:
-            new = min(pts, key=lambda p: abs(float(view.depth(p)) - depth))
-            return _swing(model, start, parent, P[joint], new)
-    return place_joint(model, start, joint, at_depth(view, px, depth), chain)
+    return place_joint(model, start, joint, at_depth(view, view.project(P[joint]), depth), chain)
+
+
+def nearer_side(model: BodyModel, pose: Pose, view: View, joint: int, depth: float, chain: bool = True) -> Pose:
+    """The pose or its flip (:func:`flip_joint`), whichever puts ``joint`` nearer ``depth``.
+
+    A person judging the side from the side view: the pixel is kept either way.
+    """
+    flipped = flip_joint(model, pose, view, joint, chain=chain)
+    d0, d1 = (abs(float(view.depth(p.fk(model)[0][joint])) - depth) for p in (pose, flipped))
+    return flipped if d1 < d0 else pose
 
 
 def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> FloatArray:

@@ -177,8 +177,9 @@ class PropagateResult:
     ``track`` after it; ``frames`` the frame indices changed; ``error_before_px`` / ``error_after_px`` the data
     term (mean px against the tracked points); ``tracked_fraction`` of the tracks kept; ``window`` the frame indices
     considered; ``refused`` those left unchanged because their 2D error against their own detections would have
-    grown; ``detection_error_before_px`` / ``_after_px`` (len(window),) that error per frame of the window (mean
-    over the handles detected; NaN without detections), after = as the frame is now.
+    grown; ``detection_error_before_px`` / ``_after_px`` (len(window),) that error per frame of the window, the
+    one the rule judges (mean over the handles detected, a handle the user moved at the keyframe against its
+    detection shifted by the user's correction there; NaN without detections), after = as the frame is now.
     """
 
     track: BodyTrack
@@ -323,11 +324,10 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
         keep = idx[worse]
         new = new.with_frames(keep, track.local[keep], track.root[keep],
                               track.weak[keep] if track.weak is not None else None)
-    det_before = detection_errors(track, idx, detections_px, joints, camera)
-    det_after = detection_errors(new, idx, detections_px, joints, camera)
+    ok_after = np.where(worse, ok_before, ok_after)
     changed = idx[~worse]
     return PropagateResult(new, changed, before, problem.data_error(x), float(valid.mean()), idx, idx[worse],
-                           det_before, det_after)
+                           ok_before, ok_after)
 
 
 class _Problem:

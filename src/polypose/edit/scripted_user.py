@@ -53,8 +53,9 @@ USERS = {
     "2d": "clicks each handle's image position (the reference's projection + click noise)",
     "2d+order": "2d, and knows for each handle whether the joint is nearer the camera than its parent (where the "
                 "two differ by more than order_min_cm); flips the joint when the model disagrees",
-    "2d+side": "2d+order, and drags each handle in the side view to the reference's depth relative to the pelvis "
-               "plus Gaussian noise of depth_noise_cm",
+    "2d+side": "2d, and reads each joint's depth relative to the pelvis off the side view (the reference's plus "
+               "Gaussian noise of depth_noise_cm): drags each joint there in the side view, turns the torso the "
+               "way it shows, and measures the body's bone lengths for the shape",
 }
 
 
@@ -283,9 +284,9 @@ def _edit_keyframe_2d(session: EditSession, key: int, ref_px: FloatArray, ref_ca
                     n.ms_snap.append((time.perf_counter() - t0) * 1e3)
                     n.snaps_applied += int(res.applied)
                     n.snaps_declined += int(not res.applied)
-            if opts.user == "2d+side" and moved:  # the side view: this joint's depth, its children following
-                want = ref_cam[key, j, 2] - ref_cam[key, PELVIS, 2]
-                if np.isfinite(want):
+            if opts.user == "2d+side" and moved:  # the side view: the joint dragged to the depth read there
+                want = ref_cam[key, j, 2] - ref_cam[key, PELVIS, 2]  # (its pixel moves as far as the bone needs;
+                if np.isfinite(want):  # the next pass drags it back in the image, on the side now chosen)
                     depth = session.depth(key, PELVIS) + want + rng.normal(0.0, opts.depth_noise_cm / 100.0)
                     session.drag_depth(key, j, depth, chain=True)
                     n.depth_drags += 1
