@@ -306,6 +306,34 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
         thumbs.first.click()  # edit in another view
         _wait(lambda: "/frame/1/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
               what="the main view to switch to camera 1")
+        # the same joint dragged in two views: placed where the two drags' rays meet (issue 23). The wrist (two-bone
+        # IK reaches a 3D point within the arm's reach) dragged in camera 1, then in camera 0
+        page.wait_for_timeout(500)
+        kw = after[0]["handles"].index("right_wrist")
+        v = server.state(0)["version"]
+        _drag(page, "right_wrist", -15, 10)
+        _wait(lambda: server.state(0)["version"] == v + 1, what="the wrist's drag in camera 1")
+        put1 = np.array(_state(server, 0, 1)["handles_px"][kw])  # where camera 1's drag put it
+        page.locator("img[src*='thumb=1']").first.click()  # back to camera 0
+        _wait(lambda: "/frame/0/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
+              what="the main view to switch back to camera 0")
+        page.wait_for_timeout(500)
+        mid = _state(server, 0, 0)
+        img = page.locator("#frame-view img").first.bounding_box()
+        assert img is not None
+        s0 = img["height"] / 1920
+        target0 = np.array(mid["handles_px"][kw]) + np.array([20, -15]) / s0
+        _drag(page, "right_wrist", 20, -15)
+        _wait(lambda: server.state(0)["version"] == v + 2, what="the wrist's drag in camera 0")
+        _wait(lambda: "placed from two views" in page.inner_text("body"), what="the two-view notice")
+        final = {c: _state(server, 0, c) for c in (0, 1)}
+        e0 = np.linalg.norm(np.array(final[0]["handles_px"][kw]) - target0)
+        e0_before = np.linalg.norm(np.array(mid["handles_px"][kw]) - target0)
+        e1 = np.linalg.norm(np.array(final[1]["handles_px"][kw]) - put1)
+        print(f"two-view placement: camera 0 {e0:.1f} px from its drag (was {e0_before:.1f}), camera 1 {e1:.1f} px "
+              "from its drag")
+        assert e0 < e0_before and e1 < e0_before  # both clicks count: the point moved towards the second, kept near the first
+        np.testing.assert_allclose(final[0]["bone_lengths_m"], before[0]["bone_lengths_m"], atol=1e-9)
         print(f"\nmulti-view screenshot: {tmp_path / 'multiview.png'}")
     finally:
         server.stop()
