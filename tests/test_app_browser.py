@@ -383,10 +383,7 @@ def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
     server = Server(video, tmp_path / "edit", port)
     server.start()
     try:
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page.goto(server.url())
-        page.wait_for_selector("#h-left_wrist", timeout=30000)
-        page.locator("#auto-snap").click()
+        page = _open_editor(browser, server)
         before = server.state(0)
         _drag(page, "left_wrist", 40, -30)
         _wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the drag")
@@ -412,6 +409,15 @@ def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
         server.stop()
 
 
+def _open_editor(browser, server: Server):
+    """A page on the editor, its handles drawn, auto-snap off (the edits are the drags alone)."""
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.goto(server.url())
+    page.wait_for_selector("#h-left_wrist", timeout=30000)
+    page.locator("#auto-snap").click()
+    return page
+
+
 def _errors_to_detections(state: dict) -> float:
     """Mean px distance of the handles to the frame's own detections (the handles the detector gives)."""
     h = np.array(state["handles_px"], float)
@@ -428,10 +434,7 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
     server = Server(video, tmp_path / "edit", port)
     server.start()
     try:
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
-        page.goto(server.url())
-        page.wait_for_selector("#h-left_wrist", timeout=30000)
-        page.locator("#auto-snap").click()
+        page = _open_editor(browser, server)
         t_f, tau = 39, 5
         for _ in range(t_f):
             page.keyboard.press("ArrowRight")

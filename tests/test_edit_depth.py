@@ -19,7 +19,6 @@ from polypose.edit.pose import (
     drag_depth,
     drag_joint,
     flip_joint,
-    nearer_side,
     parent_of,
     place_joint,
     place_torso,
@@ -90,8 +89,7 @@ def test_flip_keeps_the_image_position_and_bones_and_turns_the_relative_depth(rn
 @pytest.mark.parametrize("kind", ["weak", "pinhole"])
 def test_a_side_view_drag_changes_depth_only(rng, kind):
     """A wrist, ankle or neck dragged in depth keeps its pixel (its elbow, knee or chest bends) and reaches the
-    depth; a joint on a single bone takes its constraint's point nearest the target and keeps its bones; the
-    nearer side (a flip judged from the side view) keeps the pixel."""
+    depth; a joint on a single bone takes its constraint's point nearest the target and keeps its bones."""
     view = _views()[kind]
     second = [j for j in HANDLES if JOINT_CLASS[j] is JointClass.SECOND_LEVEL]
     reached = 0
@@ -111,9 +109,6 @@ def test_a_side_view_drag_changes_depth_only(rng, kind):
                 np.testing.assert_allclose(view.project(Q[j]), view.project(P[j]), atol=1e-6)
                 assert abs(float(view.depth(Q[j])) - target) < 1e-6
                 reached += 1
-            side = nearer_side(MODEL, pose, view, j, float(view.depth(P[j])) + 5.0 * toward)
-            S = side.fk(MODEL)[0]
-            np.testing.assert_allclose(view.project(S[j]), view.project(P[j]), atol=2.0)
     assert reached >= 2 * len(second)
 
 

@@ -424,16 +424,6 @@ def drag_depth(model: BodyModel, start: Pose, view: View, joint: int, depth: flo
     return place_joint(model, start, joint, at_depth(view, view.project(P[joint]), depth), chain)
 
 
-def nearer_side(model: BodyModel, pose: Pose, view: View, joint: int, depth: float, chain: bool = True) -> Pose:
-    """The pose or its flip (:func:`flip_joint`), whichever puts ``joint`` nearer ``depth``.
-
-    A person judging the side from the side view: the pixel is kept either way.
-    """
-    flipped = flip_joint(model, pose, view, joint, chain=chain)
-    d0, d1 = (abs(float(view.depth(p.fk(model)[0][joint])) - depth) for p in (pose, flipped))
-    return flipped if d1 < d0 else pose
-
-
 def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> FloatArray:
     """(3,) the point nearest (least squares) the rays of one click in each of two or more views."""
     A, b = np.zeros((3, 3)), np.zeros(3)
@@ -448,9 +438,7 @@ def triangulate_clicks(views: Sequence[View], pixels: Sequence[FloatArray]) -> F
 #: The torso's body points the torso placement matches (hips and shoulders; none of them has a handle).
 TORSO = tuple(JOINTS.index(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder"))
 #: The torso points the chest carries (the spine turned at spine3 matches them after the rigid fit).
-CHEST_POINTS = frozenset(JOINTS.index(n) for n in ("left_shoulder", "right_shoulder", "neck"))
-#: The torso's points with the neck: what the one-view torso placement takes when the neck is clicked too.
-TORSO_NECK = (*TORSO, JOINTS.index("neck"))
+CHEST_POINTS = frozenset(JOINTS.index(n) for n in ("left_shoulder", "right_shoulder"))
 
 
 def place_torso(model: BodyModel, pose: Pose, targets: FloatArray, points: tuple[int, ...] = TORSO) -> Pose:
@@ -523,8 +511,8 @@ def place_torso_2d(model: BodyModel, pose: Pose, view: View, targets_px: FloatAr
     local = pose.local.copy()
     local[0] = Q @ local[0]
     placed = Pose(local, c + sol.x[3:] + Q @ (pose.root - c))
-    # the chest: the spine turned at spine3 so the shoulders (and the neck, when given) land on theirs (the rigid
-    # fit is a compromise when the model's spine bends otherwise than the person's)
+    # the chest: the spine turned at spine3 so the shoulders land on theirs (the rigid fit is a compromise when the
+    # model's spine bends otherwise than the person's)
     shoulders = [k for k, j in enumerate(points) if j in CHEST_POINTS and ok[k]]
     if len(shoulders) < 2:
         return placed

@@ -7,19 +7,26 @@ moving. With ``base`` the track before the user's hand edits:
    change of the root position (multi-view / pinhole) or of the weak camera (monocular).
 2. Frames t_f+k, k = 1 … τ, start from their base pose with the correction faded by ``w_k`` (a half cosine from 1 at
    t_f to 0 at t_f+τ+1): ``L_j = exp(w_k δ_j) L_j^base``, so frame t_f+τ+1 joins without a jump.
-3. Eq. 3 then refines them on tracked points: the handles of the edited frame followed into the window by a
-   :class:`PointTracker` (default :class:`DetectionOffsetTracker`: each frame's own detections shifted by the
-   user's 2D correction at t_f, faded the same way; or :class:`LucasKanadeTracker` on the video), minimising
+3. Eq. 3 then refines them on target points x_p: with :class:`DetectionOffsetTracker` (the editor's default when
+   the video has detections) each frame's handles where its own fit to its detections puts them, moved by the
+   user's 2D change at t_f (and at the window's end) faded the same way (:meth:`DetectionOffsetTracker.between`);
+   with any other :class:`PointTracker` (:class:`LucasKanadeTracker` on the video) the edited frame's handles
+   tracked into the window. It minimises
 
-   Σ_p Σ_i ‖Π_p(J(θ_p + Δθ_p))_i − x_{p,i}‖² + λ_smooth Σ_p ‖Δθ_p − Δθ_{p+1}‖² + λ_s Σ_p ‖Δs_p‖² + λ_t Σ_p ‖Δt_p‖²
+   Σ_p Σ_i ‖Π_p(J(θ_p + Δθ_p))_i − x_{p,i}‖² + λ_r Σ_p ‖Δθ_p − Δθ_{p+1}‖² + λ_d Σ_p Σ_i (d_{p,i} − d⁰_{p,i})²
+   + λ_s Σ_p ‖Δs_p‖² + λ_t Σ_p ‖Δt_p‖²
 
-   (residuals in px, angles in rad, t in model metres; λ = 100 each, as the paper). The smoothness acts on the
+   (residuals in px, angles in rad, t in model metres; λ_s = λ_t = 100 as the paper; λ_r = 10⁴,
+   ``lambda_refine_smooth``; d the handles' depths relative to the pelvis, d⁰ those of the faded start, √λ_d =
+   1000 px per m, ``depth_keep_px_per_m``: the 2D fit may not undo the carried depth). The smoothness acts on the
    refinement Δθ over the faded start, with Δθ = 0 at t_f and at t_f+τ+1: it keeps each frame's own motion where
-   the paper's smoothness of θ' itself (``carry=False``, kept for comparison) pulls every frame towards t_f's
-   pose — a raised arm stayed raised while the person moved on. Monocular: Δs_p, Δt_p are the weak camera's
-   (2 + 2); multi-view: Δt_p is the root position (3) and there is no Δs.
+   the paper's smoothness of θ' itself (``carry=False``, λ = 100, no depth term; kept for comparison) pulls
+   every frame towards t_f's pose — a raised arm stayed raised while the person moved on. Monocular: Δs_p, Δt_p
+   are the weak camera's (2 + 2); multi-view: Δt_p is the root position (3) and there is no Δs.
 4. A frame whose 2D error against its own detections (``detections_px``) is worse after than before is left as it
-   was and reported (``PropagateResult.refused``); the per-frame errors are in the result.
+   was and reported (``PropagateResult.refused``); the handles the user moved at the keyframe are judged against
+   their detections shifted by the user's disagreement with the detector there (:func:`_judged_detections`). The
+   per-frame errors are in the result.
 
 Gauss–Newton with Levenberg–Marquardt damping on the sparse problem (per-frame Jacobian blocks by batched finite
 differences, one batched forward kinematics for all frames and parameters). Tracks lost by the tracker leave their
@@ -284,11 +291,10 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
     if tau <= 0:
         return PropagateResult(track, np.zeros(0, int), float("nan"), float("nan"), 0.0)
     idx = np.arange(t_f + 1, t_f + 1 + tau)
-    start = track
-    if opts.carry:
-        start = carry_correction(track, base if base is not None else track, t_f, idx, fade(tau))
+    base = base if base is not None else track
+    start = carry_correction(track, base, t_f, idx, fade(tau)) if opts.carry else track
     if isinstance(tracker, DetectionOffsetTracker) and opts.carry and tracker.faded:
-        targets, valid = tracker.between(track, base if base is not None else track, t_f, tau, joints, camera)
+        targets, valid = tracker.between(track, base, t_f, tau, joints, camera)
     else:
         targets, valid = tracker.track(t_f, handle_positions(track, t_f, joints, camera), tau)
     problem = _Problem(start, t_f, tau, list(joints), targets, valid, opts, camera)
@@ -316,7 +322,7 @@ def propagate(track: BodyTrack, t_f: int, tau: int, tracker: PointTracker, joint
     new = start.with_frames(idx, local, root, weak)
     # the refusal rule: a frame whose 2D error against its own detections would grow stays as it was; the
     # detections of the handles the user moved at the keyframe are taken as the user corrected them there
-    judge = _judged_detections(track, base if base is not None else track, t_f, idx, detections_px, joints, camera)
+    judge = _judged_detections(track, base, t_f, idx, detections_px, joints, camera)
     ok_before = detection_errors(track, idx, judge, joints, camera)
     ok_after = detection_errors(new, idx, judge, joints, camera)
     worse = ok_after > ok_before + 1e-9  # NaN (no detections) compares False: kept

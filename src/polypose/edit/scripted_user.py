@@ -28,9 +28,11 @@ from numpy.typing import NDArray
 from ..body.model import JOINTS, PARENTS
 from ..conventions import FloatArray
 from ..metrics import pa_mpjpe
-from .pose import HANDLES, TORSO, parent_of
-from .propagate import PointTracker, PropagateOptions
+from .pose import HANDLES, TORSO, parent_of, place_torso_2d
+from .propagate import PointTracker, PropagateOptions, handle_positions
 from .session import EditSession
+from .state import BodyTrack
+from .views import View
 
 
 def _depth_in_tree(j: int) -> int:
@@ -143,8 +145,6 @@ def _handle_errors(session: EditSession, t: int, ref_px: FloatArray, camera: int
     return np.linalg.norm(session.handles_px(t, camera) - ref_px[t, list(HANDLES)], axis=-1)
 
 
-#: Fixed-based body points the camera-mode alignment matches (no handle moves them): hips and shoulders.
-TORSO_POINTS = TORSO
 
 
 def _align_box(session: EditSession, t: int, ref_px: FloatArray, min_px: float = 2.0) -> bool:
@@ -156,13 +156,13 @@ def _align_box(session: EditSession, t: int, ref_px: FloatArray, min_px: float =
     from ..body.fit import fit_weak_camera
 
     pos = session.positions(t)
-    ref = ref_px[t, list(TORSO_POINTS)]
+    ref = ref_px[t, list(TORSO)]
     if not np.isfinite(ref).all():
         return False
     w = session.track.image_size[0]
-    want = fit_weak_camera(pos[None, list(TORSO_POINTS)], ref[None], np.ones((1, len(TORSO_POINTS))), w)[0]
+    want = fit_weak_camera(pos[None, list(TORSO)], ref[None], np.ones((1, len(TORSO))), w)[0]
     now = session.track.weak_camera(t)
-    if np.linalg.norm(session.track.view(t).project(pos[list(TORSO_POINTS)]) - ref, axis=-1).mean() < min_px:
+    if np.linalg.norm(session.track.view(t).project(pos[list(TORSO)]) - ref, axis=-1).mean() < min_px:
         return False
     box = session.box(t)  # scale about the top-left corner: move the bottom-right one
     r = want[2:] / np.asarray(now.s)
@@ -194,27 +194,23 @@ def _order_disagreements(session: EditSession, t: int, ref_cam: FloatArray, min_
     return out
 
 
-def _torso_order_wrong(session: EditSession, t: int, ref_cam: FloatArray, min_m: float) -> bool:
-    """Whether the body's near and far sides disagree with the reference's.
+def _torso_order_wrong(pos: FloatArray, view: View, ref_cam_t: FloatArray, min_m: float) -> bool:
+    """Whether the body points' (25, 3) near and far sides disagree with the reference's (25, 3, camera frame).
 
     Which hip and which shoulder is in front, each judged where the two differ in depth by ``min_m`` or more;
     False when neither can be judged.
     """
-    pos = session.positions(t)
-    view = session.track.view(t, 0)
     votes = 0
     for a, b in ((TORSO[0], TORSO[1]), (TORSO[2], TORSO[3])):
-        want = ref_cam[t, a, 2] - ref_cam[t, b, 2]
+        want = ref_cam_t[a, 2] - ref_cam_t[b, 2]
         if np.isfinite(want) and abs(want) >= min_m:
             have = float(view.depth(pos[a]) - view.depth(pos[b]))
             votes += 1 if np.sign(have) != np.sign(want) else -1
     return votes > 0
 
 
-def _torso_depth_misfit(session: EditSession, t: int, estimate: FloatArray) -> float:
+def _torso_depth_misfit(P: FloatArray, view: View, estimate: FloatArray) -> float:
     """Squared misfit (m²) of the torso points' depths relative to the pelvis to a person's estimate (side view)."""
-    view = session.track.view(t, 0)
-    P = session.positions(t)
     rel = view.depth(P[list(TORSO)]) - view.depth(P[PELVIS])
     return float(np.sum((rel - estimate) ** 2))
 
@@ -239,31 +235,29 @@ def _edit_keyframe_2d(session: EditSession, key: int, ref_px: FloatArray, ref_ca
     The torso's corners first (order users take the mirrored torso when its near side is wrong); then passes
     from the torso outwards, each handle off by ``stop_px`` or more dragged to its click (chain drags: the joints
     below follow, so a handle set stays set), order users flipping a joint whose depth order against its parent
-    is wrong; ``2d+side`` users last drag each handle in the side view to the reference's depth relative to the
-    pelvis plus noise. At most ``drags_per_keyframe`` drags.
+    is wrong, ``2d+side`` users dragging each joint, after its image drag, in the side view to the reference's
+    depth relative to the pelvis plus noise. At most ``drags_per_keyframe`` image drags.
     """
     edited = False
     ordered = opts.user == "2d+order"
     torso = ref_px[key, list(TORSO)] + rng.normal(0.0, opts.click_noise_px, (len(TORSO), 2))
     if opts.torso and np.isfinite(torso).all():
-        session.place_torso_2d(key, torso)
-        n.placements += 1
-        edited = True
+        model, pose, view = session.track.model, session.pose(key), session.track.view(key, 0)
+
+        def placed(mirrored: bool) -> FloatArray:
+            return place_torso_2d(model, pose, view, torso, mirrored=mirrored).fk(model)[0]
+
+        mirrored = False
         if opts.user == "2d+side":  # the side view shows which way the torso turns: the nearer attitude
             est = ref_cam[key, list(TORSO), 2] - ref_cam[key, PELVIS, 2] + rng.normal(
                 0.0, opts.depth_noise_cm / 100.0, len(TORSO))
-            misfit = _torso_depth_misfit(session, key, est)
-            session.undo()
-            session.place_torso_2d(key, torso, mirrored=True)
-            if _torso_depth_misfit(session, key, est) > misfit:
-                session.undo()
-                session.place_torso_2d(key, torso)
-            else:
-                n.flips += 1
-        elif ordered and _torso_order_wrong(session, key, ref_cam, opts.order_min_cm / 100.0):
-            session.undo()
-            session.place_torso_2d(key, torso, mirrored=True)
-            n.flips += 1
+            mirrored = _torso_depth_misfit(placed(True), view, est) <= _torso_depth_misfit(placed(False), view, est)
+        elif ordered:
+            mirrored = _torso_order_wrong(placed(False), view, ref_cam[key], opts.order_min_cm / 100.0)
+        session.place_torso_2d(key, torso, mirrored=mirrored)
+        n.placements += 1
+        n.flips += int(mirrored)
+        edited = True
     drags = flips = 0
     for _ in range(3):
         moved = False
@@ -307,7 +301,8 @@ def _edit_keyframe_views(session: EditSession, key: int, ref_px: FloatArray, opt
     """One keyframe by a user who clicks each joint in every calibrated view of the session.
 
     The torso first (its hips and shoulders clicked in each view: the body placed rigidly on them), then every
-    handle from the torso outwards, twice (a wrist's two-bone solve moves the elbow placed before it).
+    handle off by ``stop_px`` or more in some view, from the torso outwards (chain placements: a handle placed
+    stays placed).
     """
     cams = range(ref_px.shape[0])
 
@@ -381,15 +376,18 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
     ref_views = reference_px if np.ndim(reference_px) == 4 else np.asarray(reference_px)[None]
     ref_px = ref_views[0]
 
-    def errors(frames: NDArray[np.intp] | None = None) -> tuple[float, float, float]:
-        pos = session.track.positions()
+    def errors(track: BodyTrack, frames: NDArray[np.intp] | None = None) -> tuple[float, float, float]:
+        """MPJPE, PA-MPJPE (mm) and the mean 2D handle error (px) of ``track`` over ``frames`` (default all)."""
         sel = np.arange(T) if frames is None else frames
-        m, pa = pose_errors_mm(conv(pos)[sel], reference_cam[sel])
-        e2 = np.nanmean([np.nanmean(_handle_errors(session, t, ref_px)) for t in sel]) if len(sel) else np.nan
+        if not len(sel):
+            return float("nan"), float("nan"), float("nan")
+        m, pa = pose_errors_mm(conv(track.positions())[sel], reference_cam[sel])
+        e2 = np.nanmean([np.nanmean(np.linalg.norm(handle_positions(track, int(t)) - ref_px[t, list(HANDLES)],
+                                                   axis=-1)) for t in sel])
         return m, pa, float(e2)
 
-    m0, pa0, e0 = errors()
     before_track = session.track
+    m0, pa0, e0 = errors(before_track)
     t_prop: list[float] = []
     n = _Counts()
     keyframes = 0
@@ -420,18 +418,11 @@ def run_scripted_user(session: EditSession, reference_px: FloatArray, reference_
                 t_prop.append(out.ms)
                 propagated += [int(f) for f in out.frames]
                 refused += [int(f) for f in out.details.get("refused", [])]
-    m1, pa1, e1 = errors()
+    m1, pa1, e1 = errors(session.track)
     idx = np.asarray(sorted(set(propagated)), np.intp)
-    now = session.track
-    session.track = before_track  # measure the propagated frames as they were before any edit
-    mp0 = errors(idx)[0] if len(idx) else float("nan")
-    session.track = now
-    mp1 = errors(idx)[0] if len(idx) else float("nan")
     keys = np.arange(0, T, opts.keyframe_every)
-    session.track = before_track
-    mk0 = errors(keys)[0]
-    session.track = now
-    mk1 = errors(keys)[0]
+    mp0, mp1 = (errors(track, idx)[0] for track in (before_track, session.track))  # the propagated frames
+    mk0, mk1 = (errors(track, keys)[0] for track in (before_track, session.track))  # the keyframes
 
     def med(x: list[float]) -> float:
         return statistics.median(x) if x else float("nan")

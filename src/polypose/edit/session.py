@@ -30,7 +30,6 @@ from .log import Diff, EditLog
 from .pose import (
     HANDLES,
     TORSO,
-    TORSO_NECK,
     Pose,
     drag_depth,
     drag_joint,
@@ -71,6 +70,7 @@ class VideoMedia:
         self.slot = person_slots(detections, track)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self.cache_frames = cache_frames
+        self._handles: FloatArray | None = None
 
     def gray(self, t: int, camera: int = 0) -> np.ndarray:
         """(h, w) uint8 frame index t (decoded with a few frames of read-ahead)."""
@@ -94,10 +94,12 @@ class VideoMedia:
 
         if camera != 0:
             return None
-        T = len(self.slot)
-        kp = self.det.keypoints[np.arange(T), np.maximum(self.slot, 0)].astype(float)
-        kp[self.slot < 0] = np.nan
-        return np.asarray(body_points(kp, BLAZEPOSE33)[:, list(HANDLES)], float)
+        if self._handles is None:  # once: every propagation asks for them
+            T = len(self.slot)
+            kp = self.det.keypoints[np.arange(T), np.maximum(self.slot, 0)].astype(float)
+            kp[self.slot < 0] = np.nan
+            self._handles = np.asarray(body_points(kp, BLAZEPOSE33)[:, list(HANDLES)], float)
+        return self._handles
 
     def mask(self, t: int, camera: int = 0) -> np.ndarray | None:
         """The person's BlazePose segmentation put back into the frame."""
@@ -220,7 +222,7 @@ class EditSession:
 
     def drag_depth(self, t: int, joint: int, depth_m: float, camera: int = 0, expected_version: int | None = None,
                    chain: bool = False) -> EditOutcome:
-        """A released side- or top-view drag: the joint moved along ``camera``'s depth axis (image position kept)."""
+        """A released side- or top-view drag: the joint moved along ``camera``'s depth axis (see drag_depth)."""
         t0 = time.perf_counter()
         pose = self.preview_depth(t, joint, depth_m, camera, chain)
         params = {"t": t, "joint": JOINTS[joint], "depth_m": float(depth_m), "camera": camera, "chain": chain}
@@ -260,19 +262,17 @@ class EditSession:
 
     def place_torso_2d(self, t: int, targets_px: ArrayLike, camera: int = 0, mirrored: bool = False,
                        expected_version: int | None = None) -> EditOutcome:
-        """The torso's four corners (``TORSO``: hips, shoulders; (4, 2) px; a fifth row: the neck) dragged.
+        """The torso's four corners (``TORSO``: hips, shoulders; (4, 2) px) dragged in one camera.
 
         The body turns and moves rigidly so that they project there, then the chest turns at spine3 so that the
-        shoulders (and neck) do; ``mirrored``: from the other side of the torso's depth ambiguity (which
-        shoulder and hip are in front).
+        shoulders do; ``mirrored``: from the other side of the torso's depth ambiguity (which shoulder and hip are
+        in front).
         """
         t0 = time.perf_counter()
         targets = np.asarray(targets_px, float)
-        points = TORSO_NECK if len(targets) == len(TORSO_NECK) else TORSO
-        pose = place_torso_2d(self.track.model, self.track.pose(t), self.track.view(t, camera), targets, points,
+        pose = place_torso_2d(self.track.model, self.track.pose(t), self.track.view(t, camera), targets,
                               mirrored=mirrored)
-        params = {"t": t, "targets_px": np.asarray(targets_px, float).tolist(), "camera": camera,
-                  "mirrored": mirrored}
+        params = {"t": t, "targets_px": targets.tolist(), "camera": camera, "mirrored": mirrored}
         return self._commit("place_torso_2d", params, self._set_pose(t, pose), t0, expected_version)
 
     def _triangulate(self, t: int, clicks_px: Mapping[int, ArrayLike]) -> FloatArray:
