@@ -230,12 +230,15 @@ def reconstruct(
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
+    recover: Annotated[bool, typer.Option(help="look for people in the views that missed them, where other "
+                                               "views triangulated them (cross-view recovery)")] = True,
 ) -> None:
     """Detect (cached) → associate → triangulate → track → smooth; writes reconstruction.json/.npz (+ report)."""
     from .detect import BlazePoseOptions
     from .io.calibration import read_calibration
     from .io.reconstruction import write_reconstruction
     from .io.video import FrameRange, open_session
+    from .reconstruct import ReconstructOptions, recovery_summary
     from .reconstruct import reconstruct as run
 
     if (session_dir / "scene.json").is_file() and not (session_dir / "videos").is_dir():
@@ -245,9 +248,12 @@ def reconstruct(
     rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
     if calibration is not None and str(calibration) == "auto":
         rig = _self_calibrate(session, workers, detect_interval)
+    options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     with _camera_progress(session.camera_names, quiet=False) as progress:
-        recon = run(session, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
+        recon = run(session, options, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                     frames=FrameRange.parse(frames), workers=workers, progress=progress)
+    if "recovery" in recon.provenance:
+        err_console.print(recovery_summary(recon.provenance["recovery"]))
     for line in recon.provenance.get("warnings", []):
         err_console.print(f"[yellow]warning[/yellow] {line}")
     out = out or session.root / "reconstruction"

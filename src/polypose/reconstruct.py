@@ -21,6 +21,7 @@ from . import __version__
 from .camera import Rig
 from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
+from .detect.recover import RecoveryOptions, person_recall, recover_missing
 from .errors import CalibrationError, MissingInputError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
 from .io.detections import Detections2D
@@ -51,6 +52,11 @@ class ReconstructOptions:
         5 of them ghosts of 5-10 frames at densities 0.07-0.35; a real fragment of 41 frames had 0.49).
     prior_max_age_s : float
         Tracks seen within this time seed the next frame's association with their predicted skeletons.
+    recovery : RecoveryOptions or None
+        Cross-view recovery (``polypose.detect.recover``) in :func:`reconstruct`: people triangulated from two or
+        more views are looked for, with the landmark model, in the views that missed them, then everything is
+        associated again. None turns it off. Only :func:`reconstruct` has the images it needs;
+        :func:`reconstruct_detections` ignores it.
     """
 
     association: AssociationOptions = field(default_factory=AssociationOptions)
@@ -60,6 +66,7 @@ class ReconstructOptions:
     min_track_density: float = 0.5
     short_track_s: float = 1.0
     prior_max_age_s: float = 0.5
+    recovery: RecoveryOptions | None = field(default_factory=RecoveryOptions)
 
 
 class DetectionChunks(Protocol):
@@ -254,9 +261,44 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
                                 session.root, "check that the videos show people (and the --frames range)")
     fps = session.sources[0].fps / ((frames or FrameRange()).step)
     recon = reconstruct_detections(result, rig, fps, options, progress)  # read a chunk of frames at a time
+    recovery_opts = (options or ReconstructOptions()).recovery
+    if recovery_opts is not None:
+        recon = _with_recovery(session, result, recon, rig, fps, options, recovery_opts, detect_options, progress)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": (detect_options or BlazePoseOptions()).key()})
     warnings = session.size_mismatches(rig)
     if warnings:
         recon.provenance["warnings"] = warnings
     return recon
+
+
+def _with_recovery(session: Session, detections: Any, recon: Reconstruction, rig: Rig, fps: float,
+                   options: ReconstructOptions | None, recovery: RecoveryOptions,
+                   detect_options: BlazePoseOptions | None, progress: StepFn | None) -> Reconstruction:
+    """Cross-view recovery, then the association again when it found anybody; the figures go to provenance."""
+    rec = recover_missing(session, detections, recon, recovery, detect_options, progress)
+    if sum(rec.found.values()):
+        recon = reconstruct_detections(rec.detections, rig, fps, options, progress)
+    before, after = person_recall(detections, recon, recovery), person_recall(rec.detections, recon, recovery)
+    examples: dict[str, list[dict[str, Any]]] = {}
+    for cam, frame, pid, kp in rec.found_people:
+        if len(examples.setdefault(cam, [])) < 3:
+            examples[cam].append({"frame": frame, "person": pid, "keypoints_px": np.round(kp, 1).tolist()})
+    recon.provenance["recovery"] = {
+        "seconds": round(rec.seconds, 2), "searched": rec.tried, "recovered": rec.found,
+        "recall": {cam: {str(pid): {"in_view": n, "before": before[cam][pid][0], "after": seen}
+                         for pid, (seen, n) in people.items()} for cam, people in after.items()},
+        "examples": examples}
+    return recon
+
+
+def recovery_summary(recovery: dict[str, Any]) -> str:
+    """One line on what cross-view recovery did (from ``provenance['recovery']``)."""
+    found, searched = sum(recovery["recovered"].values()), sum(recovery["searched"].values())
+    if not searched:
+        return "cross-view recovery: every triangulated person was detected in every view that sees them"
+    gains = [f"{cam} person {pid} {r['before'] / r['in_view']:.0%} → {r['after'] / r['in_view']:.0%}"
+             for cam, people in recovery["recall"].items() for pid, r in people.items()
+             if r["in_view"] and r["after"] > r["before"]]
+    return (f"cross-view recovery: {found} of {searched} missed person-views found in {recovery['seconds']:.1f} s"
+            + (f" (frames detected: {', '.join(gains)})" if gains else ""))

@@ -418,13 +418,21 @@ class BlazePoseTracker:
         self.timings_s["detector"] += time.perf_counter() - t0
         return [roi_from_keypoints(k[0], k[1]) for k in kps], boxes, scores
 
-    def run_landmarks(self, rgb: NDArray[np.uint8], roi: Roi) -> PersonLandmarks:
-        """The landmark model on one ROI, decoded into image coordinates."""
+    def run_landmarks(self, rgb: NDArray[np.uint8], roi: Roi, keep: NDArray[np.bool_] | None = None
+                      ) -> PersonLandmarks:
+        """The landmark model on one ROI, decoded into image coordinates.
+
+        ``keep`` (256, 256), in crop pixels, greys out the crop where False (cross-view recovery hides the
+        people around the one it looks for).
+        """
         import time
 
         t0 = time.perf_counter()
         A = roi.crop_to_image(LANDMARK_SIZE)
-        out = self.models.landmarks(warp_crop(rgb, A, LANDMARK_SIZE, cv2.BORDER_REPLICATE))
+        crop = warp_crop(rgb, A, LANDMARK_SIZE, cv2.BORDER_REPLICATE)
+        if keep is not None:
+            crop = np.where(keep[..., None], crop, np.uint8(127))
+        out = self.models.landmarks(crop)
         lm = out["landmarks"]
         xy = lm[:, :2] / LANDMARK_SIZE
         if self.options.refine_heatmap:

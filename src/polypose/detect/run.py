@@ -52,6 +52,8 @@ class CameraDetections:
         Colour histograms of the body parts (``polypose.match.appearance``), NaN for parts not seen.
     timings_s : dict
         Seconds spent in decode / detector / landmarks in this run (cached frames cost nothing).
+    recovered : (T, P) bool or None
+        Slots filled by cross-view recovery (``polypose.detect.recover``) rather than by this camera's detector.
     """
 
     name: str
@@ -66,6 +68,7 @@ class CameraDetections:
     masks: NDArray[np.uint8] | None
     appearance: FloatArray
     timings_s: dict[str, float] = field(default_factory=dict)
+    recovered: NDArray[np.bool_] | None = None
 
     @property
     def n_people(self) -> NDArray[np.int64]:
