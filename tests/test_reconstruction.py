@@ -199,7 +199,8 @@ def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_mul
     for name in ("keypoints", "confidence", "track_id", "appearance"):
         np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts], 1), getattr(whole, name))
     again = reconstruct_detections(found, recon.rig, recon.fps, chunk_frames=7)
-    np.testing.assert_allclose(again.points_3d, recon.points_3d, atol=1e-9, equal_nan=True)
+    at_once = reconstruct_detections(found, recon.rig, recon.fps)  # (reconstruct also ran cross-view recovery)
+    np.testing.assert_allclose(again.points_3d, at_once.points_3d, atol=1e-9, equal_nan=True)
     assert (recon.present.mean(0) >= 0.95).all()
     tri = recon.status == JointStatus.TRIANGULATED
     assert np.nanmedian(recon.reproj_error_px[tri]) <= 15.0

@@ -229,9 +229,15 @@ def reconstruct(
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
+    tiles: Annotated[int, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, 2 + half "
+                                            "(crowds, small people)")] = 1,
+    max_people: Annotated[int, typer.Option(help="most people kept per image")] = 4,
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
     recover: Annotated[bool, typer.Option(help="look for people in the views that missed them, where other "
                                                "views triangulated them (cross-view recovery)")] = True,
+    stills: Annotated[bool | None, typer.Option("--stills/--no-stills", help="the images are stills, not a video: "
+                                                "each frame on its own, no tracking (default: guessed from the "
+                                                "image names)")] = None,
 ) -> None:
     """Detect (cached) → associate → triangulate → track → smooth; writes reconstruction.json/.npz (+ report)."""
     from .detect import BlazePoseOptions
@@ -250,8 +256,11 @@ def reconstruct(
         rig = _self_calibrate(session, workers, detect_interval)
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     with _camera_progress(session.camera_names, quiet=False) as progress:
-        recon = run(session, options, rig=rig, detect_options=BlazePoseOptions(detect_interval=detect_interval),
-                    frames=FrameRange.parse(frames), workers=workers, progress=progress)
+        detector = BlazePoseOptions(detect_interval=detect_interval, tiles=tiles, max_people=max_people)
+        recon = run(session, options, rig=rig, detect_options=detector,
+                    frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
+    if recon.provenance.get("stills"):
+        err_console.print("stills: each frame reconstructed on its own (no tracking; people numbered per frame)")
     if "recovery" in recon.provenance:
         err_console.print(recovery_summary(recon.provenance["recovery"]))
     for line in recon.provenance.get("warnings", []):

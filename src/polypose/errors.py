@@ -41,3 +41,7 @@ class MissingInputError(PolyposeError):
 
 class CalibrationError(FileFormatError):
     """A calibration file is readable but describes impossible cameras (zero focal length, non-rotation)."""
+
+
+class NobodyKeptError(PolyposeError):
+    """People were detected and triangulated, but the pipeline's rules kept none of them (the message says which)."""

@@ -22,7 +22,7 @@ from .camera import Rig
 from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
 from .detect.recover import RecoveryOptions, person_recall, recover_missing
-from .errors import CalibrationError, MissingInputError
+from .errors import CalibrationError, MissingInputError, NobodyKeptError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
 from .io.detections import Detections2D
 from .io.video import FrameRange, Session
@@ -158,6 +158,44 @@ def reconstruct_detections(detections: DetectionChunks, rig: Rig, fps: float, op
                           recon.status, recon.reproj_error_px, recon.n_views, rig, provenance)
 
 
+def reconstruct_stills(detections: DetectionChunks, rig: Rig, fps: float = 1.0,
+                       options: ReconstructOptions | None = None, progress: StepFn | None = None) -> Reconstruction:
+    """3D people in each frame on its own: frames that are not a video (stills taken seconds or minutes apart).
+
+    Each frame's detections are associated across views and triangulated (as :func:`reconstruct_detections`
+    does), but nothing links frames: no tracking, no track-length rules, no smoothing. People are numbered per
+    frame, largest first (most joints triangulated): person slot k of one frame and of another need not be the
+    same person, which ``provenance['stills']`` says. ``fps`` is only the rate exports write (the frames are
+    not timed).
+    """
+    opts = options or ReconstructOptions()
+    rig = rig.subset(list(detections.camera_names))
+    T, J = len(detections.frames), len(detections.skeleton)
+    per_frame: list[FrameAssociation] = []
+    for chunk in detections.chunks(500):
+        for i in range(len(chunk.frames)):
+            app = None if chunk.appearance is None else chunk.appearance[:, i]
+            per_frame.append(associate_frame(rig, chunk.keypoints[:, i], chunk.confidence[:, i], chunk.skeleton,
+                                             None, opts.association, app))
+            if progress is not None:
+                progress("associate + triangulate", len(per_frame), T)
+    P = max([len(a.points_3d) for a in per_frame] + [0])
+    X, err = np.full((T, P, J, 3), np.nan), np.full((T, P, J), np.nan)
+    conf, nv = np.zeros((T, P, J)), np.zeros((T, P, J), np.int32)
+    for t, a in enumerate(per_frame):
+        order = np.argsort(-np.isfinite(a.points_3d).all(-1).sum(-1), kind="stable")
+        k = len(order)
+        X[t, :k], err[t, :k], nv[t, :k], conf[t, :k] = (a.points_3d[order], a.reproj_error_px[order],
+                                                        a.n_views[order], a.confidence[order])
+    status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
+    conf[status == JointStatus.MISSING] = 0.0
+    provenance = {"polypose": __version__, "cameras": list(detections.camera_names), "stills": True,
+                  "options": _jsonable(asdict(opts)),
+                  "note": "stills: people are numbered per frame; slot k is not the same person across frames"}
+    return Reconstruction(detections.skeleton, detections.frames.astype(np.int64), fps, np.arange(P, dtype=np.int64),
+                          X, conf, status, err, nv, rig, provenance)
+
+
 def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts: ReconstructOptions
               ) -> Reconstruction:
     T, J = len(dets.frames), len(dets.skeleton)
@@ -167,6 +205,13 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
         return n >= opts.min_track_frames and not ghost
 
     ids = [tid for tid in sorted(acc.blocks) if kept(tid)]
+    if not ids and acc.blocks:
+        longest = max(acc.n_frames(tid) for tid in acc.blocks)
+        raise NobodyKeptError(
+            f"{len(acc.blocks)} people were triangulated, but every track is too short to keep (the longest "
+            f"{longest} of {T} frames; a track needs {opts.min_track_frames} frames, or {opts.short_track_s:g} s "
+            "when seen in under half of its span)", None,
+            "if the frames are stills rather than a video, reconstruct them one by one with --stills")
     P = len(ids)
     X = np.full((T, P, J, 3), np.nan)
     err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
@@ -229,11 +274,13 @@ def _jsonable(x: Any) -> Any:
 
 def reconstruct(session: Session, options: ReconstructOptions | None = None,
                 detect_options: BlazePoseOptions | None = None, rig: Rig | None = None,
-                frames: FrameRange | None = None, workers: int = 1, progress: StepFn | None = None) -> Reconstruction:
+                frames: FrameRange | None = None, workers: int = 1, progress: StepFn | None = None,
+                stills: bool | None = None) -> Reconstruction:
     """The whole calibrated pipeline on a session: detect (cached) → associate → triangulate → track → filter.
 
     ``rig`` defaults to the session's calibration file; ``progress`` receives per-camera detection progress
-    (stage = camera name) and then the association stage.
+    (stage = camera name) and then the association stage. ``stills`` (default: :attr:`Session.stills`) detects
+    and reconstructs each frame on its own (:func:`reconstruct_stills`).
     """
     from .detect import detect_session
     from .io.calibration import read_calibration
@@ -255,15 +302,22 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
         shortest = min(counts.values())
         raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
                                 "same span", session.root, f"synchronise and trim them, or pass --frames 0:{shortest}")
-    result = detect_session(session, frames, detect_options, workers=workers, progress=progress)
+    stills = session.stills if stills is None else stills
+    result = detect_session(session, frames, detect_options, workers=workers, progress=progress, stills=stills)
     if not result.anyone():
         raise MissingInputError(f"nobody was detected in any frame of the {len(session.sources)} cameras",
                                 session.root, "check that the videos show people (and the --frames range)")
     fps = session.sources[0].fps / ((frames or FrameRange()).step)
-    recon = reconstruct_detections(result, rig, fps, options, progress)  # read a chunk of frames at a time
+
+    def associate(dets: DetectionChunks) -> Reconstruction:  # a chunk of frames at a time
+        if stills:
+            return reconstruct_stills(dets, rig, fps, options, progress)
+        return reconstruct_detections(dets, rig, fps, options, progress)
+
+    recon = associate(result)
     recovery_opts = (options or ReconstructOptions()).recovery
     if recovery_opts is not None:
-        recon = _with_recovery(session, result, recon, rig, fps, options, recovery_opts, detect_options, progress)
+        recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": (detect_options or BlazePoseOptions()).key()})
     warnings = session.size_mismatches(rig)
@@ -272,13 +326,13 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     return recon
 
 
-def _with_recovery(session: Session, detections: Any, recon: Reconstruction, rig: Rig, fps: float,
-                   options: ReconstructOptions | None, recovery: RecoveryOptions,
+def _with_recovery(session: Session, detections: Any, recon: Reconstruction,
+                   associate: Callable[[DetectionChunks], Reconstruction], recovery: RecoveryOptions,
                    detect_options: BlazePoseOptions | None, progress: StepFn | None) -> Reconstruction:
     """Cross-view recovery, then the association again when it found anybody; the figures go to provenance."""
     rec = recover_missing(session, detections, recon, recovery, detect_options, progress)
     if sum(rec.found.values()):
-        recon = reconstruct_detections(rec.detections, rig, fps, options, progress)
+        recon = associate(rec.detections)
     before, after = person_recall(detections, recon, recovery), person_recall(rec.detections, recon, recovery)
     examples: dict[str, list[dict[str, Any]]] = {}
     for cam, frame, pid, kp in rec.found_people:

@@ -13,7 +13,7 @@ import queue
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,9 @@ from .models import fetch_models
 
 ProgressFn = Callable[[str, int, int], None]
 """progress(camera, frames done, frames total)"""
+
+STILL_PASSES = 2
+"""Landmark passes on a still (each crops the ROI the previous one found; the detector runs before the first)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,7 +108,7 @@ def _frame_arrays(frames: list[int], found: list[FramePeople], masks: bool) -> d
 
 def detect_camera(source: FrameSource, frames: FrameRange | None = None, options: BlazePoseOptions | None = None,
                   cache_dir: Path | None = None, masks: bool = False, progress: ProgressFn | None = None,
-                  chunk_frames: int = 50) -> CameraDetections:
+                  chunk_frames: int = 50, stills: bool = False) -> CameraDetections:
     """BlazePose on the chosen frames of one camera; stored per chunk under ``cache_dir`` (None = no cache).
 
     Parameters
@@ -119,25 +122,28 @@ def detect_camera(source: FrameSource, frames: FrameRange | None = None, options
         Also keep each person's 256x256 segmentation crop (64 KiB per person and frame).
     chunk_frames : int
         Frames per stored chunk (what an interruption can lose at most).
+    stills : bool
+        The frames are not a video: each is detected on its own (the detector, then two landmark passes, as
+        :func:`~polypose.detect.blazepose.detect_image` does), nobody is tracked from one to the next.
     """
     options = options or BlazePoseOptions()
     frames = frames or FrameRange()
     wanted = frames.indices(source.n_frames)
     key = None
     if cache_dir is not None:
-        opt_key = f"{options.key()}_m{int(masks)}_stride{frames.step}"
+        opt_key = f"{options.key()}_m{int(masks)}_stride{frames.step}" + ("_stills" if stills else "")
         key = CacheKey.for_source(cache_dir, source.name, source.path, opt_key)
     done = key.done_frames() if key is not None else set()
     todo = np.array([f for f in wanted if int(f) not in done], dtype=np.int64)
     timings = {"decode": 0.0, "detector": 0.0, "landmarks": 0.0}
     chunks: list[dict[str, NDArray[np.generic]]] = []
     if len(todo):
-        tracker = BlazePoseTracker(options)
-        resume = key.tracker_state_after(int(todo[0]) - frames.step) if key is not None else None
+        tracker = BlazePoseTracker(replace(options, detect_interval=STILL_PASSES) if stills else options)
+        resume = key.tracker_state_after(int(todo[0]) - frames.step) if key is not None and not stills else None
         if resume is not None:  # continue the interrupted run's tracks: the result equals an uninterrupted run
             tracker.restore(resume)
         chunks = _run_frames(source, todo, tracker, key, masks, chunk_frames, timings, progress, len(wanted),
-                             len(wanted) - len(todo), frames.step)
+                             len(wanted) - len(todo), frames.step, stills)
         timings.update(tracker.timings_s)
     elif progress is not None:
         progress(source.name, len(wanted), len(wanted))
@@ -157,16 +163,17 @@ def detect_camera(source: FrameSource, frames: FrameRange | None = None, options
 
 def _run_frames(source: FrameSource, todo: NDArray[np.int64], tracker: BlazePoseTracker, key: CacheKey | None,
                 masks: bool, chunk_frames: int, timings: dict[str, float], progress: ProgressFn | None,
-                total: int, already: int, step: int) -> list[dict[str, NDArray[np.generic]]]:
+                total: int, already: int, step: int, stills: bool = False) -> list[dict[str, NDArray[np.generic]]]:
     chunks, frames, found = [], [], []
     prev = None
     t0 = time.perf_counter()
     for idx, rgb in source.frames(todo):
         timings["decode"] += time.perf_counter() - t0
-        if prev is not None and idx != prev + step:
-            tracker.reset()  # a gap (cached frames in between): start tracking afresh
+        if stills or (prev is not None and idx != prev + step):
+            tracker.reset()  # a still, or a gap (cached frames in between): start tracking afresh
         prev = idx
-        people = tracker.process(rgb)
+        for _ in range(STILL_PASSES if stills else 1):
+            people = tracker.process(rgb)
         if people.people:
             people.appearance = describe_people(rgb, np.array([q.keypoints for q in people.people]),
                                                 np.array([q.visibility for q in people.people]), BLAZEPOSE33)
@@ -267,33 +274,34 @@ class SessionDetections:
         return out
 
 
-def _worker(args: tuple[Path, FrameRange, BlazePoseOptions, Path | None, bool, object]) -> CameraDetections:
-    path, frames, options, cache_dir, masks, q = args
+def _worker(args: tuple[Path, FrameRange, BlazePoseOptions, Path | None, bool, object, bool]) -> CameraDetections:
+    path, frames, options, cache_dir, masks, q, stills = args
 
     def report(name: str, done: int, total: int) -> None:
         q.put((name, done, total))  # type: ignore[attr-defined]
 
-    return detect_camera(open_source(path), frames, options, cache_dir, masks, report)
+    return detect_camera(open_source(path), frames, options, cache_dir, masks, report, stills=stills)
 
 
 def detect_session(session: Session, frames: FrameRange | None = None, options: BlazePoseOptions | None = None,
                    masks: bool = False, workers: int = 1, progress: ProgressFn | None = None,
-                   use_cache: bool = True) -> SessionDetections:
+                   use_cache: bool = True, stills: bool = False) -> SessionDetections:
     """Detect everyone in every camera of ``session``; ``workers`` > 1 runs cameras in parallel processes.
 
     Each worker process loads its own models with ``options.num_threads`` LiteRT threads; on 2 cores, 2 workers
-    with 1 thread each is the fastest layout measured (see bench/bench_detect.py).
+    with 1 thread each is the fastest layout measured (see bench/bench_detect.py). ``stills``: see
+    :func:`detect_camera`.
     """
     cache = session.detections_dir if use_cache else None
     if workers <= 1 or len(session.sources) == 1:
-        return SessionDetections(tuple(detect_camera(s, frames, options, cache, masks, progress)
+        return SessionDetections(tuple(detect_camera(s, frames, options, cache, masks, progress, stills=stills)
                                        for s in session.sources))
     options = options or BlazePoseOptions()
     fetch_models()  # once, here, rather than racing in every worker
     ctx = mp.get_context("spawn")  # LiteRT and OpenCV threads do not survive fork
     with ctx.Manager() as manager:
         q = manager.Queue()
-        jobs = [(s.path, frames or FrameRange(), options, cache, masks, q) for s in session.sources]
+        jobs = [(s.path, frames or FrameRange(), options, cache, masks, q, stills) for s in session.sources]
         with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
             futures = [pool.submit(_worker, job) for job in jobs]
             while not all(f.done() for f in futures):

@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
+STILL_NUMBER_STEP = 30
+"""Numbered images further apart than this are stills (see ``ImageFolderSource.looks_like_stills``)."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +130,22 @@ class ImageFolderSource:
         """The camera name: the folder name."""
         return self.path.name
 
+    @property
+    def looks_like_stills(self) -> bool:
+        """Whether the images are stills rather than a video's frames: one image, or numbered far apart.
+
+        The numbers are the last integer in each name (``00_03_00000168.jpg`` → 168); images whose numbers step
+        by more than ``STILL_NUMBER_STEP`` somewhere (a second at 30 frames/s) were not taken one frame apart.
+        Names without numbers say nothing: such a folder is taken for a video.
+        """
+        if self.n_frames == 1:
+            return True
+        numbers = [re.findall(r"\d+", p.stem) for p in self.files]
+        if not all(numbers):
+            return False
+        steps = np.diff([int(n[-1]) for n in numbers])
+        return bool((np.abs(steps) > STILL_NUMBER_STEP).any())
+
     def _read(self, path: Path) -> NDArray[np.uint8]:
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if bgr is None:
@@ -171,6 +189,12 @@ class Session:
     def detections_dir(self) -> Path:
         """``<root>/detections``: the detection cache."""
         return self.root / "detections"
+
+    @property
+    def stills(self) -> bool:
+        """Every camera is an image folder of stills (:attr:`ImageFolderSource.looks_like_stills`), not a video."""
+        return bool(self.sources) and all(isinstance(s, ImageFolderSource) and s.looks_like_stills
+                                          for s in self.sources)
 
     def size_mismatches(self, rig: Rig) -> list[str]:
         """One line per camera whose video's image size is not its calibration's (a different resolution or crop).
