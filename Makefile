@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load fuzz clean
+.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load fuzz clean
 
 all: test
 
@@ -51,7 +51,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load
+bench: bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-scale bench-load
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -73,6 +73,9 @@ bench-reconstruct: $(STAMP)
 
 bench-detect: $(STAMP) $(MP_STAMP)
 	$(VENV)/bin/python bench/bench_detect.py --out bench/RESULTS_detect.md --peer-python $(MP_VENV)/bin/python
+
+bench-recall: $(STAMP)
+	$(VENV)/bin/python bench/bench_recall.py --out bench/RESULTS_detect.md
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) $(MP_VENV) out

@@ -21,7 +21,8 @@ from . import __version__
 from .camera import Rig
 from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
-from .detect.recover import RecoveryOptions, person_recall, recover_missing
+from .detect.recover import Recovery, RecoveryOptions, person_recall, recover_missing
+from .detect.run import SessionDetections
 from .errors import CalibrationError, MissingInputError, NobodyKeptError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
 from .io.detections import Detections2D
@@ -33,6 +34,9 @@ from .skeleton import Skeleton
 
 StepFn = Callable[[str, int, int], None]
 """progress(stage, done, total)"""
+
+RECOVERY_ROUNDS = 2
+"""Rounds of cross-view recovery + association at most (the second searches the person-views still missing)."""
 
 
 @dataclass(frozen=True)
@@ -326,20 +330,57 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     return recon
 
 
-def _with_recovery(session: Session, detections: Any, recon: Reconstruction,
+def recover_and_associate(session: Session, detections: SessionDetections, recon: Reconstruction,
+                          associate: Callable[[DetectionChunks], Reconstruction],
+                          recovery: RecoveryOptions | None = None, detect_options: BlazePoseOptions | None = None,
+                          progress: StepFn | None = None) -> tuple[Recovery, Reconstruction, int]:
+    """Cross-view recovery, then the association again, while it finds anybody (at most ``RECOVERY_ROUNDS``).
+
+    A second round searches with the people as the first round's views placed them (a person may only form, or
+    move, once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29, on
+    pizza1 it finds a sixth person's views; a third found nothing more on either.
+
+    Returns
+    -------
+    recovery : Recovery
+        All rounds together (the detections with every recovered person, the counts summed).
+    recon : Reconstruction
+        ``associate`` on those detections (``recon`` itself when nothing was found).
+    rounds : int
+    """
+    found: list[tuple[str, int, int, FloatArray]] = []
+    tried: dict[str, int] = {}
+    start, rounds = time.perf_counter(), 0
+    current, models = detections, None
+    for rounds in range(1, RECOVERY_ROUNDS + 1):  # noqa: B007 (the count is returned)
+        rec = recover_missing(session, current, recon, recovery, detect_options, progress, models)
+        models = rec.models or models  # loaded once, by the first round that needed them
+        tried = {c: tried.get(c, 0) + n for c, n in rec.tried.items()}
+        found += rec.found_people
+        if not sum(rec.found.values()):
+            break
+        current = rec.detections
+        recon = associate(current)
+    total = Recovery(current, tried, {c: sum(f[0] == c for f in found) for c in tried}, found,
+                     time.perf_counter() - start)
+    return total, recon, rounds
+
+
+def _with_recovery(session: Session, detections: SessionDetections, recon: Reconstruction,
                    associate: Callable[[DetectionChunks], Reconstruction], recovery: RecoveryOptions,
                    detect_options: BlazePoseOptions | None, progress: StepFn | None) -> Reconstruction:
-    """Cross-view recovery, then the association again when it found anybody; the figures go to provenance."""
-    rec = recover_missing(session, detections, recon, recovery, detect_options, progress)
-    if sum(rec.found.values()):
-        recon = associate(rec.detections)
+    """:func:`recover_and_associate`, its figures in ``provenance['recovery']``."""
+    rec, recon, rounds = recover_and_associate(session, detections, recon, associate, recovery, detect_options,
+                                               progress)
     before, after = person_recall(detections, recon, recovery), person_recall(rec.detections, recon, recovery)
     examples: dict[str, list[dict[str, Any]]] = {}
-    for cam, frame, pid, kp in rec.found_people:
-        if len(examples.setdefault(cam, [])) < 3:
-            examples[cam].append({"frame": frame, "person": pid, "keypoints_px": np.round(kp, 1).tolist()})
+    for cam in rec.found:  # three per camera, spread over the recovered frames
+        mine = [f for f in rec.found_people if f[0] == cam]
+        picks = sorted({int(i) for i in np.linspace(0, len(mine) - 1, 3).round()}) if mine else []
+        examples[cam] = [{"frame": mine[i][1], "person": mine[i][2], "keypoints_px": np.round(mine[i][3], 1).tolist()}
+                         for i in picks]
     recon.provenance["recovery"] = {
-        "seconds": round(rec.seconds, 2), "searched": rec.tried, "recovered": rec.found,
+        "seconds": round(rec.seconds, 2), "rounds": rounds, "searched": rec.tried, "recovered": rec.found,
         "recall": {cam: {str(pid): {"in_view": n, "before": before[cam][pid][0], "after": seen}
                          for pid, (seen, n) in people.items()} for cam, people in after.items()},
         "examples": examples}

@@ -103,13 +103,15 @@ class Projection:
 
 
 def project_person(camera: Camera, X: FloatArray, status: NDArray[np.int8], image_size: tuple[int, int],
-                   opts: RecoveryOptions) -> Projection | None:
-    """The person's projection into ``camera`` when enough of them is known and inside the image, else None."""
+                   opts: RecoveryOptions, uv: FloatArray | None = None) -> Projection | None:
+    """The person's projection into ``camera`` when enough of them is known and inside the image, else None.
+
+    ``uv`` (J, 2): the joints already projected (``camera.project(X)``), to project many people in one call.
+    """
     known = (status != JointStatus.MISSING) & np.isfinite(X).all(-1)
     if known.sum() < opts.min_joints:
         return None
-    uv = np.full((len(X), 2), np.nan)
-    uv[known] = camera.project(X[known])
+    uv = np.where(known[:, None], camera.project(X) if uv is None else uv, np.nan)
     ok = np.isfinite(uv).all(-1)
     w, h = image_size
     inside = ok & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
@@ -126,17 +128,26 @@ def distance_to_projection(keypoints: FloatArray, weight: FloatArray, proj: Proj
     With ``swaps`` the 2D joints may have left and right exchanged (the landmark model often mirrors a person
     seen from behind; the association undoes such swaps): the smaller of the two distances.
     """
-    def one(kp: FloatArray, w: FloatArray) -> float:
-        use = (w >= min_weight) & np.isfinite(kp).all(-1) & np.isfinite(proj.uv).all(-1)
-        if use.sum() < 5:
-            return float("inf")
-        return float(np.median(np.linalg.norm(kp[use] - proj.uv[use], axis=1)) / proj.size)
+    return float(distances_to_projection(keypoints[None], weight[None], proj, min_weight, swaps)[0])
 
-    d = one(keypoints, weight)
-    if swaps and len(keypoints) == len(BLAZEPOSE33):
+
+def distances_to_projection(keypoints: FloatArray, weight: FloatArray, proj: Projection, min_weight: float,
+                            swaps: bool = True) -> FloatArray:
+    """:func:`distance_to_projection` of several people at once: keypoints (S, J, 2), weight (S, J) → (S,)."""
+    def median(kp: FloatArray, w: FloatArray) -> FloatArray:
+        use = (w >= min_weight) & np.isfinite(kp).all(-1) & np.isfinite(proj.uv).all(-1)
+        d = np.sort(np.where(use, np.linalg.norm(np.nan_to_num(kp) - np.nan_to_num(proj.uv), axis=-1), np.inf), -1)
+        n = use.sum(-1)  # the median of each row's n finite entries, which sorting put first
+        rows = np.arange(len(d))
+        lo, hi = d[rows, np.maximum((n - 1) // 2, 0)], d[rows, np.minimum(n // 2, d.shape[1] - 1)]
+        mid = (lo + hi) / 2  # (n odd: one index twice)
+        return np.where(n >= 5, mid / proj.size, np.inf)
+
+    d = median(keypoints, weight)
+    if swaps and keypoints.shape[1] == len(BLAZEPOSE33):
         perm = BLAZEPOSE33.flip_permutation
-        d = min(d, one(keypoints[perm], weight[perm]))
-    return d
+        d = np.minimum(d, median(keypoints[:, perm], weight[:, perm]))
+    return np.asarray(d, float)
 
 
 def roi_from_projection(proj: Projection, scale: float) -> Roi:
@@ -169,6 +180,8 @@ class Recovery:
         Every recovered detection (for the report's overlays).
     seconds : float
         Wall time of the recovery (decoding and landmark calls).
+    models : BlazePoseModels or None
+        The models it loaded (or was given), for a next round to reuse; None when nobody was missing.
     """
 
     detections: SessionDetections
@@ -176,12 +189,15 @@ class Recovery:
     found: dict[str, int] = field(default_factory=dict)
     found_people: list[tuple[str, int, int, FloatArray]] = field(default_factory=list)
     seconds: float = 0.0
+    models: BlazePoseModels | None = None
 
 
-def _projections(cam: CameraDetections, camera: Camera, recon: Reconstruction, t: int, opts: RecoveryOptions
-                 ) -> list[Projection | None]:
-    return [project_person(camera, recon.points_3d[t, p], recon.status[t, p], cam.image_size, opts)
-            for p in range(len(recon.person_ids))]
+def _projections(cam: CameraDetections, camera: Camera, recon: Reconstruction, opts: RecoveryOptions
+                 ) -> list[list[Projection | None]]:
+    """Per frame of ``recon``, every person's :func:`project_person` (one projection call for all)."""
+    uv = camera.project(recon.points_3d)  # (T, P, J, 2)
+    return [[project_person(camera, recon.points_3d[t, p], recon.status[t, p], cam.image_size, opts, uv[t, p])
+             for p in range(len(recon.person_ids))] for t in range(len(recon.frames))]
 
 
 def match_detections(cam: CameraDetections, i: int, projections: list[Projection | None], opts: RecoveryOptions
@@ -194,9 +210,9 @@ def match_detections(cam: CameraDetections, i: int, projections: list[Projection
     slots = np.nonzero(cam.track_id[i] >= 0)[0]
     D = np.full((len(projections), len(slots)), np.inf)
     for p, proj in enumerate(projections):
-        if proj is not None:
-            for k, q in enumerate(slots):
-                D[p, k] = distance_to_projection(cam.keypoints[i, q], cam.visibility[i, q], proj, opts.min_visibility)
+        if proj is not None and len(slots):
+            D[p] = distances_to_projection(cam.keypoints[i, slots], cam.visibility[i, slots], proj,
+                                           opts.min_visibility)
     out = [-1] * len(projections)
     while D.size and np.isfinite(D).any():
         best = np.unravel_index(int(np.argmin(D)), D.shape)
@@ -213,11 +229,10 @@ def _camera_jobs(cam: CameraDetections, camera: Camera, recon: Reconstruction, o
     """Frame number → (people in view with no detection on their projection, everyone's projection)."""
     jobs: dict[int, tuple[list[int], list[Projection | None]]] = {}
     row = {int(f): i for i, f in enumerate(cam.frames)}
-    for t, frame in enumerate(recon.frames.tolist()):
+    for frame, projs in zip(recon.frames.tolist(), _projections(cam, camera, recon, opts), strict=True):
         i = row.get(int(frame))
         if i is None:
             continue
-        projs = _projections(cam, camera, recon, t, opts)
         missing = [p for p, (proj, slot) in enumerate(zip(projs, match_detections(cam, i, projs, opts), strict=True))
                    if proj is not None and slot < 0]
         if missing:
@@ -227,7 +242,7 @@ def _camera_jobs(cam: CameraDetections, camera: Camera, recon: Reconstruction, o
 
 def recover_missing(session: Session, detections: SessionDetections, recon: Reconstruction,
                     options: RecoveryOptions | None = None, detect_options: BlazePoseOptions | None = None,
-                    progress: ProgressFn | None = None) -> Recovery:
+                    progress: ProgressFn | None = None, models: BlazePoseModels | None = None) -> Recovery:
     """Search every view for the reconstructed people it has no detection of; add those the landmarks confirm.
 
     Parameters
@@ -237,6 +252,8 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
     detections : SessionDetections
     recon : Reconstruction
         The calibrated pipeline's result on ``detections`` (its rig is used for the projections).
+    models : BlazePoseModels, optional
+        Loaded models to reuse (loaded here, once, when someone is missing).
     """
     import time
 
@@ -252,7 +269,7 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
         kept: dict[int, list[tuple[int, PersonLandmarks, FloatArray]]] = {}
         if jobs:
             tracker = tracker or BlazePoseTracker(replace(detect_options or BlazePoseOptions(), num_threads=1),
-                                                  BlazePoseModels(1))
+                                                  models or BlazePoseModels(1))
             for n, (frame, rgb) in enumerate(src.frames(sorted(jobs))):
                 missing, projs = jobs[frame]
                 got = [(p, person) for p in missing
@@ -269,6 +286,7 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
         cameras.append(_with_recovered(cam, kept, recon.person_ids))
     rec.detections = SessionDetections(tuple(cameras))
     rec.seconds = time.perf_counter() - t0
+    rec.models = tracker.models if tracker is not None else models
     return rec
 
 
@@ -373,11 +391,10 @@ def person_recall(detections: SessionDetections, recon: Reconstruction, options:
         camera = recon.rig[cam.name]
         rows = {int(f): i for i, f in enumerate(cam.frames)}
         counts = {int(pid): [0, 0] for pid in recon.person_ids}
-        for t, frame in enumerate(recon.frames.tolist()):
+        for frame, projs in zip(recon.frames.tolist(), _projections(cam, camera, recon, opts), strict=True):
             i = rows.get(int(frame))
             if i is None:
                 continue
-            projs = _projections(cam, camera, recon, t, opts)
             for pid, proj, slot in zip(recon.person_ids.tolist(), projs, match_detections(cam, i, projs, opts),
                                        strict=True):
                 if proj is not None:

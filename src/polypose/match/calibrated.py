@@ -130,8 +130,10 @@ def _rays(rig: Rig, kp: FloatArray, conf: FloatArray, skeleton: Skeleton, opts: 
           appearance: FloatArray | None = None) -> _Rays:
     w = np.where(np.isfinite(kp).all(-1) & (conf >= opts.min_confidence), conf, 0.0)  # (C, P, J)
     view, slot = np.nonzero((w > 0).sum(-1) >= opts.min_joints)
-    dirs = np.stack([rig[int(c)].rays_world(np.nan_to_num(kp[c, p])) for c, p in zip(view, slot, strict=True)]) \
-        if len(view) else np.zeros((0, kp.shape[2], 3))
+    dirs = np.zeros((len(view), kp.shape[2], 3))
+    for c in np.unique(view):  # one call per camera (the per-call cost dominates at 33 joints)
+        mine = view == c
+        dirs[mine] = rig[int(c)].rays_world(np.nan_to_num(kp[c, slot[mine]]))
     weight = w[view, slot]
     dirs = np.where(weight[..., None] > 0, dirs, np.nan)
     perm = skeleton.flip_permutation

@@ -17,7 +17,8 @@ import plotly.graph_objects as go
 from ..io.atomic import atomic_write_bytes
 from ..io.video import Session
 from ..reconstruction import JointStatus, Reconstruction
-from .overlay import draw_people, track_colour
+from ..skeleton import BLAZEPOSE33
+from .overlay import _pt, draw_people, track_colour
 
 _MAX_3D_FRAMES = 120
 
@@ -146,13 +147,79 @@ def reprojection_images(recon: Reconstruction, session: Session, per_camera: int
                             np.where(recon.status[t] == JointStatus.INTERPOLATED, 0.3, 0.0))
             img = draw_people(rgb, recon.skeleton, kp, conf, recon.person_ids.tolist(),
                               label=f"{src.name}  frame {idx}")
-            s = min(1.0, max_side / max(img.shape[:2]))
-            small = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
-            if ok:
-                pngs.append((idx, buf.tobytes()))
+            png = _png(img, max_side)
+            if png:
+                pngs.append((idx, png))
         out[src.name] = pngs
     return out
+
+
+RECOVERED_RGB = (255, 255, 255)
+"""Colour of detections found by cross-view recovery (white, outlined black), unlike any person's colour."""
+
+
+def recovery_section(recon: Reconstruction, session: Session | None, max_side: int = 480) -> str:
+    """HTML: per camera and person, frames detected before / after cross-view recovery, and example frames.
+
+    An example shows the reconstruction projected (the people's colours) and, in white, the landmarks recovery
+    found in that view. Empty when the reconstruction did not run recovery.
+    """
+    rec = recon.provenance.get("recovery")
+    if not rec:
+        return ""
+    rows = "".join(f"<tr><td>{html.escape(cam)}</td><td>#{html.escape(pid)}</td><td>{r['in_view']}</td>"
+                   f"<td>{_pct(r['before'], r['in_view'])}</td><td>{_pct(r['after'], r['in_view'])}</td></tr>"
+                   for cam, people in rec["recall"].items() for pid, r in people.items())
+    found, searched = sum(rec["recovered"].values()), sum(rec["searched"].values())
+    out = (f"<h2>Cross-view recovery</h2><p>{found} of {searched} person-views missed by a camera's detector were "
+           f"found by the landmark model where the other views' triangulation put the person ({rec['seconds']} s)."
+           " A person counts as detected in a frame when a detection lies on their projection.</p>"
+           "<table><tr><th>camera</th><th>person</th><th>frames in view</th><th>detected before</th>"
+           f"<th>after recovery</th></tr>{rows}</table>")
+    if session is None or recon.rig is None or not rec.get("examples"):
+        return out
+    out += "<p>Examples: the reconstruction projected, recovered landmarks in white.</p>"
+    index = {int(f): t for t, f in enumerate(recon.frames.tolist())}
+    for src in session.sources:
+        examples = [e for e in rec["examples"].get(src.name, []) if int(e["frame"]) in index]
+        if not examples or src.name not in recon.rig.names:
+            continue
+        cam, pngs = recon.rig[src.name], []
+        for (idx, rgb), ex in zip(src.frames([int(e["frame"]) for e in examples]), examples, strict=False):
+            t = index[idx]
+            conf = np.where(recon.status[t] == JointStatus.TRIANGULATED, 1.0, 0.3)
+            img = draw_people(rgb, recon.skeleton, cam.project(recon.points_3d[t]), conf, recon.person_ids.tolist(),
+                              label=f"{src.name}  frame {idx}  recovered #{ex['person']}")
+            img = draw_recovered(img, np.asarray(ex["keypoints_px"], float))
+            pngs.append(_png(img, max_side))
+        out += f"<h3>{html.escape(src.name)}</h3><div class='row'>" + "".join(
+            f"<img alt='{html.escape(src.name)} recovered' src='data:image/png;base64,{base64.b64encode(p).decode()}'>"
+            for p in pngs if p) + "</div>"
+    return out
+
+
+def draw_recovered(rgb: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    """``rgb`` with one recovered BlazePose-33 person drawn in :data:`RECOVERED_RGB`, outlined black."""
+    out = np.ascontiguousarray(rgb.copy())
+    scale = max(out.shape[:2]) / 1000.0
+    thick = max(1, round(2 * scale))
+    ok = np.isfinite(keypoints).all(-1)
+    for colour, extra in (((0, 0, 0), 2 * thick), (RECOVERED_RGB, 0)):
+        for a, b in BLAZEPOSE33.bone_indices:
+            if ok[a] and ok[b]:
+                cv2.line(out, _pt(keypoints[a]), _pt(keypoints[b]), colour, thick + extra, cv2.LINE_AA)
+    return out
+
+
+def _pct(n: int, total: int) -> str:
+    return f"{n} ({n / total:.0%})" if total else "-"
+
+
+def _png(rgb: np.ndarray, max_side: int) -> bytes:
+    s = min(1.0, max_side / max(rgb.shape[:2]))
+    small = cv2.resize(rgb, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(small, cv2.COLOR_RGB2BGR))
+    return buf.tobytes() if ok else b""
 
 
 def write_report(recon: Reconstruction, path: str | Path, session: Session | None = None,
@@ -184,6 +251,7 @@ img{{border:1px solid #ddd}}</style></head><body>
 <h2>3D</h2>{parts[0]}
 <h2>Reprojected onto the images</h2><p>Solid joints triangulated, hollow interpolated.</p>
 {gallery or '<p>(no videos given)</p>'}
+{recovery_section(recon, session)}
 <h2>Reprojection error</h2>{parts[1]}
 <h2>Tracks</h2>{parts[2]}
 <p style="color:#888">provenance: {html.escape(str(recon.provenance))}</p>
