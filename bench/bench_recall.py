@@ -95,8 +95,8 @@ def demos_tables() -> tuple[list[str], list[str]]:
     recall = ["| input | camera | person | frames in view | detected before | after recovery |",
               "|---|---|---|---|---|---|"]
     timing = ["| input | `polypose reconstruct --no-recover`, s | with recovery, s | recovery's share | "
-              "person-views searched / recovered | recovered landmarks vs reconstruction, median px | reconstruction median reprojection "
-              "px without / with |", "|---|---|---|---|---|---|---|"]
+              "person-views searched / recovered | recovered landmarks vs reconstruction, median px | "
+              "reconstruction median reprojection px without / with |", "|---|---|---|---|---|---|---|"]
     for demo in ("Demo_SinglePerson", "Demo_MultiPerson"):
         src = demo_dir(demo)
         with tempfile.TemporaryDirectory() as tmp:
