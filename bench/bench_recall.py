@@ -80,6 +80,10 @@ def recovered_error_px(rec: Recovery, recon: Reconstruction) -> float:
     return float(np.median(np.concatenate(errors))) if errors else float("nan")
 
 
+def _num(x: float) -> str:
+    return "-" if not np.isfinite(x) else f"{x:.1f}"
+
+
 def recall_rows(name: str, before: Recovery, recon: Reconstruction, rec: Recovery) -> list[str]:
     b, a = person_recall(before.detections, recon), person_recall(rec.detections, recon)
     rows = []
@@ -113,13 +117,13 @@ def demos_tables() -> tuple[list[str], list[str]]:
             rig = read_calibration(session.calibration)
             fps = session.sources[0].fps
             first = reconstruct_detections(dets, rig, fps)
-            rec, final, _ = recover_and_associate(session, dets, first,
+            rec, final = recover_and_associate(session, dets, first,
                                                   lambda d: reconstruct_detections(d, rig, fps))  # noqa: B023
         recall += recall_rows(demo, Recovery(dets), final, rec)
         med = {k: np.nanmedian(r.reproj_error_px[r.status == JointStatus.TRIANGULATED]) for k, r in recons.items()}
         extra = walls["recover"] / walls["plain"] - 1
         timing.append(f"| {demo} | {walls['plain']:.1f} | {walls['recover']:.1f} | {extra:+.0%} | "
-                      f"{sum(rec.tried.values())} / {sum(rec.found.values())} | {recovered_error_px(rec, final):.1f} | "
+                      f"{sum(rec.tried.values())} / {sum(rec.found.values())} | {_num(recovered_error_px(rec, final))} | "
                       f"{med['plain']:.2f} / {med['recover']:.2f} |")
         print(*recall[-8:], timing[-1], sep="\n", flush=True)
     return recall, timing
@@ -150,7 +154,7 @@ def pizza_table() -> list[str]:
         for detector in (BlazePoseOptions(), BlazePoseOptions(tiles=2, max_people=10)):
             dets = detect_session(session, options=detector, stills=True)
             first = reconstruct_stills(dets, rig)
-            rec, final, _ = recover_and_associate(session, dets, first,
+            rec, final = recover_and_associate(session, dets, first,
                                                   lambda d: reconstruct_stills(d, rig),
                                                   detect_options=detector)
             b, a = person_recall(dets, final), person_recall(rec.detections, final)

@@ -15,6 +15,7 @@ from polypose.detect import detect_session
 from polypose.detect.recover import (
     Projection,
     RecoveryOptions,
+    detected_views,
     distance_to_projection,
     match_detections,
     person_recall,
@@ -119,16 +120,14 @@ def test_a_still_is_reconstructed_frame_by_frame(data_dir, blazepose_models, tmp
     root = _pizza_session(data_dir, tmp_path / "pizza")
     session = open_session([root])
     assert session.stills  # one image per camera
-    from polypose.detect import BlazePoseOptions
-
-    recon = reconstruct(session, detect_options=BlazePoseOptions(tiles=2, max_people=10))
+    recon = reconstruct(session)  # (the stills' detector: 2 tile levels, up to 10 people)
     assert recon.provenance["stills"] is True
     n = len(recon.person_ids)
-    assert n >= 5  # five people stand around the table (each seen from every side)
+    # five people stand around the table (red shirt, grey shirt, plaid, pink check, and one mostly hidden behind
+    # the others): all of them, no one twice (a ghost of recovered fragments was a sixth before it was removed)
+    assert n == 5
     tri = recon.status[0] == JointStatus.TRIANGULATED
-    # whole people, not fragments: four fully triangulated, the fifth stands mostly hidden behind the others
-    # (measured 33 / 33 / 33 / 26 / 17 joints seen in two views or more)
-    assert (np.sort(tri.sum(-1))[::-1][:4] >= 25).all() and tri.sum(-1).min() >= 15
+    assert (tri.sum(-1) >= 20).all()  # whole people, not fragments (measured 33 / 33 / 26 / 24 / 23 joints)
     assert np.nanmedian(recon.reproj_error_px[0][tri]) <= 8.0  # px in 960x512 images
     hips = recon.points_3d[0][:, [BLAZEPOSE33.index("left_hip"), BLAZEPOSE33.index("right_hip")]].mean(1)
     gaps = np.linalg.norm(hips[:, None] - hips[None], axis=-1)[np.triu_indices(n, 1)]
@@ -139,11 +138,36 @@ def test_a_still_is_reconstructed_frame_by_frame(data_dir, blazepose_models, tmp
 
 def test_stills_cli_says_what_it_did(data_dir, blazepose_models, tmp_path):
     root = _pizza_session(data_dir, tmp_path / "pizza")
-    cli = [str(Path(sys.executable).parent / "polypose"), "reconstruct", str(root), "--tiles", "2", "--max-people", "10",
-           "--no-report"]
+    cli = [str(Path(sys.executable).parent / "polypose"), "reconstruct", str(root), "--no-report"]
     run = subprocess.run(cli, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stderr
-    assert "stills: each frame reconstructed on its own" in run.stderr
+    assert "stills: each frame reconstructed on its own" in run.stderr and "2 tile levels, up to 10" in run.stderr
+    assert "5 people over 1 frames" in run.stdout
     assert (root / "reconstruction" / "reconstruction.json").is_file()
     bad = subprocess.run(cli + ["--no-stills"], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "--stills" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_person_the_detector_sees_in_one_view_only_is_not_kept_after_recovery(pose2sim_multi, blazepose_models):
+    """Recovery adds views to people, never makes one: people fewer than 2 of the detector's views see go."""
+    from polypose.reconstruct import _without_recovery_ghosts
+
+    session = open_session([pose2sim_multi])
+    dets = detect_session(session)
+    recon = reconstruct_detections(dets, read_calibration(session.calibration), session.sources[0].fps)
+    assert (detected_views(dets, recon) >= 2).all(axis=0).all()  # both people, every frame, ≥ 2 views
+    assert len(_without_recovery_ghosts(recon, dets, None).person_ids) == 2
+    # the detector's own detections of the man removed from all views but cam04: he is recovery's alone
+    opts, cams = RecoveryOptions(), []
+    for cam in dets.cameras:
+        tid = cam.track_id.copy()
+        if cam.name != "cam04":
+            for t in range(len(cam.frames)):
+                projs = [project_person(recon.rig[cam.name], recon.points_3d[t, p], recon.status[t, p],
+                                        cam.image_size, opts) for p in range(2)]
+                while (slot := match_detections(replace(cam, track_id=tid), t, projs, opts)[0]) >= 0:
+                    tid[t, slot] = -1  # (twice where a tile found him twice)
+        cams.append(replace(cam, track_id=tid))
+    only_cam04 = type(dets)(tuple(cams))
+    kept = _without_recovery_ghosts(recon, only_cam04, None)
+    assert kept.person_ids.tolist() == [recon.person_ids[1]]

@@ -33,6 +33,7 @@ err_console = Console(stderr=True, width=130)
 if TYPE_CHECKING:
     from .calibrate.from_people import SelfCalibration
     from .camera import Rig
+    from .detect.blazepose import BlazePoseOptions
     from .detect.run import SessionDetections
     from .io.video import Session
     from .reconstruction import Reconstruction
@@ -229,9 +230,10 @@ def reconstruct(
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
-    tiles: Annotated[int, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, 2 + half "
-                                            "(crowds, small people)")] = 1,
-    max_people: Annotated[int, typer.Option(help="most people kept per image")] = 4,
+    tiles: Annotated[int | None, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, "
+                                                   "2 + half (crowds, small people) [default: 1, stills 2]")] = None,
+    max_people: Annotated[int | None, typer.Option(help="most people kept per image [default: 4, stills 10]")
+                          ] = None,
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
     recover: Annotated[bool, typer.Option(help="look for people in the views that missed them, where other "
                                                "views triangulated them (cross-view recovery)")] = True,
@@ -240,7 +242,6 @@ def reconstruct(
                                                 "image names)")] = None,
 ) -> None:
     """Detect (cached) → associate → triangulate → track → smooth; writes reconstruction.json/.npz (+ report)."""
-    from .detect import BlazePoseOptions
     from .io.calibration import read_calibration
     from .io.reconstruction import write_reconstruction
     from .io.video import FrameRange, open_session
@@ -256,11 +257,12 @@ def reconstruct(
         rig = _self_calibrate(session, workers, detect_interval)
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     with _camera_progress(session.camera_names, quiet=False) as progress:
-        detector = BlazePoseOptions(detect_interval=detect_interval, tiles=tiles, max_people=max_people)
+        detector = _detector_options(session, stills, detect_interval, tiles, max_people)
         recon = run(session, options, rig=rig, detect_options=detector,
                     frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
     if recon.provenance.get("stills"):
-        err_console.print("stills: each frame reconstructed on its own (no tracking; people numbered per frame)")
+        err_console.print("stills: each frame reconstructed on its own (no tracking; people numbered per frame); "
+                          f"detector with {detector.tiles} tile levels, up to {detector.max_people} people per image")
     if "recovery" in recon.provenance:
         err_console.print(recovery_summary(recon.provenance["recovery"]))
     for line in recon.provenance.get("warnings", []):
@@ -272,6 +274,17 @@ def reconstruct(
         from .viz.report import write_report
 
         console.print(f"report: {write_report(recon, out / 'report.html', session)}")
+
+
+def _detector_options(session: Session, stills: bool | None, detect_interval: int, tiles: int | None,
+                      max_people: int | None) -> BlazePoseOptions:
+    """The detector's settings: what the command line gives, else the defaults for videos or for stills."""
+    from .detect import BlazePoseOptions
+    from .reconstruct import STILLS_DETECTOR
+
+    base = STILLS_DETECTOR if (session.stills if stills is None else stills) else BlazePoseOptions()
+    return BlazePoseOptions(detect_interval=detect_interval, tiles=base.tiles if tiles is None else tiles,
+                            max_people=base.max_people if max_people is None else max_people)
 
 
 def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | None) -> None:

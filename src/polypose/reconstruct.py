@@ -21,7 +21,7 @@ from . import __version__
 from .camera import Rig
 from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
-from .detect.recover import Recovery, RecoveryOptions, person_recall, recover_missing
+from .detect.recover import Recovery, RecoveryOptions, detected_views, person_recall, recover_missing
 from .detect.run import SessionDetections
 from .errors import CalibrationError, MissingInputError, NobodyKeptError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
@@ -35,8 +35,10 @@ from .skeleton import Skeleton
 StepFn = Callable[[str, int, int], None]
 """progress(stage, done, total)"""
 
-RECOVERY_ROUNDS = 2
-"""Rounds of cross-view recovery + association at most (the second searches the person-views still missing)."""
+STILLS_DETECTOR = BlazePoseOptions(tiles=2, max_people=10)
+"""The detector for stills (cost matters little over a few frames): on the Panoptic pizza1 still, 5 views of five
+people standing close, the video defaults (1 tile level, 4 people) reconstruct 3 of them, these all 5. On the
+Pose2Sim videos the second tile level costs ~3x the detection time (0.5 vs 0.16 s per 1088x1920 frame)."""
 
 
 @dataclass(frozen=True)
@@ -284,7 +286,7 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 
     ``rig`` defaults to the session's calibration file; ``progress`` receives per-camera detection progress
     (stage = camera name) and then the association stage. ``stills`` (default: :attr:`Session.stills`) detects
-    and reconstructs each frame on its own (:func:`reconstruct_stills`).
+    and reconstructs each frame on its own (:func:`reconstruct_stills`), by default with ``STILLS_DETECTOR``.
     """
     from .detect import detect_session
     from .io.calibration import read_calibration
@@ -307,6 +309,7 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
         raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
                                 "same span", session.root, f"synchronise and trim them, or pass --frames 0:{shortest}")
     stills = session.stills if stills is None else stills
+    detect_options = detect_options or (STILLS_DETECTOR if stills else BlazePoseOptions())
     result = detect_session(session, frames, detect_options, workers=workers, progress=progress, stills=stills)
     if not result.anyone():
         raise MissingInputError(f"nobody was detected in any frame of the {len(session.sources)} cameras",
@@ -323,8 +326,8 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     if recovery_opts is not None:
         recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
-                             "detector": (detect_options or BlazePoseOptions()).key()})
-    warnings = session.size_mismatches(rig)
+                             "detector": detect_options.key()})
+    warnings = session.size_mismatches(rig) + _crowded(result, detect_options)
     if warnings:
         recon.provenance["warnings"] = warnings
     return recon
@@ -333,45 +336,67 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 def recover_and_associate(session: Session, detections: SessionDetections, recon: Reconstruction,
                           associate: Callable[[DetectionChunks], Reconstruction],
                           recovery: RecoveryOptions | None = None, detect_options: BlazePoseOptions | None = None,
-                          progress: StepFn | None = None) -> tuple[Recovery, Reconstruction, int]:
-    """Cross-view recovery, then the association again, while it finds anybody (at most ``RECOVERY_ROUNDS``).
+                          progress: StepFn | None = None, rounds: int = 2) -> tuple[Recovery, Reconstruction]:
+    """Cross-view recovery on ``recon``'s people, then ``associate`` again, while it finds anybody.
 
-    A second round searches with the people as the first round's views placed them (a person may only form, or
-    move, once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29, on
-    pizza1 it finds a sixth person's views; a third found nothing more on either.
+    The second round searches with the people as the first round's views placed them (a person may form, or
+    move, once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29
+    (cam03's man 97% → 99%). At the end, people that fewer than two of the detector's own views see are removed:
+    recovery adds views to people, it never makes one (on pizza1 the second round had formed a sixth person, where
+    five stand, out of fragments recovered for the others).
 
-    Returns
-    -------
-    recovery : Recovery
-        All rounds together (the detections with every recovered person, the counts summed).
-    recon : Reconstruction
-        ``associate`` on those detections (``recon`` itself when nothing was found).
-    rounds : int
+    Returns the recovery (all rounds: the detections with every recovered person, the counts summed) and the
+    reconstruction from them (``recon`` itself when nothing was found).
     """
     found: list[tuple[str, int, int, FloatArray]] = []
     tried: dict[str, int] = {}
-    start, rounds = time.perf_counter(), 0
-    current, models = detections, None
-    for rounds in range(1, RECOVERY_ROUNDS + 1):  # noqa: B007 (the count is returned)
-        rec = recover_missing(session, current, recon, recovery, detect_options, progress, models)
-        models = rec.models or models  # loaded once, by the first round that needed them
+    start = time.perf_counter()
+    current = detections
+    for _ in range(rounds):
+        rec = recover_missing(session, current, recon, recovery, detect_options, progress)
         tried = {c: tried.get(c, 0) + n for c, n in rec.tried.items()}
         found += rec.found_people
         if not sum(rec.found.values()):
             break
-        current = rec.detections
-        recon = associate(current)
+        current, recon = rec.detections, associate(rec.detections)
+    if current is not detections:
+        recon = _without_recovery_ghosts(recon, detections, recovery)
     total = Recovery(current, tried, {c: sum(f[0] == c for f in found) for c in tried}, found,
                      time.perf_counter() - start)
-    return total, recon, rounds
+    return total, recon
+
+
+def _without_recovery_ghosts(recon: Reconstruction, detections: SessionDetections,
+                             recovery: RecoveryOptions | None) -> Reconstruction:
+    """``recon`` without the people (stills: person-frames) fewer than two of the detector's own views see."""
+    seen = detected_views(detections, recon, recovery) >= 2  # (T, P)
+    if recon.provenance.get("stills"):
+        gone = ~seen & (recon.status != JointStatus.MISSING).any(-1)
+        if gone.any():
+            recon.points_3d[gone], recon.status[gone], recon.confidence[gone] = np.nan, JointStatus.MISSING, 0.0
+            recon.reproj_error_px[gone], recon.n_views[gone] = np.nan, 0
+        keep = (recon.status != JointStatus.MISSING).any(axis=(0, 2))
+    else:
+        keep = seen.any(axis=0)
+    return recon if keep.all() else recon.select_people(recon.person_ids[keep].tolist())
+
+
+def _crowded(detections: SessionDetections, options: BlazePoseOptions) -> list[str]:
+    """One line per camera whose frames reached ``max_people``: more people may stand there than were kept."""
+    out = []
+    for cam in detections.cameras:
+        full = int((cam.n_people >= options.max_people).sum())
+        if full:
+            out.append(f"{cam.name}: {full} of {len(cam.frames)} frames have {options.max_people} people, the "
+                       f"detector's limit — more may stand there (raise --max-people)")
+    return out
 
 
 def _with_recovery(session: Session, detections: SessionDetections, recon: Reconstruction,
                    associate: Callable[[DetectionChunks], Reconstruction], recovery: RecoveryOptions,
                    detect_options: BlazePoseOptions | None, progress: StepFn | None) -> Reconstruction:
     """:func:`recover_and_associate`, its figures in ``provenance['recovery']``."""
-    rec, recon, rounds = recover_and_associate(session, detections, recon, associate, recovery, detect_options,
-                                               progress)
+    rec, recon = recover_and_associate(session, detections, recon, associate, recovery, detect_options, progress)
     before, after = person_recall(detections, recon, recovery), person_recall(rec.detections, recon, recovery)
     examples: dict[str, list[dict[str, Any]]] = {}
     for cam in rec.found:  # three per camera, spread over the recovered frames
@@ -380,7 +405,7 @@ def _with_recovery(session: Session, detections: SessionDetections, recon: Recon
         examples[cam] = [{"frame": mine[i][1], "person": mine[i][2], "keypoints_px": np.round(mine[i][3], 1).tolist()}
                          for i in picks]
     recon.provenance["recovery"] = {
-        "seconds": round(rec.seconds, 2), "rounds": rounds, "searched": rec.tried, "recovered": rec.found,
+        "seconds": round(rec.seconds, 2), "searched": rec.tried, "recovered": rec.found,
         "recall": {cam: {str(pid): {"in_view": n, "before": before[cam][pid][0], "after": seen}
                          for pid, (seen, n) in people.items()} for cam, people in after.items()},
         "examples": examples}

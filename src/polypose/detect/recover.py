@@ -180,8 +180,6 @@ class Recovery:
         Every recovered detection (for the report's overlays).
     seconds : float
         Wall time of the recovery (decoding and landmark calls).
-    models : BlazePoseModels or None
-        The models it loaded (or was given), for a next round to reuse; None when nobody was missing.
     """
 
     detections: SessionDetections
@@ -189,7 +187,6 @@ class Recovery:
     found: dict[str, int] = field(default_factory=dict)
     found_people: list[tuple[str, int, int, FloatArray]] = field(default_factory=list)
     seconds: float = 0.0
-    models: BlazePoseModels | None = None
 
 
 def _projections(cam: CameraDetections, camera: Camera, recon: Reconstruction, opts: RecoveryOptions
@@ -286,7 +283,6 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
         cameras.append(_with_recovered(cam, kept, recon.person_ids))
     rec.detections = SessionDetections(tuple(cameras))
     rec.seconds = time.perf_counter() - t0
-    rec.models = tracker.models if tracker is not None else models
     return rec
 
 
@@ -402,3 +398,25 @@ def person_recall(detections: SessionDetections, recon: Reconstruction, options:
                     counts[pid][0] += slot >= 0
         out[cam.name] = {pid: (c[0], c[1]) for pid, c in counts.items()}
     return out
+
+
+def detected_views(detections: SessionDetections, recon: Reconstruction, options: RecoveryOptions | None = None
+                   ) -> NDArray[np.int64]:
+    """(T, P): per frame and person, the views with a detection on the person's projection.
+
+    Counted as :func:`person_recall` counts. Given the detector's own detections, a person that recovery alone
+    made (out of detections recovered for somebody else) has fewer than two.
+    """
+    opts = options or RecoveryOptions()
+    out = np.zeros((len(recon.frames), len(recon.person_ids)), np.int64)
+    if recon.rig is None:
+        return out
+    for cam in detections.cameras:
+        rows = {int(f): i for i, f in enumerate(cam.frames)}
+        per_frame = _projections(cam, recon.rig[cam.name], recon, opts)
+        for t, (frame, projs) in enumerate(zip(recon.frames.tolist(), per_frame, strict=True)):
+            i = rows.get(int(frame))
+            if i is not None:
+                out[t] += np.asarray(match_detections(cam, i, projs, opts)) >= 0
+    return out
+
