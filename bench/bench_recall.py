@@ -10,7 +10,7 @@ bench_detect.py's and stays as it is). Tables:
 1. Pose2Sim Demo_SinglePerson and Demo_MultiPerson (4 calibrated 1088x1920 videos): per camera and person,
    frames in view, detected before / after recovery, and the reprojection error of the recovered detections;
 2. the wall time of ``polypose reconstruct SESSION --workers 2`` (the command, report included, fresh detection
-   cache) with ``--no-recover`` and with recovery, in the same run;
+   cache) with ``--no-recover`` and with recovery, in the same run, alternated, median of ``--repeats``;
 3. the Panoptic pizza1 still (5 HD views letterboxed to 960x512, one frame) as a stills session: per view and
    person, detected before / after, and every miss with how much of the person the simulator's occlusion test
    (capsules around the reconstructed bones) leaves visible.
@@ -95,24 +95,27 @@ def recall_rows(name: str, before: Recovery, recon: Reconstruction, rec: Recover
     return rows
 
 
-def demos_tables() -> tuple[list[str], list[str]]:
+def demos_tables(repeats: int) -> tuple[list[str], list[str]]:
     recall = ["| input | camera | person | frames in view | detected before | after recovery |",
               "|---|---|---|---|---|---|"]
-    timing = ["| input | `polypose reconstruct --no-recover`, s | with recovery, s | recovery's share | "
+    timing = ["| input | `polypose reconstruct --no-recover`, s | with recovery, s | recovery's share (every run, s) | "
               "person-views searched / recovered | recovered landmarks vs reconstruction, median px | "
               "reconstruction median reprojection px without / with |", "|---|---|---|---|---|---|---|"]
     for demo in ("Demo_SinglePerson", "Demo_MultiPerson"):
         src = demo_dir(demo)
         with tempfile.TemporaryDirectory() as tmp:
-            walls, recons = {}, {}
-            for label, flag in (("plain", "--no-recover"), ("recover", "--recover")):
-                root = fresh_copy(src, Path(tmp) / label)
-                t0 = time.perf_counter()  # the command a user runs, report included, fresh detection cache
-                subprocess.run([str(Path(sys.executable).parent / "polypose"), "reconstruct", str(root), "--workers",
-                                "2", flag], check=True, capture_output=True)
-                walls[label] = time.perf_counter() - t0
-                recons[label] = read_reconstruction(root / "reconstruction" / "reconstruction.json")
-            session = open_session([Path(tmp) / "plain"])
+            times: dict[str, list[float]] = {"plain": [], "recover": []}
+            recons = {}
+            for r in range(repeats):  # alternated, so that the machine's drift hits both alike
+                for label, flag in (("plain", "--no-recover"), ("recover", "--recover")):
+                    root = fresh_copy(src, Path(tmp) / f"{label}{r}")
+                    t0 = time.perf_counter()  # the command a user runs, report included, fresh detection cache
+                    subprocess.run([str(Path(sys.executable).parent / "polypose"), "reconstruct", str(root),
+                                    "--workers", "2", flag], check=True, capture_output=True)
+                    times[label].append(time.perf_counter() - t0)
+                    recons[label] = read_reconstruction(root / "reconstruction" / "reconstruction.json")
+            walls = {k: float(np.median(v)) for k, v in times.items()}
+            session = open_session([Path(tmp) / "plain0"])
             dets = detect_session(session)  # cached by the run above
             rig = read_calibration(session.calibration)
             fps = session.sources[0].fps
@@ -122,8 +125,10 @@ def demos_tables() -> tuple[list[str], list[str]]:
         recall += recall_rows(demo, Recovery(dets), final, rec)
         med = {k: np.nanmedian(r.reproj_error_px[r.status == JointStatus.TRIANGULATED]) for k, r in recons.items()}
         extra = walls["recover"] / walls["plain"] - 1
-        timing.append(f"| {demo} | {walls['plain']:.1f} | {walls['recover']:.1f} | {extra:+.0%} | "
-                      f"{sum(rec.tried.values())} / {sum(rec.found.values())} | {_num(recovered_error_px(rec, final))} | "
+        spread = "; ".join(f"{k} " + " / ".join(f"{v:.1f}" for v in t) for k, t in times.items())
+        timing.append(f"| {demo} | {walls['plain']:.1f} | {walls['recover']:.1f} | {extra:+.0%} ({spread}) | "
+                      f"{sum(rec.tried.values())} / {sum(rec.found.values())} | "
+                      f"{_num(recovered_error_px(rec, final))} | "
                       f"{med['plain']:.2f} / {med['recover']:.2f} |")
         print(*recall[-8:], timing[-1], sep="\n", flush=True)
     return recall, timing
@@ -183,15 +188,17 @@ def pizza_table() -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "RESULTS_detect.md")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs of each command (medians reported)")
     args = ap.parse_args()
-    recall, timing = demos_tables()
+    recall, timing = demos_tables(args.repeats)
     pizza = pizza_table()
     section = [MARK_START, "## Recall: frames where each person is detected, per camera (cross-view recovery)", "",
                f"`python bench/bench_recall.py` — {platform.machine()}, {platform.processor() or 'cpu'}; "
                "a person counts as detected where a detection lies on their projection (median joint distance "
                "< 15% of the body's projected size, one detection per person).", "",
                "### Pose2Sim demos, `polypose reconstruct` (default detector)", "", *recall, "",
-               "### Cost: `polypose reconstruct SESSION --workers 2`, fresh detection cache, same run", "", *timing,
+               "### Cost: `polypose reconstruct SESSION --workers 2`, fresh detection cache, "
+               f"median of {args.repeats} alternated runs", "", *timing,
                "",
                "### Panoptic pizza1 still, 5 views, as a stills session", "", *pizza, "", MARK_END]
     text = args.out.read_text() if args.out.is_file() else ""
