@@ -28,16 +28,16 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from polypose.datasets import find_data_dir
+from polypose.datasets.panoptic import pizza1_still_session
 from polypose.datasets.pose2sim_demo import demo_dir
 from polypose.detect import BlazePoseOptions, detect_session
 from polypose.detect.recover import Recovery, person_recall
-from polypose.io.calibration import read_calibration, write_panoptic_calibration
+from polypose.io.calibration import read_calibration
 from polypose.io.reconstruction import read_reconstruction
 from polypose.io.video import Session, open_session
 from polypose.reconstruct import (
@@ -136,17 +136,7 @@ def demos_tables(repeats: int) -> tuple[list[str], list[str]]:
 
 def pizza_session(root: Path) -> Session:
     """The pizza1 still as a user's image session (images/<camera>/<frame>.jpg and a calibration for them)."""
-    folder = find_data_dir() / "panoptic" / "160906_pizza1_demo"
-    rig = read_calibration(folder / "calibration.json", image_size=(1920, 1080))
-    s, bar = 512 / 1080, 52.5  # letterboxed to 960x512 (data README)
-    S = np.array([[s, 0, bar * s], [0, s, 0], [0, 0, 1]])
-    cams = []
-    for v, cam in enumerate(rig):
-        (root / "images" / f"view_{v}").mkdir(parents=True)
-        shutil.copy(folder / "images" / f"view_{v}.jpg", root / "images" / f"view_{v}" / "00000168.jpg")
-        cams.append(replace(cam, name=f"view_{v}", K=S @ cam.K, image_size=(960, 512)))
-    write_panoptic_calibration(type(rig)(tuple(cams)), root / "calibration.json")
-    return open_session([root])
+    return open_session([pizza1_still_session(find_data_dir() / "panoptic", root)])
 
 
 def pizza_table() -> list[str]:

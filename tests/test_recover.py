@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from polypose.datasets.panoptic import pizza1_still_session
 from polypose.detect import detect_session
 from polypose.detect.recover import (
     Projection,
@@ -23,7 +23,7 @@ from polypose.detect.recover import (
     roi_from_projection,
 )
 from polypose.errors import NobodyKeptError
-from polypose.io.calibration import read_calibration, write_panoptic_calibration
+from polypose.io.calibration import read_calibration
 from polypose.io.video import open_session
 from polypose.reconstruct import ReconstructOptions, reconstruct, reconstruct_detections
 from polypose.reconstruction import JointStatus
@@ -102,17 +102,7 @@ def test_recovery_recall_counts_one_detection_once(pose2sim_multi, blazepose_mod
 
 def _pizza_session(data_dir, root):
     """The pizza1 still as a user's image session: images/<camera>/<frame>.jpg and a calibration for them."""
-    folder = data_dir / "panoptic" / "160906_pizza1_demo"
-    rig = read_calibration(folder / "calibration.json", image_size=(1920, 1080))
-    s, bar = 512 / 1080, 52.5  # the JPEGs are the 1920x1080 views letterboxed to 960x512 (data README)
-    S = np.array([[s, 0, bar * s], [0, s, 0], [0, 0, 1]])
-    cams = []
-    for v, cam in enumerate(rig):
-        (root / "images" / f"view_{v}").mkdir(parents=True)
-        shutil.copy(folder / "images" / f"view_{v}.jpg", root / "images" / f"view_{v}" / "00000168.jpg")
-        cams.append(replace(cam, name=f"view_{v}", K=S @ cam.K, image_size=(960, 512)))
-    write_panoptic_calibration(type(rig)(tuple(cams)), root / "calibration.json")
-    return root
+    return pizza1_still_session(data_dir / "panoptic", root)
 
 
 def test_a_still_is_reconstructed_frame_by_frame(data_dir, blazepose_models, tmp_path):
