@@ -205,7 +205,8 @@ def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_mul
     tri = recon.status == JointStatus.TRIANGULATED
     assert np.nanmedian(recon.reproj_error_px[tri]) <= 15.0
     html = write_report(recon, tmp_path / "report.html", session).read_text()
-    assert html.count("<img alt=") == 12 and "plotly" in html  # 4 cameras x 3 frames
+    assert html.count("<img alt=") - html.count("recovered'") == 12 and "plotly" in html  # 4 cameras x 3 frames
+    assert "Cross-view recovery" in html and html.count("<img alt='cam03 recovered'") == 3  # the man, found
     assert not re.search(r"""<script[^>]+src=["']https?:""", html)  # self-contained: nothing fetched
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -113,11 +114,12 @@ def test_a_still_is_reconstructed_frame_by_frame(data_dir, blazepose_models, tmp
     recon = reconstruct(session)  # (the stills' detector: 2 tile levels, up to 10 people)
     assert recon.provenance["stills"] is True
     n = len(recon.person_ids)
-    # five people stand around the table (red shirt, grey shirt, plaid, pink check, and one mostly hidden behind
-    # the others): all of them, no one twice (a ghost of recovered fragments was a sixth before it was removed)
-    assert n == 5
+    # four people stand around the table (red shirt, grey shirt, plaid, pink check; a fifth, outside the dome, is
+    # seen through its door by one view): all of them, no one twice (recovery alone had made a double of one,
+    # 0.10-0.15 m from them, before doubles were removed)
+    assert n == 4
     tri = recon.status[0] == JointStatus.TRIANGULATED
-    assert (tri.sum(-1) >= 20).all()  # whole people, not fragments (measured 33 / 33 / 26 / 24 / 23 joints)
+    assert (tri.sum(-1) >= 20).all()  # whole people, not fragments (measured 33 / 33 / 29 / 24 joints)
     assert np.nanmedian(recon.reproj_error_px[0][tri]) <= 8.0  # px in 960x512 images
     hips = recon.points_3d[0][:, [BLAZEPOSE33.index("left_hip"), BLAZEPOSE33.index("right_hip")]].mean(1)
     gaps = np.linalg.norm(hips[:, None] - hips[None], axis=-1)[np.triu_indices(n, 1)]
@@ -132,7 +134,7 @@ def test_stills_cli_says_what_it_did(data_dir, blazepose_models, tmp_path):
     run = subprocess.run(cli, capture_output=True, text=True, check=False)
     assert run.returncode == 0, run.stderr
     assert "stills: each frame reconstructed on its own" in run.stderr and "2 tile levels, up to 10" in run.stderr
-    assert "5 people over 1 frames" in run.stdout
+    assert "1 still, people in each: 4;" in run.stdout
     assert (root / "reconstruction" / "reconstruction.json").is_file()
     bad = subprocess.run(cli + ["--no-stills"], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "--stills" in bad.stderr and "Traceback" not in bad.stderr
@@ -146,7 +148,7 @@ def test_a_person_the_detector_sees_in_one_view_only_is_not_kept_after_recovery(
     dets = detect_session(session)
     recon = reconstruct_detections(dets, read_calibration(session.calibration), session.sources[0].fps)
     assert (detected_views(dets, recon) >= 2).all(axis=0).all()  # both people, every frame, ≥ 2 views
-    assert len(_without_recovery_ghosts(recon, dets, None).person_ids) == 2
+    assert len(_without_recovery_ghosts(recon, dets, None, 0.3).person_ids) == 2
     # the detector's own detections of the man removed from all views but cam04: he is recovery's alone
     opts, cams = RecoveryOptions(), []
     for cam in dets.cameras:
@@ -159,5 +161,49 @@ def test_a_person_the_detector_sees_in_one_view_only_is_not_kept_after_recovery(
                     tid[t, slot] = -1  # (twice where a tile found him twice)
         cams.append(replace(cam, track_id=tid))
     only_cam04 = type(dets)(tuple(cams))
-    kept = _without_recovery_ghosts(recon, only_cam04, None)
+    kept = _without_recovery_ghosts(recon, only_cam04, None, 0.3)
     assert kept.person_ids.tolist() == [recon.person_ids[1]]
+
+
+def test_image_folders_of_different_lengths_are_one_clear_error(data_dir, tmp_path):
+    root = _pizza_session(data_dir, tmp_path / "pizza")
+    shutil.copy(root / "images" / "view_0" / "00000168.jpg", root / "images" / "view_0" / "00000500.jpg")
+    cli = [str(Path(sys.executable).parent / "polypose"), "reconstruct", str(root), "--no-report"]
+    run = subprocess.run(cli, capture_output=True, text=True, check=False)
+    assert run.returncode == 2 and "different numbers of images" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_images_numbered_differently_across_cameras_are_named():
+    from polypose.io.video import ImageFolderSource, Session
+
+    class Folder(ImageFolderSource):  # the pairing rule needs only the names
+        def __init__(self, name: str, files: list[str]) -> None:
+            self.path, self.files = Path(name), [Path(f) for f in files]
+            self.n_frames = len(files)
+
+    same = Session(Path("."), (Folder("a", ["a_168.jpg", "a_900.jpg"]), Folder("b", ["b_168.jpg", "b_900.jpg"])), None)
+    assert same.numbering_mismatches() == [] and same.stills  # 168 → 900: stills
+    off = Session(Path("."), (Folder("a", ["168.jpg", "900.jpg"]), Folder("b", ["168.jpg", "901.jpg"])), None)
+    assert off.numbering_mismatches() == ["b: image 2 is 901.jpg where a's is 900.jpg — images are paired by their "
+                                          "order in each folder"]
+    video = Session(Path("."), (Folder("a", ["000001.png", "000002.png"]),), None)
+    assert not video.stills
+
+
+def test_a_double_of_a_person_is_removed_after_recovery(pose2sim_multi, blazepose_models):
+    """Recovered landmarks and a view's own detection of one person, associated as two: one of them goes."""
+    from polypose.reconstruct import _without_recovery_ghosts
+    from polypose.reconstruction import Reconstruction
+
+    session = open_session([pose2sim_multi])
+    dets = detect_session(session)
+    r = reconstruct_detections(dets, read_calibration(session.calibration), session.sources[0].fps)
+    double = r.points_3d[:, :1] + np.array([0.05, 0.0, 0.0])  # the man again, 5 cm aside
+    doubled = Reconstruction(r.skeleton, r.frames, r.fps, np.array([0, 1, 7]),
+                             np.concatenate([r.points_3d, double], 1), np.concatenate([r.confidence, r.confidence[:, :1]], 1),
+                             np.concatenate([r.status, r.status[:, :1]], 1),
+                             np.concatenate([r.reproj_error_px, r.reproj_error_px[:, :1]], 1),
+                             np.concatenate([r.n_views, r.n_views[:, :1]], 1), r.rig, dict(r.provenance))
+    kept = _without_recovery_ghosts(doubled, dets, None, 0.3)
+    assert kept.person_ids.tolist() in ([0, 1], [1, 7])  # one of the two, whichever the views favour
+    assert len(_without_recovery_ghosts(r, dets, None, 0.3).person_ids) == 2  # the two real people stay

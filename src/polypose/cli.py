@@ -230,10 +230,11 @@ def reconstruct(
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
     workers: Annotated[int, typer.Option(help="cameras detected in parallel processes")] = 1,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
-    tiles: Annotated[int | None, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, "
-                                                   "2 + half (crowds, small people) [default: 1, stills 2]")] = None,
-    max_people: Annotated[int | None, typer.Option(help="most people kept per image [default: 4, stills 10]")
-                          ] = None,
+    tiles: Annotated[int | None, typer.Option(min=0, max=2, help="detector tile levels: 0 whole frame, 1 + "
+                                                   "short-side tiles, 2 + half (crowds, small people) [default: 1, "
+                                                   "stills 2]")] = None,
+    max_people: Annotated[int | None, typer.Option(min=1, help="most people kept per image [default: 4, stills "
+                                                              "10]")] = None,
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
     recover: Annotated[bool, typer.Option(help="look for people in the views that missed them, where other "
                                                "views triangulated them (cross-view recovery)")] = True,
@@ -256,20 +257,22 @@ def reconstruct(
     if calibration is not None and str(calibration) == "auto":
         rig = _self_calibrate(session, workers, detect_interval)
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
-    with _camera_progress(session.camera_names, quiet=False) as progress:
-        detector = _detector_options(session, stills, detect_interval, tiles, max_people)
-        recon = run(session, options, rig=rig, detect_options=detector,
-                    frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
-    if recon.provenance.get("stills"):
+    detector = _detector_options(session, stills, detect_interval, tiles, max_people)
+    if session.stills if stills is None else stills:
         err_console.print("stills: each frame reconstructed on its own (no tracking; people numbered per frame); "
                           f"detector with {detector.tiles} tile levels, up to {detector.max_people} people per image")
+    with _camera_progress(session.camera_names, quiet=False) as progress:
+        recon = run(session, options, rig=rig, detect_options=detector,
+                    frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
     if "recovery" in recon.provenance:
         err_console.print(recovery_summary(recon.provenance["recovery"]))
+    else:
+        err_console.print("cross-view recovery: off (--no-recover)")
     for line in recon.provenance.get("warnings", []):
         err_console.print(f"[yellow]warning[/yellow] {line}")
     out = out or session.root / "reconstruction"
     path = write_reconstruction(recon, out / "reconstruction.json")
-    console.print(_reconstruction_summary(recon) + f" → {path}")
+    console.print(_reconstruction_summary(recon) + f"; written to {path}")
     if report:
         from .viz.report import write_report
 
@@ -349,6 +352,10 @@ def _reconstruction_summary(recon: Reconstruction) -> str:
     tri = recon.status == JointStatus.TRIANGULATED
     frames_each = ", ".join(f"#{tid}: {int(recon.present[:, p].sum())}" for p, tid in enumerate(recon.person_ids))
     med = float(np.nanmedian(recon.reproj_error_px[tri])) if tri.any() else float("nan")
+    if recon.provenance.get("stills"):
+        T = len(recon.frames)
+        counts = ", ".join(str(int(n)) for n in recon.present.sum(axis=1)[:20]) + (", ..." if T > 20 else "")
+        return (f"{T} still{'s' if T != 1 else ''}, people in each: {counts}; median reprojection {med:.1f} px")
     return (f"{len(recon.person_ids)} people over {len(recon.frames)} frames (frames per person {frames_each}); "
             f"median reprojection {med:.1f} px")
 

@@ -10,6 +10,7 @@ at the person's median length (one skeleton per person, as exports need).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -302,8 +303,12 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
                                session.calibration or session.root, "name the videos after the calibrated cameras")
     if len(session.sources) < 2:
         raise MissingInputError(f"one camera ({session.camera_names[0]}) cannot triangulate", session.root,
-                                "add the other cameras' videos, or correct a single video with polypose edit VIDEO")
+                                "add the other cameras' videos or image folders, or correct a single video with "
+                                "polypose edit VIDEO")
     counts = {s.name: s.n_frames for s in session.sources}
+    if session.images and len(set(counts.values())) > 1:
+        raise MissingInputError(f"the cameras' image folders hold different numbers of images {counts}",
+                                session.root, "give every camera one image per frame (images are paired by order)")
     if (frames or FrameRange()).stop is None and max(counts.values()) - min(counts.values()) > 2:  # (1-2: containers)
         shortest = min(counts.values())
         raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
@@ -324,10 +329,11 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
     recon = associate(result)
     recovery_opts = (options or ReconstructOptions()).recovery
     if recovery_opts is not None:
-        recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress)
+        recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress,
+                               (options or ReconstructOptions()).association.merge_distance_m)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": detect_options.key()})
-    warnings = session.size_mismatches(rig) + _crowded(result, detect_options)
+    warnings = session.size_mismatches(rig) + session.numbering_mismatches() + _crowded(result, detect_options)
     if warnings:
         recon.provenance["warnings"] = warnings
     return recon
@@ -336,14 +342,16 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 def recover_and_associate(session: Session, detections: SessionDetections, recon: Reconstruction,
                           associate: Callable[[DetectionChunks], Reconstruction],
                           recovery: RecoveryOptions | None = None, detect_options: BlazePoseOptions | None = None,
-                          progress: StepFn | None = None, rounds: int = 2) -> tuple[Recovery, Reconstruction]:
+                          progress: StepFn | None = None, rounds: int = 2,
+                          merge_distance_m: float = AssociationOptions().merge_distance_m
+                          ) -> tuple[Recovery, Reconstruction]:
     """Cross-view recovery on ``recon``'s people, then ``associate`` again, while it finds anybody.
 
     The second round searches with the people as the first round's views placed them (a person may form, or
     move, once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29
-    (cam03's man 97% → 99%). At the end, people that fewer than two of the detector's own views see are removed:
-    recovery adds views to people, it never makes one (on pizza1 the second round had formed a sixth person, where
-    five stand, out of fragments recovered for the others).
+    (cam03's man 97% → 99%). At the end, ghosts and doubles are removed (``_without_recovery_ghosts``): recovery
+    adds views to people, it never makes one. On pizza1 (four people) recovery alone had formed a fifth, a double
+    of one of them 0.10-0.15 m away, and a second round a sixth out of fragments recovered for the others.
 
     Returns the recovery (all rounds: the detections with every recovered person, the counts summed) and the
     reconstruction from them (``recon`` itself when nothing was found).
@@ -360,24 +368,44 @@ def recover_and_associate(session: Session, detections: SessionDetections, recon
             break
         current, recon = rec.detections, associate(rec.detections)
     if current is not detections:
-        recon = _without_recovery_ghosts(recon, detections, recovery)
+        recon = _without_recovery_ghosts(recon, detections, recovery, merge_distance_m)
     total = Recovery(current, tried, {c: sum(f[0] == c for f in found) for c in tried}, found,
                      time.perf_counter() - start)
     return total, recon
 
 
 def _without_recovery_ghosts(recon: Reconstruction, detections: SessionDetections,
-                             recovery: RecoveryOptions | None) -> Reconstruction:
-    """``recon`` without the people (stills: person-frames) fewer than two of the detector's own views see."""
-    seen = detected_views(detections, recon, recovery) >= 2  # (T, P)
-    if recon.provenance.get("stills"):
-        gone = ~seen & (recon.status != JointStatus.MISSING).any(-1)
-        if gone.any():
-            recon.points_3d[gone], recon.status[gone], recon.confidence[gone] = np.nan, JointStatus.MISSING, 0.0
-            recon.reproj_error_px[gone], recon.n_views[gone] = np.nan, 0
-        keep = (recon.status != JointStatus.MISSING).any(axis=(0, 2))
-    else:
-        keep = seen.any(axis=0)
+                             recovery: RecoveryOptions | None, merge_distance_m: float) -> Reconstruction:
+    """``recon`` without what recovery may have made: ghosts and doubles.
+
+    A ghost: a person (stills: a person-frame) fewer than two of the detector's own views see. A double: a
+    person-frame whose skeleton lies within ``merge_distance_m`` (mean joint distance) of another's, which happens
+    when a view's recovered landmarks and its own detection of one person are associated as two; the one fewer of
+    the detector's views see (then fewer joints) goes — per frame for stills, the whole track for videos when it
+    doubles the other in half of their common frames. Person-frames removed are MISSING; people left with none,
+    or (videos) never seen by two of the detector's views, are dropped.
+    """
+    views = detected_views(detections, recon, recovery)  # (T, P)
+    present = (recon.status != JointStatus.MISSING).any(-1)
+    stills = bool(recon.provenance.get("stills"))
+    gone = present & (views < 2) if stills else np.zeros_like(present)
+    X = recon.points_3d
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # people with no joint in common: NaN, no double
+        d = np.nanmean(np.linalg.norm(X[:, :, None] - X[:, None], axis=-1), axis=-1)  # (T, P, P)
+    joints = (recon.status == JointStatus.TRIANGULATED).sum(-1)  # (T, P)
+    for a, b in zip(*np.triu_indices(X.shape[1], 1), strict=True):
+        both = present[:, a] & present[:, b] & ~gone[:, a] & ~gone[:, b]
+        close = both & (d[:, a, b] < merge_distance_m)
+        if stills:  # each frame on its own
+            for t in np.nonzero(close)[0]:
+                gone[t, min((a, b), key=lambda k: (views[t, k], joints[t, k]))] = True
+        elif close.sum() >= 0.5 * max(int(both.sum()), 1) and close.any():  # one track doubling another
+            gone[:, min((a, b), key=lambda k: (views[both, k].sum(), joints[both, k].sum()))] = True
+    if gone.any():
+        recon.points_3d[gone], recon.status[gone], recon.confidence[gone] = np.nan, JointStatus.MISSING, 0.0
+        recon.reproj_error_px[gone], recon.n_views[gone] = np.nan, 0
+    keep = (recon.status != JointStatus.MISSING).any(axis=(0, 2)) & (views >= 2).any(axis=0)
     return recon if keep.all() else recon.select_people(recon.person_ids[keep].tolist())
 
 
@@ -394,31 +422,67 @@ def _crowded(detections: SessionDetections, options: BlazePoseOptions) -> list[s
 
 def _with_recovery(session: Session, detections: SessionDetections, recon: Reconstruction,
                    associate: Callable[[DetectionChunks], Reconstruction], recovery: RecoveryOptions,
-                   detect_options: BlazePoseOptions | None, progress: StepFn | None) -> Reconstruction:
-    """:func:`recover_and_associate`, its figures in ``provenance['recovery']``."""
-    rec, recon = recover_and_associate(session, detections, recon, associate, recovery, detect_options, progress)
+                   detect_options: BlazePoseOptions | None, progress: StepFn | None, merge_distance_m: float
+                   ) -> Reconstruction:
+    """:func:`recover_and_associate`, its figures in ``provenance['recovery']``.
+
+    ``recall``: per camera and person id, frames in view and frames detected before / after; ``recovered``: per
+    camera, the recovered person-views the final people use; ``examples``: three of those per camera (frame, the
+    final person id, the landmarks), spread over the frames.
+    """
+    rec, recon = recover_and_associate(session, detections, recon, associate, recovery, detect_options, progress,
+                                       merge_distance_m=merge_distance_m)
     before, after = person_recall(detections, recon, recovery), person_recall(rec.detections, recon, recovery)
+    used = _recovered_people(rec, recon, recovery or RecoveryOptions())
     examples: dict[str, list[dict[str, Any]]] = {}
-    for cam in rec.found:  # three per camera, spread over the recovered frames
-        mine = [f for f in rec.found_people if f[0] == cam]
+    for cam in rec.found:
+        mine = [u for u in used if u[0] == cam]
         picks = sorted({int(i) for i in np.linspace(0, len(mine) - 1, 3).round()}) if mine else []
         examples[cam] = [{"frame": mine[i][1], "person": mine[i][2], "keypoints_px": np.round(mine[i][3], 1).tolist()}
                          for i in picks]
     recon.provenance["recovery"] = {
-        "seconds": round(rec.seconds, 2), "searched": rec.tried, "recovered": rec.found,
+        "seconds": round(rec.seconds, 2), "recovered": {cam: sum(u[0] == cam for u in used) for cam in rec.found},
         "recall": {cam: {str(pid): {"in_view": n, "before": before[cam][pid][0], "after": seen}
                          for pid, (seen, n) in people.items()} for cam, people in after.items()},
         "examples": examples}
     return recon
 
 
+def _recovered_people(rec: Recovery, recon: Reconstruction, opts: RecoveryOptions
+                      ) -> list[tuple[str, int, int, FloatArray]]:
+    """The recovered person-views the final people use, as (camera, frame, final person id, landmarks).
+
+    A recovered detection belongs to the person whose projection it lies on, by the one-to-one matching
+    :func:`~polypose.detect.recover.person_recall` counts with (ids change when people are associated again).
+    """
+    from .detect.recover import match_detections, projections
+
+    assert recon.rig is not None
+    out = []
+    for cam in rec.detections.cameras:
+        if cam.recovered is None or not cam.recovered.any():
+            continue
+        rows = {int(f): i for i, f in enumerate(cam.frames)}
+        for frame, projs in zip(recon.frames.tolist(), projections(cam, recon.rig[cam.name], recon, opts),
+                                strict=True):
+            i = rows.get(int(frame))
+            if i is None or not cam.recovered[i].any():
+                continue
+            for pid, slot in zip(recon.person_ids.tolist(), match_detections(cam, i, projs, opts), strict=True):
+                if slot >= 0 and cam.recovered[i, slot]:
+                    out.append((cam.name, int(frame), int(pid), cam.keypoints[i, slot]))
+    return out
+
+
 def recovery_summary(recovery: dict[str, Any]) -> str:
     """One line on what cross-view recovery did (from ``provenance['recovery']``)."""
-    found, searched = sum(recovery["recovered"].values()), sum(recovery["searched"].values())
-    if not searched:
-        return "cross-view recovery: every triangulated person was detected in every view that sees them"
-    gains = [f"{cam} person {pid} {r['before'] / r['in_view']:.0%} → {r['after'] / r['in_view']:.0%}"
-             for cam, people in recovery["recall"].items() for pid, r in people.items()
-             if r["in_view"] and r["after"] > r["before"]]
-    return (f"cross-view recovery: {found} of {searched} missed person-views found in {recovery['seconds']:.1f} s"
-            + (f" (frames detected: {', '.join(gains)})" if gains else ""))
+    rows = [(cam, pid, r) for cam, people in recovery["recall"].items() for pid, r in people.items()]
+    missed_before = sum(r["in_view"] - r["before"] for _, _, r in rows)
+    missed_after = sum(r["in_view"] - r["after"] for _, _, r in rows)
+    if not missed_before:
+        return "cross-view recovery: every person was detected in every view that sees them"
+    gains = [f"{cam} #{pid} {r['before'] / r['in_view']:.0%} → {r['after'] / r['in_view']:.0%}"
+             for cam, pid, r in rows if r["in_view"] and r["after"] > r["before"]]
+    return (f"cross-view recovery ({recovery['seconds']:.1f} s): the detector missed {missed_before} person-views "
+            f"(a person in view, no detection on them), {missed_after} still missed"
+            + (f"; frames detected {', '.join(gains)}" if gains else ""))

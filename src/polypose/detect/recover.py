@@ -189,7 +189,7 @@ class Recovery:
     seconds: float = 0.0
 
 
-def _projections(cam: CameraDetections, camera: Camera, recon: Reconstruction, opts: RecoveryOptions
+def projections(cam: CameraDetections, camera: Camera, recon: Reconstruction, opts: RecoveryOptions
                  ) -> list[list[Projection | None]]:
     """Per frame of ``recon``, every person's :func:`project_person` (one projection call for all)."""
     uv = camera.project(recon.points_3d)  # (T, P, J, 2)
@@ -226,7 +226,7 @@ def _camera_jobs(cam: CameraDetections, camera: Camera, recon: Reconstruction, o
     """Frame number → (people in view with no detection on their projection, everyone's projection)."""
     jobs: dict[int, tuple[list[int], list[Projection | None]]] = {}
     row = {int(f): i for i, f in enumerate(cam.frames)}
-    for frame, projs in zip(recon.frames.tolist(), _projections(cam, camera, recon, opts), strict=True):
+    for frame, projs in zip(recon.frames.tolist(), projections(cam, camera, recon, opts), strict=True):
         i = row.get(int(frame))
         if i is None:
             continue
@@ -260,14 +260,15 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
         return Recovery(detections)
     tracker: BlazePoseTracker | None = None
     cameras, rec = [], Recovery(detections)
-    for cam, src in zip(detections.cameras, session.sources, strict=True):
-        jobs = _camera_jobs(cam, recon.rig[cam.name], recon, opts)
+    all_jobs = [_camera_jobs(cam, recon.rig[cam.name], recon, opts) for cam in detections.cameras]
+    total, done = sum(len(j) for j in all_jobs), 0
+    for cam, src, jobs in zip(detections.cameras, session.sources, all_jobs, strict=True):
         rec.tried[cam.name] = sum(len(v[0]) for v in jobs.values())
         kept: dict[int, list[tuple[int, PersonLandmarks, FloatArray]]] = {}
         if jobs:
             tracker = tracker or BlazePoseTracker(replace(detect_options or BlazePoseOptions(), num_threads=1),
                                                   models or BlazePoseModels(1))
-            for n, (frame, rgb) in enumerate(src.frames(sorted(jobs))):
+            for frame, rgb in src.frames(sorted(jobs)):
                 missing, projs = jobs[frame]
                 got = [(p, person) for p in missing
                        if (person := _confirm(tracker, rgb, cam, frame, p, projs, opts)) is not None]
@@ -275,8 +276,9 @@ def recover_missing(session: Session, detections: SessionDetections, recon: Reco
                     app = describe_people(rgb, np.array([q.keypoints for _, q in got]),
                                           np.array([q.visibility for _, q in got]), BLAZEPOSE33)
                     kept[frame] = [(p, q, a) for (p, q), a in zip(got, app, strict=True)]
-                if progress is not None:
-                    progress(f"recover {cam.name}", n + 1, len(jobs))
+                done += 1
+                if progress is not None:  # frames searched, over all cameras
+                    progress("cross-view recovery", done, total)
         rec.found[cam.name] = sum(len(v) for v in kept.values())
         rec.found_people += [(cam.name, frame, int(recon.person_ids[p]), q.keypoints)
                              for frame, got in kept.items() for p, q, _ in got]
@@ -291,8 +293,9 @@ def _confirm(tracker: BlazePoseTracker, rgb: NDArray[np.uint8], cam: CameraDetec
     """The landmark model in person ``p``'s projected ROI, first on the plain crop, then on a masked one.
 
     The second crop has everything but the projected body greyed out: where another person overlaps, the plain
-    crop often gives a mix of the two. A result is kept when it is present, on the projection (``accept_gate``)
-    and nearer to it than to anybody else's projection or detection (else it is somebody else, found again).
+    crop often gives a mix of the two. A result is kept when it is present, on the projection (``accept_gate``,
+    and :func:`_whole`) and nearer to it than to anybody else's projection or detection (else it is somebody
+    else, found again).
     """
     proj = projs[p]
     assert proj is not None
@@ -305,12 +308,33 @@ def _confirm(tracker: BlazePoseTracker, rgb: NDArray[np.uint8], cam: CameraDetec
         if person.presence < opts.min_presence:
             continue
         d = distance_to_projection(person.keypoints, person.visibility, proj, opts.min_visibility)
-        if d > opts.accept_gate:
+        if d > opts.accept_gate or not _whole(person, proj, cam.image_size, opts):
             continue
         if all(distance_to_projection(person.keypoints, person.visibility, o, opts.min_visibility) > d
                for o in others):
             return person
     return None
+
+
+def _whole(person: PersonLandmarks, proj: Projection, image_size: tuple[int, int], opts: RecoveryOptions) -> bool:
+    """Whether the landmarks are one body on the projection, not only a median's worth of one.
+
+    80% of the visible ones lie inside the image and within twice ``accept_gate`` of their projected joints
+    (left/right as the closer of the two orders).
+    """
+    use = (person.visibility >= opts.min_visibility) & np.isfinite(proj.uv).all(-1)
+    if use.sum() < 5:
+        return False
+    w, h = image_size
+    kp = person.keypoints
+    inside = (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
+    perm = BLAZEPOSE33.flip_permutation
+    spreads = []
+    for order in (np.arange(len(kp)), perm):
+        u = use & (person.visibility[order] >= opts.min_visibility)
+        d = np.linalg.norm(kp[order][u] - proj.uv[u], axis=1) / proj.size
+        spreads.append((float(np.median(d)), float(np.percentile(d, 80))) if len(d) >= 5 else (np.inf, np.inf))
+    return bool(inside[use].mean() >= 0.8 and min(spreads)[1] <= 2 * opts.accept_gate)
 
 
 def body_mask(proj: Projection, roi: Roi, width: float) -> NDArray[np.bool_]:
@@ -387,7 +411,7 @@ def person_recall(detections: SessionDetections, recon: Reconstruction, options:
         camera = recon.rig[cam.name]
         rows = {int(f): i for i, f in enumerate(cam.frames)}
         counts = {int(pid): [0, 0] for pid in recon.person_ids}
-        for frame, projs in zip(recon.frames.tolist(), _projections(cam, camera, recon, opts), strict=True):
+        for frame, projs in zip(recon.frames.tolist(), projections(cam, camera, recon, opts), strict=True):
             i = rows.get(int(frame))
             if i is None:
                 continue
@@ -413,7 +437,7 @@ def detected_views(detections: SessionDetections, recon: Reconstruction, options
         return out
     for cam in detections.cameras:
         rows = {int(f): i for i, f in enumerate(cam.frames)}
-        per_frame = _projections(cam, recon.rig[cam.name], recon, opts)
+        per_frame = projections(cam, recon.rig[cam.name], recon, opts)
         for t, (frame, projs) in enumerate(zip(recon.frames.tolist(), per_frame, strict=True)):
             i = rows.get(int(frame))
             if i is not None:

@@ -140,11 +140,16 @@ class ImageFolderSource:
         """
         if self.n_frames == 1:
             return True
-        numbers = [re.findall(r"\d+", p.stem) for p in self.files]
-        if not all(numbers):
+        numbers = self.numbers()
+        if any(n is None for n in numbers):
             return False
-        steps = np.diff([int(n[-1]) for n in numbers])
+        steps = np.diff(np.asarray(numbers, np.int64))
         return bool((np.abs(steps) > STILL_NUMBER_STEP).any())
+
+    def numbers(self) -> list[int | None]:
+        """The last integer in each image's name (None where it has none), in frame order."""
+        found = [re.findall(r"\d+", p.stem) for p in self.files]
+        return [int(n[-1]) if n else None for n in found]
 
     def _read(self, path: Path) -> NDArray[np.uint8]:
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -189,6 +194,31 @@ class Session:
     def detections_dir(self) -> Path:
         """``<root>/detections``: the detection cache."""
         return self.root / "detections"
+
+    @property
+    def images(self) -> bool:
+        """Every camera is an image folder."""
+        return bool(self.sources) and all(isinstance(s, ImageFolderSource) for s in self.sources)
+
+    def numbering_mismatches(self) -> list[str]:
+        """One line per image folder whose images are numbered otherwise than the first camera's.
+
+        Images are paired across cameras by their order in each folder; numbers in the names that disagree (a
+        folder with another frame, or a frame missing) mean the pairs may show different moments.
+        """
+        folders = [s for s in self.sources if isinstance(s, ImageFolderSource)]
+        if len(folders) < 2 or len(folders) != len(self.sources):
+            return []
+        first = folders[0].numbers()
+        out = []
+        for src in folders[1:]:
+            mine = src.numbers()
+            bad = [i for i, (a, b) in enumerate(zip(first, mine, strict=False)) if a is not None and a != b]
+            if bad:
+                i = bad[0]
+                out.append(f"{src.name}: image {i + 1} is {src.files[i].name} where {folders[0].name}'s is "
+                           f"{folders[0].files[i].name} — images are paired by their order in each folder")
+        return out
 
     @property
     def stills(self) -> bool:

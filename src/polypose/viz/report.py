@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import html
+import warnings
 from pathlib import Path
 
 import cv2
@@ -86,7 +87,8 @@ def figure_reprojection(recon: Reconstruction) -> go.Figure:
     fig = go.Figure()
     for p, tid in enumerate(recon.person_ids):
         e = np.where(recon.status[:, p] == JointStatus.TRIANGULATED, recon.reproj_error_px[:, p], np.nan)
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # joints never triangulated: NaN, no bar
             med = np.nanmedian(e, axis=0)
         fig.add_trace(go.Bar(x=list(recon.skeleton.joints), y=med, name=f"person {tid}",
                              marker_color=_colour(int(tid))))
@@ -170,10 +172,11 @@ def recovery_section(recon: Reconstruction, session: Session | None, max_side: i
     rows = "".join(f"<tr><td>{html.escape(cam)}</td><td>#{html.escape(pid)}</td><td>{r['in_view']}</td>"
                    f"<td>{_pct(r['before'], r['in_view'])}</td><td>{_pct(r['after'], r['in_view'])}</td></tr>"
                    for cam, people in rec["recall"].items() for pid, r in people.items())
-    found, searched = sum(rec["recovered"].values()), sum(rec["searched"].values())
-    out = (f"<h2>Cross-view recovery</h2><p>{found} of {searched} person-views missed by a camera's detector were "
-           f"found by the landmark model where the other views' triangulation put the person ({rec['seconds']} s)."
-           " A person counts as detected in a frame when a detection lies on their projection.</p>"
+    from ..reconstruct import recovery_summary
+
+    out = (f"<h2>Cross-view recovery</h2><p>{html.escape(recovery_summary(rec))}. Where a camera's detector missed "
+           "somebody the other views triangulated, the landmark model looked where their projection fell. A person "
+           "counts as detected in a frame when a detection lies on their projection.</p>"
            "<table><tr><th>camera</th><th>person</th><th>frames in view</th><th>detected before</th>"
            f"<th>after recovery</th></tr>{rows}</table>")
     if session is None or recon.rig is None or not rec.get("examples"):
@@ -211,6 +214,14 @@ def draw_recovered(rgb: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     return out
 
 
+def _provenance_text(provenance: dict[str, object]) -> dict[str, object]:
+    """Provenance as the report prints it: the recovery examples' landmark lists left out (they are drawn)."""
+    rec = provenance.get("recovery")
+    if not isinstance(rec, dict) or "examples" not in rec:
+        return provenance
+    return {**provenance, "recovery": {k: v for k, v in rec.items() if k != "examples"}}
+
+
 def _pct(n: int, total: int) -> str:
     return f"{n} ({n / total:.0%})" if total else "-"
 
@@ -227,7 +238,8 @@ def write_report(recon: Reconstruction, path: str | Path, session: Session | Non
     """Write the self-contained HTML report; ``session`` (its videos) is needed for the reprojection images."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figs = [figure_3d(recon), figure_reprojection(recon), figure_timelines(recon)]
+    stills = bool(recon.provenance.get("stills"))
+    figs = [figure_3d(recon), figure_reprojection(recon)] + ([] if stills else [figure_timelines(recon)])
     parts = [f.to_html(full_html=False, include_plotlyjs="inline" if i == 0 else False) for i, f in enumerate(figs)]
     rows = summary_rows(recon)
     table = "<table><tr>" + "".join(f"<th>{html.escape(k)}</th>" for k in (rows[0] if rows else {})) + "</tr>"
@@ -253,7 +265,7 @@ img{{border:1px solid #ddd}}</style></head><body>
 {gallery or '<p>(no videos given)</p>'}
 {recovery_section(recon, session)}
 <h2>Reprojection error</h2>{parts[1]}
-<h2>Tracks</h2>{parts[2]}
-<p style="color:#888">provenance: {html.escape(str(recon.provenance))}</p>
+{"" if stills else "<h2>Tracks</h2>" + parts[2]}
+<p style="color:#888">provenance: {html.escape(str(_provenance_text(recon.provenance)))}</p>
 </body></html>"""
     return atomic_write_bytes(path, doc.encode())
