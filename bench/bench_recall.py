@@ -80,6 +80,11 @@ def recovered_error_px(rec: Recovery, recon: Reconstruction) -> float:
     return float(np.median(np.concatenate(errors))) if errors else float("nan")
 
 
+def missed(rec: Recovery, recon: Reconstruction) -> int:
+    """Person-views in view with no detection on them (over cameras, people and frames)."""
+    return sum(n - seen for people in person_recall(rec.detections, recon).values() for seen, n in people.values())
+
+
 def _num(x: float) -> str:
     return "-" if not np.isfinite(x) else f"{x:.1f}"
 
@@ -99,7 +104,7 @@ def demos_tables(repeats: int) -> tuple[list[str], list[str]]:
     recall = ["| input | camera | person | frames in view | detected before | after recovery |",
               "|---|---|---|---|---|---|"]
     timing = ["| input | `polypose reconstruct --no-recover`, s | with recovery, s | recovery's share (every run, s) | "
-              "person-views searched / recovered | recovered landmarks vs reconstruction, median px | "
+              "person-views missed before / after | recovered landmarks vs reconstruction, median px | "
               "reconstruction median reprojection px without / with |", "|---|---|---|---|---|---|---|"]
     for demo in ("Demo_SinglePerson", "Demo_MultiPerson"):
         src = demo_dir(demo)
@@ -127,7 +132,7 @@ def demos_tables(repeats: int) -> tuple[list[str], list[str]]:
         extra = walls["recover"] / walls["plain"] - 1
         spread = "; ".join(f"{k} " + " / ".join(f"{v:.1f}" for v in t) for k, t in times.items())
         timing.append(f"| {demo} | {walls['plain']:.1f} | {walls['recover']:.1f} | {extra:+.0%} ({spread}) | "
-                      f"{sum(rec.tried.values())} / {sum(rec.found.values())} | "
+                      f"{missed(Recovery(dets), final)} / {missed(rec, final)} | "
                       f"{_num(recovered_error_px(rec, final))} | "
                       f"{med['plain']:.2f} / {med['recover']:.2f} |")
         print(*recall[-8:], timing[-1], sep="\n", flush=True)

@@ -9,6 +9,19 @@ import pytest
 
 from polypose.datasets import find_data_dir
 
+NO_SKIPS = "POLYPOSE_NO_SKIPS"
+"""Set (to 1) by .ci/run: every input a test needs is there in CI, so any skip is something broken — a failure."""
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if os.environ.get(NO_SKIPS) and report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped where nothing may be ({NO_SKIPS} is set): {reason}"
+
 
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
@@ -24,12 +37,13 @@ def rng() -> np.random.Generator:
 
 
 def _demo(name: str) -> Path:
+    """The demo, or a skip when it cannot be downloaded here; a wrong checksum or a reader error fails."""
     from polypose.datasets.pose2sim_demo import demo_dir
-    from polypose.errors import PolyposeError
+    from polypose.errors import MissingInputError
 
     try:
         return demo_dir(name)
-    except PolyposeError as exc:
+    except MissingInputError as exc:
         pytest.skip(f"Pose2Sim demo unavailable: {exc}")
 
 
@@ -57,11 +71,11 @@ def link_session(demo: Path, root: Path, cameras=("cam01", "cam02", "cam03", "ca
 def blazepose_models():
     """The two BlazePose models, fetched from the mediapipe wheel on PyPI on first use."""
     from polypose.detect.blazepose import BlazePoseModels
-    from polypose.errors import PolyposeError
+    from polypose.errors import MissingInputError
 
     try:
         return BlazePoseModels()
-    except PolyposeError as exc:
+    except MissingInputError as exc:  # not fetchable here; a model with a wrong sha256 fails the tests instead
         pytest.skip(f"BlazePose models unavailable: {exc}")
 
 

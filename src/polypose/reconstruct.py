@@ -342,16 +342,18 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 def recover_and_associate(session: Session, detections: SessionDetections, recon: Reconstruction,
                           associate: Callable[[DetectionChunks], Reconstruction],
                           recovery: RecoveryOptions | None = None, detect_options: BlazePoseOptions | None = None,
-                          progress: StepFn | None = None, rounds: int = 2,
+                          progress: StepFn | None = None, rounds: int = 1,
                           merge_distance_m: float = AssociationOptions().merge_distance_m
                           ) -> tuple[Recovery, Reconstruction]:
-    """Cross-view recovery on ``recon``'s people, then ``associate`` again, while it finds anybody.
+    """Cross-view recovery on ``recon``'s people, then ``associate`` again, ``rounds`` times while it finds anybody.
 
-    The second round searches with the people as the first round's views placed them (a person may form, or
-    move, once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29
-    (cam03's man 97% → 99%). At the end, ghosts and doubles are removed (``_without_recovery_ghosts``): recovery
-    adds views to people, it never makes one. On pizza1 (four people) recovery alone had formed a fifth, a double
-    of one of them 0.10-0.15 m away, and a second round a sixth out of fragments recovered for the others.
+    A second round searches with the people as the first round's views placed them (a person may form, or move,
+    once a recovered view joins them): on Demo_MultiPerson it adds 2 person-views to the first's 29 (cam03's man
+    97% → 99%), on pizza1 with the video detector the last missed one, but it costs another association pass:
+    ``polypose reconstruct`` on the demo +21% with two rounds, +13-15% with one — the default. At the end, ghosts
+    and doubles are removed (``_without_recovery_ghosts``): recovery adds views to people, it never makes one. On
+    pizza1 (four people) recovery alone had formed a fifth, a double of one of them 0.10-0.15 m away, and a second
+    round a sixth out of fragments recovered for the others.
 
     Returns the recovery (all rounds: the detections with every recovered person, the counts summed) and the
     reconstruction from them (``recon`` itself when nothing was found).
