@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -138,6 +139,10 @@ def test_stills_cli_says_what_it_did(data_dir, blazepose_models, tmp_path):
     assert (root / "reconstruction" / "reconstruction.json").is_file()
     bad = subprocess.run(cli + ["--no-stills"], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "--stills" in bad.stderr and "Traceback" not in bad.stderr
+    # polypose detect treats the still the same way (and its cache is the one reconstruct reads)
+    det = subprocess.run([cli[0], "detect", str(root), "--json"], capture_output=True, text=True, check=True)
+    found = json.loads(det.stdout)["cameras"]
+    assert all(c["people_per_frame"][0] >= 3 for c in found.values()), found  # 3-4 of the 4 in every view
 
 
 def test_a_person_the_detector_sees_in_one_view_only_is_not_kept_after_recovery(pose2sim_multi, blazepose_models):

@@ -137,9 +137,14 @@ def detect(
     inputs: Annotated[list[Path], typer.Argument(help="a session folder, or one video / image folder per camera")],
     cameras: Annotated[str | None, typer.Option(help="comma-separated camera names to run (default: all)")] = None,
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step, e.g. 0:100:2")] = None,
-    max_people: Annotated[int, typer.Option(help="most people kept per image")] = 4,
+    max_people: Annotated[int | None, typer.Option(min=1, help="most people kept per image [default: 4, stills "
+                                                              "10]")] = None,
     detect_interval: Annotated[int, typer.Option(help="run the person detector every n-th frame")] = 1,
-    tiles: Annotated[int, typer.Option(help="detector tile levels: 0 whole frame, 1 + short-side tiles, 2 + half")] = 1,
+    tiles: Annotated[int | None, typer.Option(min=0, max=2, help="detector tile levels: 0 whole frame, 1 + "
+                                                   "short-side tiles, 2 + half [default: 1, stills 2]")] = None,
+    stills: Annotated[bool | None, typer.Option("--stills/--no-stills", help="the images are stills: each on its "
+                                                "own, nobody tracked (default: guessed from the image names)")
+                      ] = None,
     workers: Annotated[int, typer.Option(help="cameras processed in parallel processes")] = 1,
     masks: Annotated[bool, typer.Option(help="keep per-person segmentation masks in the cache")] = False,
     overlay: Annotated[Path | None, typer.Option(help="write <camera>.mp4 and a PNG with skeletons here")] = None,
@@ -148,7 +153,7 @@ def detect(
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON on stdout")] = False,
 ) -> None:
     """Detect everyone in every camera (BlazePose, 33 keypoints) with a progress bar; results go to the cache."""
-    from .detect import BlazePoseOptions, detect_session
+    from .detect import detect_session
     from .detect.models import model_status
     from .io.video import FrameRange, open_session
 
@@ -157,10 +162,11 @@ def detect(
         err_console.print("fetching the BlazePose models (first use): pip download mediapipe==0.10.14 ...")
     if cameras:
         session = session.subset([c.strip() for c in cameras.split(",") if c.strip()])
-    options = BlazePoseOptions(max_people=max_people, detect_interval=detect_interval, tiles=tiles)
+    options = _detector_options(session, stills, detect_interval, tiles, max_people)
+    still = session.stills if stills is None else stills
     with _camera_progress(session.camera_names, quiet=False) as report:
         result = detect_session(session, FrameRange.parse(frames), options, masks=masks, workers=workers,
-                                progress=report, use_cache=cache)
+                                progress=report, use_cache=cache, stills=still)
     summary = result.summary()
     if overlay is not None:
         from .viz.overlay import write_overlays
