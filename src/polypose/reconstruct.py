@@ -30,6 +30,7 @@ from .io.detections import Detections2D
 from .io.video import FrameRange, Session
 from .match.calibrated import AssociationOptions, FrameAssociation, associate_frame
 from .match.tracking import PersonTracker, TrackingOptions
+from .options import check_options
 from .reconstruction import JointStatus, Reconstruction
 from .skeleton import Skeleton
 
@@ -74,6 +75,10 @@ class ReconstructOptions:
     short_track_s: float = 1.0
     prior_max_age_s: float = 0.5
     recovery: RecoveryOptions | None = field(default_factory=RecoveryOptions)
+
+    def __post_init__(self) -> None:
+        check_options(self, fractions=("min_track_density",), non_negative=("short_track_s", "prior_max_age_s"),
+                      at_least={"min_track_frames": 1})
 
 
 class DetectionChunks(Protocol):

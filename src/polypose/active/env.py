@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from ..conventions import FloatArray
 from ..geometry.triangulation import TriangulationOptions, triangulate
+from ..options import check_options
 from .episode import SKELETON, Episode, Truth
 
 
@@ -37,6 +38,9 @@ class RewardOptions:
 
     beta: float = 0.2
     epsilon: float = 2.5
+
+    def __post_init__(self) -> None:
+        check_options(self, non_negative=("beta",), positive=("epsilon",))
 
 
 @dataclass

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from ..io.atomic import atomic_write_bytes
+from ..options import check_options
 from .env import RewardOptions, run_sequence
 from .episode import Episode, Truth
 from .policy import PolicyNet, PolicySelector, Precision
@@ -65,6 +66,11 @@ class TrainOptions:
     seed: int = 0
     checkpoint_every: int = 20
     validate_every: int = 50
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("learning_rate",),
+                      at_least={"updates": 1, "batch_sequences": 1, "budget": 1, "checkpoint_every": 1,
+                                "validate_every": 1})
 
 
 @dataclass

@@ -50,6 +50,7 @@ from ..geometry.epipolar import RelativePose, relative_pose, rotation_angle_deg
 from ..io.detections import Detections2D
 from ..match.constrained import constrained_kmeans
 from ..match.tracking import track_2d
+from ..options import check_options
 from ..skeleton import Skeleton
 
 CHAIN = (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"), ("shoulder", "eye"))  # each side's
@@ -151,6 +152,12 @@ class SelfCalibrationOptions:
     max_other_pose_gain: float = 1.2
     relabel: bool = True
     rematch: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self, fractions=("min_confidence",),
+                      positive=("person_height_m", "max_error_px", "match_error_px", "outlier_px", "max_chain_deg",
+                                "max_median_error_px", "max_other_pose_gain"),
+                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "n_people": 1})
 
 
 @dataclass(frozen=True, eq=False)

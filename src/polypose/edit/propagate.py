@@ -48,6 +48,7 @@ from scipy.spatial.transform import Rotation
 
 from ..body.model import forward_kinematics
 from ..conventions import FloatArray
+from ..options import check_options
 from .pose import HANDLES
 from .state import BodyTrack
 
@@ -175,6 +176,11 @@ class PropagateOptions:
     depth_keep_px_per_m: float = 1000.0  # carrying: each handle's depth relative to the pelvis kept (px per m)
     iterations: int = 10
     step: float = 1e-6
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("step",),
+                      non_negative=("lambda_smooth", "lambda_refine_smooth", "lambda_s", "lambda_t", "lambda_theta",
+                                    "depth_keep_px_per_m"), at_least={"iterations": 0})
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from ..body.model import JOINTS, BodyModel
 from ..body.surface import HEAD_TOP, PARTS, part_index, part_silhouette, sample_surface
 from ..conventions import FloatArray
+from ..options import check_options
 from .pose import HANDLES, Pose, drag_joint
 from .views import View
 
@@ -64,6 +65,11 @@ class SnapOptions:
     min_inlier_fraction: float = 0.3
     samples_per_part: int = 96
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("inlier_px",), non_negative=("margin", "max_shift"),
+                      fractions=("min_inlier_fraction",),
+                      at_least={"contour_points": 3, "ransac_trials": 1, "rounds": 1, "samples_per_part": 1})
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,6 +24,10 @@ from scipy.spatial.transform import Rotation
 
 from ..camera import Rig, distort_normalized
 from ..conventions import FloatArray, check_shape
+from ..options import check_options
+
+LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+"""The robust losses :func:`bundle_adjust` implements (IRLS weights), as scipy names them."""
 
 
 @dataclass(frozen=True)
@@ -52,7 +57,7 @@ class BundleAdjustOptions:
         1 cm second difference costs ``smooth_weight_px_per_m / 100`` px.
     """
 
-    loss: str = "huber"
+    loss: Literal["linear", "huber", "soft_l1", "cauchy"] = "huber"
     f_scale_px: float = 2.0
     max_nfev: int = 200
     refine_focal: bool = False
@@ -60,6 +65,11 @@ class BundleAdjustOptions:
     irls_rounds: int = 3
     bone_weight_px_per_m: float = 0.0
     smooth_weight_px_per_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_options(self, choices={"loss": LOSSES}, positive=("f_scale_px",),
+                      non_negative=("bone_weight_px_per_m", "smooth_weight_px_per_m"),
+                      at_least={"max_nfev": 1, "irls_rounds": 0})
 
 
 @dataclass(frozen=True, eq=False)

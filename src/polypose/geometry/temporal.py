@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from scipy.signal import butter, sosfiltfilt
 
 from ..conventions import FloatArray
+from ..options import check_options
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class SmoothingOptions:
     max_gap_s: float = 0.25
     bone_tolerance: float | None = 0.35
     rigid_bones: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("cutoff_hz", "bone_tolerance"), non_negative=("max_gap_s",),
+                      at_least={"order": 1})
 
 
 def fill_gaps(x: FloatArray, max_gap: int) -> tuple[FloatArray, NDArray[np.bool_]]:

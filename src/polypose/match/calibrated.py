@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from ..camera import Rig
 from ..conventions import FloatArray
 from ..geometry import TriangulationOptions, triangulate_rig
+from ..options import check_options
 from ..skeleton import Skeleton
 from .appearance import appearance_distance
 from .constrained import assign_to_clusters, enforce_min_views
@@ -86,6 +87,12 @@ class AssociationOptions:
     max_iterations: int = 6
     triangulation: TriangulationOptions = field(default_factory=lambda: TriangulationOptions(
         method="robust", max_reproj_error_px=20.0, min_confidence=0.3))
+
+    def __post_init__(self) -> None:
+        check_options(self, fractions=("min_confidence",),
+                      positive=("max_cost_m", "pair_max_cost_m", "joint_cap_m"),
+                      non_negative=("unexplained_joint_m", "merge_distance_m", "appearance_weight_m"),
+                      at_least={"min_joints": 1, "min_views": 1, "seed_partners": 1, "max_iterations": 1})
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from ..conventions import FloatArray
+from ..options import check_options
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,10 @@ class TrackingOptions:
     max_speed_m_s: float = 2.0
     max_gap_s: float = 2.0
     velocity_damping: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("max_distance_m",), non_negative=("max_speed_m_s", "max_gap_s"),
+                      fractions=("velocity_damping",))
 
 
 @dataclass
