@@ -14,6 +14,10 @@ from polypose.metrics import camera_pose_errors
 from polypose.skeleton import COCO17
 from polypose.testing import random_people, random_rig
 
+REGRESSION_BOUND_GUESSED_LENS_DEG = 3.5
+"""Rotation error of the demo's cameras calibrated from the people with a guessed lens (65°): measured 1.4-2.9°;
+a guard against regressions, not a target (with the real intrinsics the cameras come out within 1°)."""
+
 
 def _scene(rng, n_cameras=4, n_people=2, T=40, noise_px=1.0, speed_m_s=0.4):
     rig = random_rig(rng, n_cameras=n_cameras)
@@ -250,9 +254,14 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
     gdoc = json.loads(guess.stdout)
     qualisys = read_calibration(tmp_path / "calibration.toml")
     assert gdoc["status"] == "OK" and set(gdoc["focal_px"]) == set(qualisys.names)
-    for name, f in gdoc["focal_px"].items():  # from 1507 px (65°); Qualisys: 1674-1682; measured 0.97-1.09 of it
-        assert abs(f / qualisys[name].K[0, 0] - 1) < 0.15
-    assert max(v["rotation_error_deg"] for v in gdoc["cameras"].values()) < 5.0  # measured 1.4-2.9°
+    # refinement must do the work: every focal starts at 1507 px (65° on the long side), 10.0-10.4% under
+    # Qualisys' 1674-1682; measured after refinement: +9.3 / +3.3 / -1.8 / -3.0% (mean 4.4%)
+    start = {n: max(qualisys[n].image_size) / 2 / np.tan(np.radians(65) / 2) for n in gdoc["focal_px"]}
+    before = {n: abs(start[n] / qualisys[n].K[0, 0] - 1) for n in gdoc["focal_px"]}
+    after = {n: abs(f / qualisys[n].K[0, 0] - 1) for n, f in gdoc["focal_px"].items()}
+    assert np.mean(list(after.values())) <= 0.5 * np.mean(list(before.values())), (before, after)
+    assert all(after[n] <= before[n] + 0.01 for n in after), (before, after)  # no camera refined away
+    assert max(v["rotation_error_deg"] for v in gdoc["cameras"].values()) < REGRESSION_BOUND_GUESSED_LENS_DEG
     auto = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--no-report"],
                           capture_output=True, text=True, check=False)
     assert auto.returncode == 0, auto.stderr
