@@ -27,6 +27,7 @@ from ..camera import Camera
 from ..conventions import FloatArray
 from ..io.video import Session
 from ..match.appearance import describe_people
+from ..options import check_options
 from ..reconstruction import JointStatus, Reconstruction
 from ..skeleton import BLAZEPOSE33
 from .blazepose import (
@@ -85,13 +86,8 @@ class RecoveryOptions:
     mask_width: float = 0.08
 
     def __post_init__(self) -> None:
-        if self.min_joints < 1:
-            raise ValueError(f"min_joints must be ≥ 1, got {self.min_joints}")
-        for name in ("min_inside", "seen_gate", "accept_gate", "min_visibility", "min_presence"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-        if self.roi_scale <= 0:
-            raise ValueError(f"roi_scale must be > 0, got {self.roi_scale}")
+        check_options(self, fractions=("min_inside", "seen_gate", "accept_gate", "min_visibility", "min_presence"),
+                      positive=("roi_scale", "mask_width"), at_least={"min_joints": 1})
 
 
 @dataclass(frozen=True)
