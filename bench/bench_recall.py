@@ -36,7 +36,7 @@ from polypose.datasets import find_data_dir
 from polypose.datasets.panoptic import pizza1_still_session
 from polypose.datasets.pose2sim_demo import demo_dir
 from polypose.detect import BlazePoseOptions, detect_session
-from polypose.detect.recover import Recovery, person_recall
+from polypose.detect.recover import RECOVERED_TRACK_BASE, Recovery, person_recall
 from polypose.io.calibration import read_calibration
 from polypose.io.reconstruction import read_reconstruction
 from polypose.io.video import Session, open_session
@@ -61,7 +61,11 @@ def fresh_copy(demo: Path, root: Path) -> Path:
 
 
 def recovered_error_px(rec: Recovery, recon: Reconstruction) -> float:
-    """Median distance (px) of the recovered landmarks (visibility ≥ 0.5) to the final reconstruction's projection."""
+    """Median distance (px) of the recovered landmarks (visibility ≥ 0.5) to the final reconstruction's projection.
+
+    The person is the one the landmarks were recovered for (their track id), looked up by id in the final
+    reconstruction: right while association keeps the ids (the demos: 0 and 1 before and after).
+    """
     assert recon.rig is not None
     index = {int(f): t for t, f in enumerate(recon.frames.tolist())}
     pid = {int(p): k for k, p in enumerate(recon.person_ids.tolist())}
@@ -70,7 +74,7 @@ def recovered_error_px(rec: Recovery, recon: Reconstruction) -> float:
         if cam.recovered is None:  # nothing recovered in any round
             continue
         for i, slot in zip(*np.nonzero(cam.recovered), strict=True):
-            t, k = index[int(cam.frames[i])], pid.get(int(cam.track_id[i, slot]) - 1_000_000)
+            t, k = index[int(cam.frames[i])], pid.get(int(cam.track_id[i, slot]) - RECOVERED_TRACK_BASE)
             if k is None:
                 continue
             uv = recon.rig[cam.name].project(recon.points_3d[t, k])
