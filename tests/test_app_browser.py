@@ -7,12 +7,8 @@ Screenshots land in the test's temporary folder (the path is printed with ``pyte
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import shutil
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -24,64 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, state, wait
+
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Server:
-    """`polypose edit INPUT` (a video or a session folder) in a subprocess."""
-
-    def __init__(self, video: Path, folder: Path, port: int, host: str = "127.0.0.1") -> None:
-        self.video, self.folder, self.port, self.host = video, folder, port, host
-        self.proc: subprocess.Popen[str] | None = None
-        self.output = ""
-
-    def start(self, timeout_s: float = 240.0) -> None:
-        cmd = [sys.executable, "-m", "polypose.cli", "edit", str(self.video), "--session-dir", str(self.folder),
-               "--port", str(self.port), "--host", self.host]
-        log = self.folder.parent / f"server_{self.port}_{time.time_ns()}.log"
-        self.log = log
-        with open(log, "w") as out:
-            # a plain process: NiceGUI changes its behaviour when it sees pytest's variable
-            env = {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
-            self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                         env={**env, "PYTHONUNBUFFERED": "1"})
-        deadline = time.time() + timeout_s
-        while time.time() < deadline:
-            self.output = log.read_text()
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"the editor exited: {self.output}")
-            if "ready" in self.output:
-                try:
-                    with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
-                        return
-                except OSError:
-                    pass
-            time.sleep(0.3)
-        raise TimeoutError(f"the editor did not start: {self.output}")
-
-    def stop(self, sig: int = signal.SIGTERM) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.proc = None
-
-    def url(self, path: str = "/") -> str:
-        return f"http://127.0.0.1:{self.port}{path}"
-
-    def state(self, t: int = 0) -> dict:
-        with urllib.request.urlopen(self.url(f"/polypose/api/state?t={t}"), timeout=10) as r:
-            return json.loads(r.read())
 
 
 @pytest.fixture(scope="module")
@@ -89,61 +30,8 @@ def video(pose2sim_demo, blazepose_models) -> Path:
     return pose2sim_demo / "videos" / "cam01.mp4"
 
 
-@pytest.fixture
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-        yield b
-        b.close()
-
-
-def _wait(pred, timeout_s: float = 15.0, what: str = "condition") -> None:
-    deadline = time.time() + timeout_s
-    while time.time() < deadline:
-        if pred():
-            return
-        time.sleep(0.1)
-    raise TimeoutError(f"timed out waiting for {what}")
-
-
-def _handle_centre(page, joint: str) -> tuple[float, float]:
-    box = page.locator(f"#h-{joint}").bounding_box()
-    assert box is not None, joint
-    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-
-
-TRIP_PROBE = """() => {
-  window.__trips = []; window.__pending = false;
-  const el = document.querySelector('#frame-view');
-  el.addEventListener('mousemove', () => { window.__last = performance.now(); window.__pending = true; }, true);
-  new MutationObserver(() => {
-    if (window.__pending) { window.__trips.push(performance.now() - window.__last); window.__pending = false; }
-  }).observe(el, {subtree: true, childList: true, attributes: true, characterData: true});
-}"""
-
-
-def _drag(page, joint: str, dx: float, dy: float, steps: int = 8) -> list[float]:
-    """Drag a handle with the mouse; the browser-side round trips in ms (mousemove event → overlay redrawn)."""
-    x, y = _handle_centre(page, joint)
-    page.mouse.move(x, y)
-    page.mouse.down()
-    page.wait_for_timeout(300)  # the press redraws the selection; measure the moves only
-    page.evaluate(TRIP_PROBE)
-    for k in range(1, steps + 1):
-        old = page.locator(f"#h-{joint}").get_attribute("cx")
-        page.mouse.move(x + dx * k / steps, y + dy * k / steps)
-        with contextlib.suppress(Exception):  # the constraint may keep the handle where it was for a step
-            page.wait_for_function(f"document.querySelector('#h-{joint}') && "
-                                   f"document.querySelector('#h-{joint}').getAttribute('cx') !== '{old}'",
-                                   timeout=3000)
-    page.mouse.up()
-    return [float(v) for v in page.evaluate("window.__trips")]
-
-
 def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browser):
-    port = _free_port()
+    port = free_port()
     server = Server(video, tmp_path / "edit", port)
     server.start()
     shots = tmp_path / "screenshots"
@@ -155,8 +43,8 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         page.screenshot(path=str(shots / "1_opened.png"))
         page.locator("#auto-snap").click()  # the edit below is the drag alone (snapping: engine tests)
         before = server.state(0)
-        trips = _drag(page, "left_wrist", 45, -35)
-        _wait(lambda: server.state(0)["version"] > before["version"], what="the drag to be recorded")
+        trips = drag(page, "left_wrist", 45, -35)
+        wait(lambda: server.state(0)["version"] > before["version"], what="the drag to be recorded")
         after = server.state(0)
         page.screenshot(path=str(shots / "2_dragged.png"))
         P0, P1 = np.array(before["positions_m"]), np.array(after["positions_m"])
@@ -170,14 +58,14 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
               f"max {max(trips):.0f} over {len(trips)} moves")
 
         page.keyboard.press("Control+z")  # undo
-        _wait(lambda: server.state(0)["version"] > after["version"], what="undo")
+        wait(lambda: server.state(0)["version"] > after["version"], what="undo")
         np.testing.assert_allclose(server.state(0)["positions_m"], before["positions_m"], atol=1e-9)
         page.locator("#redo").click()
-        _wait(lambda: np.allclose(server.state(0)["positions_m"], after["positions_m"], atol=1e-9), what="redo")
+        wait(lambda: np.allclose(server.state(0)["positions_m"], after["positions_m"], atol=1e-9), what="redo")
 
         page.reload()  # a browser reload: the edit is still drawn where it was left
         page.wait_for_selector("#h-left_wrist", timeout=30000)
-        x, y = _handle_centre(page, "left_wrist")
+        x, y = handle_centre(page, "left_wrist")
         img = page.locator("#frame-view img").first.bounding_box()
         assert img is not None
         scale = img["height"] / 1920
@@ -192,7 +80,7 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
 
         page.locator("#export").click()
         exports = tmp_path / "edit" / "exports"
-        _wait(lambda: (exports / "reconstruction.json").is_file() and any(exports.glob("*.trc")), what="export")
+        wait(lambda: (exports / "reconstruction.json").is_file() and any(exports.glob("*.trc")), what="export")
         from polypose.body.fit import skeleton_from_body
         from polypose.io.reconstruction import read_reconstruction
         from polypose.skeleton import SHELF14
@@ -214,7 +102,7 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         page.mouse.down()
         page.mouse.move(cx + 20, cy + 10, steps=4)
         page.mouse.up()
-        _wait(lambda: server.state(0)["weak"] != w0, what="the camera-mode drag")
+        wait(lambda: server.state(0)["weak"] != w0, what="the camera-mode drag")
         w1 = server.state(0)["weak"]
         scale = img["height"] / 1920
         dx_px = 20 / scale
@@ -234,7 +122,7 @@ def test_bad_input_gives_one_clear_line(tmp_path):
 
 
 def test_other_interfaces_need_the_token(video, tmp_path):
-    port = _free_port()
+    port = free_port()
     server = Server(video, tmp_path / "edit", port, host="0.0.0.0")
     server.start()
     try:
@@ -283,7 +171,7 @@ def test_other_interfaces_need_the_token(video, tmp_path):
 
 
 def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, tmp_path, browser):
-    port = _free_port()
+    port = free_port()
     server = Server(pose2sim_demo, tmp_path / "edit", port)
     server.start()
     try:
@@ -291,42 +179,42 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
         page.goto(server.url())
         page.wait_for_selector("#h-left_wrist", timeout=30000)
         thumbs = page.locator("img[src*='thumb=1']")
-        _wait(lambda: thumbs.count() == 3, what="the three other cameras")
-        page.locator("#auto-snap").click()
-        before = {c: server.state(0) if c == 0 else _state(server, 0, c) for c in range(4)}
-        _drag(page, "right_elbow", 30, 25)
-        _wait(lambda: server.state(0)["version"] > before[0]["version"], what="the drag")
+        wait(lambda: thumbs.count() == 3, what="the three other cameras")
+        assert not page.locator("#auto-snap").is_visible()  # no person masks to snap to in a calibrated rig
+        before = {c: server.state(0) if c == 0 else state(server, 0, c) for c in range(4)}
+        drag(page, "right_elbow", 30, 25)
+        wait(lambda: server.state(0)["version"] > before[0]["version"], what="the drag")
         page.screenshot(path=str(tmp_path / "multiview.png"))
-        after = {c: _state(server, 0, c) for c in range(4)}
+        after = {c: state(server, 0, c) for c in range(4)}
         np.testing.assert_allclose(after[0]["bone_lengths_m"], before[0]["bone_lengths_m"], atol=1e-9)
         k = after[0]["handles"].index("right_elbow")
         for c in range(1, 4):  # the same 3D change, reprojected in the other views
             moved = np.linalg.norm(np.array(after[c]["handles_px"][k]) - np.array(before[c]["handles_px"][k]))
             assert moved > 2, f"camera {c}"
         thumbs.first.click()  # edit in another view
-        _wait(lambda: "/frame/1/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
+        wait(lambda: "/frame/1/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
               what="the main view to switch to camera 1")
         # the same joint dragged in two views: placed where the two drags' rays meet (issue 23). The wrist (two-bone
         # IK reaches a 3D point within the arm's reach) dragged in camera 1, then in camera 0
         page.wait_for_timeout(500)
         kw = after[0]["handles"].index("right_wrist")
         v = server.state(0)["version"]
-        _drag(page, "right_wrist", -15, 10)
-        _wait(lambda: server.state(0)["version"] == v + 1, what="the wrist's drag in camera 1")
-        put1 = np.array(_state(server, 0, 1)["handles_px"][kw])  # where camera 1's drag put it
+        drag(page, "right_wrist", -15, 10)
+        wait(lambda: server.state(0)["version"] == v + 1, what="the wrist's drag in camera 1")
+        put1 = np.array(state(server, 0, 1)["handles_px"][kw])  # where camera 1's drag put it
         page.locator("img[src*='thumb=1']").first.click()  # back to camera 0
-        _wait(lambda: "/frame/0/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
+        wait(lambda: "/frame/0/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
               what="the main view to switch back to camera 0")
         page.wait_for_timeout(500)
-        mid = _state(server, 0, 0)
+        mid = state(server, 0, 0)
         img = page.locator("#frame-view img").first.bounding_box()
         assert img is not None
         s0 = img["height"] / 1920
         target0 = np.array(mid["handles_px"][kw]) + np.array([20, -15]) / s0
-        _drag(page, "right_wrist", 20, -15)
-        _wait(lambda: server.state(0)["version"] == v + 2, what="the wrist's drag in camera 0")
-        _wait(lambda: "placed from two views" in page.inner_text("body"), what="the two-view notice")
-        final = {c: _state(server, 0, c) for c in (0, 1)}
+        drag(page, "right_wrist", 20, -15)
+        wait(lambda: server.state(0)["version"] == v + 2, what="the wrist's drag in camera 0")
+        wait(lambda: "placed from two views" in page.inner_text("body"), what="the two-view notice")
+        final = {c: state(server, 0, c) for c in (0, 1)}
         e0 = np.linalg.norm(np.array(final[0]["handles_px"][kw]) - target0)
         e0_before = np.linalg.norm(np.array(mid["handles_px"][kw]) - target0)
         e1 = np.linalg.norm(np.array(final[1]["handles_px"][kw]) - put1)
@@ -339,13 +227,8 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
         server.stop()
 
 
-def _state(server: Server, t: int, camera: int) -> dict:
-    with urllib.request.urlopen(server.url(f"/polypose/api/state?t={t}&camera={camera}"), timeout=10) as r:
-        return json.loads(r.read())
-
-
 def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
-    port = _free_port()
+    port = free_port()
     server = Server(video, tmp_path / "edit", port)
     server.start()
     try:
@@ -355,10 +238,10 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
             tab.wait_for_selector("#h-left_wrist", timeout=30000)
             tab.locator("#auto-snap").click()
         before = server.state(0)
-        _drag(tabs[0], "left_wrist", 40, -30)
-        _wait(lambda: server.state(0)["version"] == before["version"] + 1, what="tab 1's edit")
-        _drag(tabs[1], "right_elbow", -25, 20)  # tab 2 has not redrawn since tab 1's edit
-        _wait(lambda: server.state(0)["version"] == before["version"] + 2, what="tab 2's edit")
+        drag(tabs[0], "left_wrist", 40, -30)
+        wait(lambda: server.state(0)["version"] == before["version"] + 1, what="tab 1's edit")
+        drag(tabs[1], "right_elbow", -25, 20)  # tab 2 has not redrawn since tab 1's edit
+        wait(lambda: server.state(0)["version"] == before["version"] + 2, what="tab 2's edit")
         after = server.state(0)
         P0, P1 = np.array(before["positions_m"]), np.array(after["positions_m"])
         for joint in ("left_wrist", "right_elbow"):  # both edits are in the session
@@ -367,7 +250,7 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
         np.testing.assert_allclose(after["bone_lengths_m"], before["bone_lengths_m"], atol=1e-9)
         tabs[0].reload()  # and tab 1 shows tab 2's edit after a reload
         tabs[0].wait_for_selector("#h-right_elbow", timeout=30000)
-        x, y = _handle_centre(tabs[0], "right_elbow")
+        x, y = handle_centre(tabs[0], "right_elbow")
         img = tabs[0].locator("#frame-view img").first.bounding_box()
         assert img is not None
         scale = img["height"] / 1920
@@ -379,14 +262,14 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
 
 def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
     """Propagation runs off the event loop: requests are answered while it works (issue 11, load)."""
-    port = _free_port()
+    port = free_port()
     server = Server(video, tmp_path / "edit", port)
     server.start()
     try:
-        page = _open_editor(browser, server)
+        page = open_editor(browser, server)
         before = server.state(0)
-        _drag(page, "left_wrist", 40, -30)
-        _wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the drag")
+        drag(page, "left_wrist", 40, -30)
+        wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the drag")
         v, frame30 = server.state(0)["version"], server.state(30)["positions_m"]
         page.get_by_label("τ frames").fill("60")
         page.locator("#propagate").click()
@@ -409,15 +292,6 @@ def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
         server.stop()
 
 
-def _open_editor(browser, server: Server):
-    """A page on the editor, its handles drawn, auto-snap off (the edits are the drags alone)."""
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
-    page.goto(server.url())
-    page.wait_for_selector("#h-left_wrist", timeout=30000)
-    page.locator("#auto-snap").click()
-    return page
-
-
 def _errors_to_detections(state: dict) -> float:
     """Mean px distance of the handles to the frame's own detections (the handles the detector gives)."""
     h = np.array(state["handles_px"], float)
@@ -430,15 +304,15 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
     no propagated frame ends farther from its detections, frame 45 joins without a jump beyond the video's own
     motion and the notice says what changed; a side-view drag changes a joint's depth only; a flip keeps its image
     position and the bone lengths."""
-    port = _free_port()
+    port = free_port()
     server = Server(video, tmp_path / "edit", port)
     server.start()
     try:
-        page = _open_editor(browser, server)
+        page = open_editor(browser, server)
         t_f, tau = 39, 5
         for _ in range(t_f):
             page.keyboard.press("ArrowRight")
-        _wait(lambda: "frame" in page.inner_text("body") and f"({t_f + 1}/" in page.inner_text("body"),
+        wait(lambda: "frame" in page.inner_text("body") and f"({t_f + 1}/" in page.inner_text("body"),
               what="frame 39")
         before = {t: server.state(t) for t in range(t_f, t_f + tau + 2)}
         k = before[t_f]["handles"].index("left_wrist")
@@ -447,15 +321,15 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
         img = page.locator("#frame-view img").first.bounding_box()
         assert img is not None
         scale = img["height"] / 1920
-        _drag(page, "left_wrist", *((det - hand) * scale))
-        _wait(lambda: server.state(t_f)["version"] == before[t_f]["version"] + 1, what="the wrist drag")
+        drag(page, "left_wrist", *((det - hand) * scale))
+        wait(lambda: server.state(t_f)["version"] == before[t_f]["version"] + 1, what="the wrist drag")
         corrected = server.state(t_f)
         assert _errors_to_detections(corrected) < _errors_to_detections(before[t_f])
         page.get_by_label("τ frames").fill(str(tau))
         page.locator("#propagate").click()
-        _wait(lambda: server.state(t_f + 1)["version"] == corrected["version"] + 1, timeout_s=60,
+        wait(lambda: server.state(t_f + 1)["version"] == corrected["version"] + 1, timeout_s=60,
               what="the propagation")
-        _wait(lambda: "propagated" in page.inner_text("#propagation-notice"), what="the propagation's notice")
+        wait(lambda: "propagated" in page.inner_text("#propagation-notice"), what="the propagation's notice")
         notice = page.inner_text("#propagation-notice")
         assert "propagated to" in notice and "2D px to the detections" in notice, notice
         after = {t: server.state(t) for t in range(t_f + 1, t_f + tau + 2)}
@@ -486,7 +360,7 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
         page.mouse.down()
         page.mouse.move(x0 + step * s, y0, steps=4)
         page.mouse.up()
-        _wait(lambda: server.state(t_f)["version"] == state["version"] + 1, what="the side-view drag")
+        wait(lambda: server.state(t_f)["version"] == state["version"] + 1, what="the side-view drag")
         now = server.state(t_f)
         kh = state["handles"].index("left_wrist")
         assert np.abs(np.array(now["handles_px"][kh]) - state["handles_px"][kh]).max() < 0.5
@@ -497,12 +371,12 @@ def test_depth_tools_and_a_propagation_that_follows_the_person(video, tmp_path, 
                   "right_ankle": "right_knee", "left_elbow": "left_shoulder", "right_elbow": "right_shoulder"}
         Pn, names = np.array(now["positions_m"]), now["joints"]
         joint = max(parent, key=lambda j: abs(Pn[names.index(j), 2] - Pn[names.index(parent[j]), 2]))
-        x, y = _handle_centre(page, joint)
+        x, y = handle_centre(page, joint)
         page.mouse.move(x, y)
         page.mouse.down()
         page.mouse.up()
         page.locator("#flip").click()
-        _wait(lambda: server.state(t_f)["version"] == now["version"] + 1, what="the flip")
+        wait(lambda: server.state(t_f)["version"] == now["version"] + 1, what="the flip")
         flipped = server.state(t_f)
         e, ke = flipped["joints"].index(joint), flipped["handles"].index(joint)
         assert np.abs(np.array(flipped["handles_px"][ke]) - now["handles_px"][ke]).max() < 2.0

@@ -581,12 +581,15 @@ def edit(
                                                     "reconstruction.json")],
     host: Annotated[str, typer.Option(help="interface to serve on; other than loopback, a token is required")]
     = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="port")] = 8765,
-    session_dir: Annotated[Path | None, typer.Option(help="where the editing session lives (default: beside the "
+    port: Annotated[int, typer.Option(help="port (1-65535)")] = 8765,
+    session_dir: Annotated[Path | None, typer.Option(help="where the editing sessions live (default: beside the "
                                                            "video, or SESSION/edit)")] = None,
-    person: Annotated[int | None, typer.Option(help="person id to edit (multi-view; default the first)")] = None,
+    person: Annotated[int | None, typer.Option(help="person id to edit first (default: the one edited last, else "
+                                                     "the one seen most); switch in the page")] = None,
     videos: Annotated[Path | None, typer.Option(help="a reconstruction's session folder, when not where it was")]
     = None,
+    read_only: Annotated[bool, typer.Option("--read-only", help="look without editing (when another editor holds "
+                                                                "the session)")] = False,
     open_browser: Annotated[bool, typer.Option("--open", help="open a browser tab")] = False,
 ) -> None:
     """The browser editor: correct the 3D poses over the video frames; every edit is saved as it is made."""
@@ -594,20 +597,49 @@ def edit(
     import secrets
 
     from .app.server import serve
-    from .app.sessions import open_editing_session
+    from .app.sessions import EditLock, open_editing_session, resolve_input
 
-    opened = open_editing_session(input_path, session_dir, person, videos)
+    if not 1 <= port <= 65535:
+        raise PolyposeError(f"--port {port} is not a port", fix="give one from 1 to 65535 (default 8765)")
+    _check_port_free(host, port)
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:
         loopback = host == "localhost"
     token = None if loopback else secrets.token_urlsafe(18)
     url = f"http://{host}:{port}/" + (f"?token={token}" if token else "")
-    console.print(f"{opened.description}\nediting session: {opened.folder}\neditor: {url}")
+    target = resolve_input(input_path, session_dir)
+    lock = None
+    if not read_only:  # before the long steps: a second editor stops here, naming the first
+        lock = EditLock(target.folder)
+        lock.acquire(url.split("?")[0])
+    try:
+        ws = open_editing_session(input_path, session_dir, person, videos, read_only,
+                                  progress=lambda m: console.print(m))
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
+    console.print(f"{ws.description}\nediting folder: {ws.folder} (person {ws.current}"
+                  + (", read-only" if read_only else "") + f")\neditor: {url}")
     if token:
         console.print("[bold]this editor is reachable from other machines: share the URL above (with its token) "
                       "only with people who may edit[/bold]")
-    serve(opened, host, port, token, open_browser)
+    serve(ws, host, port, token, open_browser, lock)
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """One clear line when ``port`` cannot be served on ``host`` (before anything is opened or printed)."""
+    import socket
+
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        with socket.socket(info[0], socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+            s.bind(info[4])
+    except OSError as exc:
+        raise PolyposeError(f"cannot serve on {host}:{port} ({exc.strerror or exc}); another program (another "
+                            "editor?) uses it", fix="choose another with --port") from None
 
 
 @eval_app.command("edit")

@@ -20,6 +20,7 @@ class JointStatus(IntEnum):
     MISSING = 0
     TRIANGULATED = 1
     INTERPOLATED = 2  # filled over a short gap; never measured in that frame
+    ESTIMATED = 3  # placed by a body model (a monocular estimate, an edit), not triangulated in that frame
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,19 +1,32 @@
-"""Editing sessions on disk: create one from a video, a session folder or a reconstruction, or reopen it.
+"""Editing sessions on disk: what an input gives to edit, one session per person, and one writer at a time.
 
-Layout of an editing session folder::
+Layout of an editing folder::
 
-    edit.sqlite      the edit log (polypose.edit.log): the initial body track and every edit
+    editor.lock      held (an exclusive lock) by the one editor writing here: its pid and URL inside
+    ui.json          what the page showed last (person, and per person frame, camera, τ, auto-snap)
+    edit.sqlite      a single video's session: the edit log (polypose.edit.log), the initial track and every edit
+    p<id>/edit.sqlite  a calibrated session's or reconstruction's person <id>: one edit log per person
+    source_reconstruction.json  a calibrated session folder's reconstruction (made once, when first opened)
     detections/      the detector's cache for a single video (BlazePose with masks)
     exports/         what the editor's export button writes (reconstruction.json, TRC, BVH)
 
 For a video ``clip.mp4`` the folder is ``clip.polypose-edit/`` beside it; for a session folder (videos + a
-calibration) it is ``SESSION/edit/``. Reopening reads the log: nothing is recomputed but the (cached) detections.
+calibration) it is ``SESSION/edit/``, for a reconstruction the folder beside it. Reopening reads the logs: nothing
+is recomputed but the (cached) detections.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,13 +37,72 @@ from ..errors import MissingInputError, PolyposeError
 from ..io.video import FrameSource, open_source
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm"}
+LOCK_NAME = "editor.lock"
+UI_STATE_NAME = "ui.json"
+
+#: ``progress(message)``: what a long step of opening is doing (the CLI prints it, the page shows it).
+Progress = Callable[[str], None]
+
+
+class SessionLocked(PolyposeError):
+    """Another editor writes this editing session."""
+
+
+class EditLock:
+    """One writer per editing folder: an exclusive ``flock`` on ``editor.lock``, which names its holder.
+
+    The operating system releases the lock when the holder exits, however it exits (a crash included), so a stale
+    file never blocks; the pid and URL inside are only what the next editor reports.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.path = folder / LOCK_NAME
+        self._fd: int | None = None
+
+    def holder(self) -> dict[str, Any]:
+        """What the lock file says about its holder ({} when unreadable)."""
+        try:
+            return dict(json.loads(self.path.read_text()))
+        except (OSError, ValueError):
+            return {}
+
+    def acquire(self, url: str) -> None:
+        """Take the lock (or raise :class:`SessionLocked` naming the holder) and write pid and URL into it."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            h = self.holder()
+            raise SessionLocked(f"{self.path.parent} is open in another editor (pid {h.get('pid', '?')}, "
+                                f"{h.get('url', 'URL unknown')}); edit there, stop it, or open this one with "
+                                "--read-only") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "url": url, "since": time.time()}).encode())
+        os.fsync(fd)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Give the lock back."""
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._fd, 0)
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
 
 
 class SessionMedia:
-    """The videos of a calibrated session (no person masks: snapping needs a single video's detections)."""
+    """The videos of a calibrated session, and (when cached) the detector's people in each camera.
 
-    def __init__(self, sources: list[FrameSource], frames: np.ndarray) -> None:
+    No person masks: snapping needs a single video's masks. The detections serve the per-view disagreement
+    (:meth:`disagreement_px`); propagation follows the video (Lucas–Kanade) as before.
+    """
+
+    def __init__(self, sources: list[FrameSource], frames: np.ndarray,
+                 detections: list[Any] | None = None) -> None:
         self.sources, self.frames = sources, frames
+        self.detections = detections  # CameraDetections per camera (rig order), or None
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 
     def rgb(self, t: int, camera: int = 0) -> np.ndarray:
@@ -58,6 +130,48 @@ class SessionMedia:
         """None: propagation in a calibrated session follows the video (Lucas–Kanade)."""
         return None
 
+    def frame_detections_px(self, t: int, camera: int) -> np.ndarray | None:
+        """(n, 15, 2) px: the handles of everybody the detector found in frame index t of ``camera``.
+
+        NaN where a landmark is not visible; None without cached detections.
+        """
+        from ..body.fit import body_points
+        from ..edit.pose import HANDLES
+        from ..skeleton import BLAZEPOSE33
+
+        if self.detections is None or self.detections[camera] is None:
+            return None
+        det = self.detections[camera]
+        i = int(np.searchsorted(det.frames, self.frames[t]))
+        if i >= len(det.frames) or det.frames[i] != self.frames[t]:
+            return np.zeros((0, len(HANDLES), 2))
+        here = det.presence[i] > 0.5
+        kp = det.keypoints[i, here].astype(float)
+        kp[det.visibility[i, here] < 0.5] = np.nan
+        return np.asarray(body_points(kp, BLAZEPOSE33)[:, list(HANDLES)], float)
+
+    def disagreement_px(self, t: int, camera: int, handles_px: np.ndarray, reference_px: np.ndarray
+                        ) -> float | None:
+        """Mean px between the pose's handles (15, 2) and the detection of this person in this view.
+
+        The mean, not the median: one joint put wrong shows. The detection is the one nearest (median over
+        handles) to ``reference_px`` — the automatic pose's
+        handles, so that a bad edit does not pick another person's detection. None without detections, or when
+        nobody detected is within 25% of the person's projected size.
+        """
+        found = self.frame_detections_px(t, camera)
+        if found is None or not len(found):
+            return None
+        ref = np.asarray(reference_px, float)
+        size = float(np.nanmax(np.ptp(ref, axis=0))) if np.isfinite(ref).any() else np.nan
+        d = np.nanmedian(np.linalg.norm(found - ref, axis=-1), axis=1) if np.isfinite(found).any() else None
+        if d is None or not np.isfinite(d).any() or not np.isfinite(size):
+            return None
+        k = int(np.nanargmin(d))
+        if d[k] > 0.25 * size:
+            return None
+        return float(np.nanmean(np.linalg.norm(found[k] - np.asarray(handles_px, float), axis=-1)))
+
 
 class VideoFrames:
     """RGB frames of a single video for display, next to its :class:`VideoMedia` (gray frames, masks)."""
@@ -81,13 +195,28 @@ class VideoFrames:
 
 @dataclass
 class OpenedSession:
-    """An editing session ready for the editor: the engine, the images, names, where it lives."""
+    """One person's editing session ready for the editor: the engine, the images, names, where it lives."""
 
     session: EditSession
     folder: Path
     camera_names: tuple[str, ...]
     frames_rgb: SessionMedia | VideoFrames
     description: str
+    person: int = 0
+
+
+@dataclass(frozen=True)
+class EditTarget:
+    """What ``polypose edit INPUT`` edits: the input (normalised), its kind and the editing folder."""
+
+    path: Path  # the video, the session folder or the reconstruction file
+    kind: str  # "video" | "calibrated" | "reconstruction"
+    folder: Path
+
+    @property
+    def name(self) -> str:
+        """How the page names the input."""
+        return self.path.parent.name + "/" + self.path.name if self.kind == "reconstruction" else self.path.name
 
 
 def session_folder(input_path: Path) -> Path:
@@ -99,18 +228,13 @@ def session_folder(input_path: Path) -> Path:
     return input_path.with_name(input_path.stem + ".polypose-edit")
 
 
-def open_editing_session(input_path: str | Path, session_dir: Path | None = None, person: int | None = None,
-                         videos: Path | None = None) -> OpenedSession:
-    """Create (first time) or reopen the editing session of a video, a session folder or a reconstruction.
-
-    A reconstruction (``reconstruction.json``) is edited over the videos of the session it came from (its
-    provenance says which; ``videos`` overrides), one ``person`` (default: the first).
-    """
+def resolve_input(input_path: str | Path, session_dir: Path | None = None) -> EditTarget:
+    """Check the input of ``polypose edit`` and say what it is and where its editing folder is (nothing opened)."""
     path = Path(input_path)
     if not path.exists():
         raise MissingInputError("no such video or session folder", path,
                                 "give a video file, a session folder (videos/ + calibration) or an edit folder")
-    if path.is_dir() and (path / "edit.sqlite").is_file():
+    if path.is_dir() and ((path / "edit.sqlite").is_file() or (path / LOCK_NAME).is_file()):
         raise PolyposeError(f"{path} is an editing session folder; open the video or session it belongs to "
                             f"(polypose edit <video | session>)")
     if path.is_dir() and not (path / "videos").is_dir() and (path / "reconstruction.json").is_file():
@@ -119,62 +243,314 @@ def open_editing_session(input_path: str | Path, session_dir: Path | None = None
     if path.is_file() and not is_recon and path.suffix.lower() not in VIDEO_SUFFIXES:
         raise PolyposeError(f"{path}: not a video ({', '.join(sorted(VIDEO_SUFFIXES))}), a reconstruction "
                             "(.json) nor a session folder")
-    folder = session_dir or session_folder(path)
-    folder.mkdir(parents=True, exist_ok=True)
-    if is_recon:
-        return _open_reconstruction(path, folder, person, videos)
-    if path.is_file():
-        return _open_video(path, folder)
-    return _open_calibrated(path, folder, person)
+    kind = "reconstruction" if is_recon else "video" if path.is_file() else "calibrated"
+    return EditTarget(path, kind, session_dir or session_folder(path))
 
 
-def _open_video(path: Path, folder: Path) -> OpenedSession:
+@dataclass
+class EditWorkspace:
+    """Everything one input gives to edit: its people (id → frames seen), one editing session per person.
+
+    A person's session is opened (created the first time: the body fitted to the reconstruction) by
+    :meth:`person`; a single video has one person. ``read_only``: sessions are opened for reading, and a person
+    without a session yet cannot be opened.
+    """
+
+    target: EditTarget
+    people: dict[int, int]
+    camera_names: tuple[str, ...]
+    media: SessionMedia | VideoFrames
+    description: str
+    read_only: bool = False
+    source: Any = None  # the Reconstruction the people come from (None for a single video)
+    fps: float = 30.0
+    current: int = 0  # the person the editor opens on
+    _opened: dict[int, OpenedSession] = field(default_factory=dict)
+    _make: Callable[[int], OpenedSession] | None = None
+
+    @property
+    def folder(self) -> Path:
+        """The editing folder."""
+        return self.target.folder
+
+    @property
+    def first(self) -> int:
+        """The default person: the one seen in most frames (the first of them)."""
+        return max(self.people, key=lambda p: (self.people[p], -p))
+
+    def is_open(self, pid: int) -> bool:
+        """Whether person ``pid``'s session is open in this editor."""
+        return pid in self._opened
+
+    def has_session(self, pid: int) -> bool:
+        """Whether person ``pid`` has an editing session on disk (or open)."""
+        return pid in self._opened or (self.target.kind == "video" and (self.folder / "edit.sqlite").exists()) or (
+            self.folder / f"p{pid}" / "edit.sqlite").exists()
+
+    def person(self, pid: int) -> OpenedSession:
+        """Person ``pid``'s editing session (opened once, created the first time)."""
+        if pid not in self.people:
+            raise PolyposeError(f"person {pid} is not in {self.target.path} (people: {sorted(self.people)})")
+        if pid not in self._opened:
+            assert self._make is not None
+            self._opened[pid] = self._make(pid)
+        return self._opened[pid]
+
+    def opened(self) -> list[OpenedSession]:
+        """The people's sessions open now, by id."""
+        return [self._opened[p] for p in sorted(self._opened)]
+
+    def close(self) -> None:
+        """Checkpoint and close every open session's log."""
+        for o in self._opened.values():
+            with contextlib.suppress(Exception):
+                o.session.log.close()
+        self._opened.clear()
+
+    # --- what the page showed last ----------------------------------------------------------------
+    def ui_state(self) -> dict[str, Any]:
+        """``ui.json``: {"person": id, "people": {id: {"t", "camera", "tau", "auto_snap"}}} ({} when none)."""
+        try:
+            return dict(json.loads((self.folder / UI_STATE_NAME).read_text()))
+        except (OSError, ValueError):
+            return {}
+
+    def save_ui_state(self, person: int, state: dict[str, Any]) -> None:
+        """Remember the page's person and its view of that person (written atomically; not in read-only mode)."""
+        if self.read_only:
+            return
+        doc = self.ui_state()
+        doc["person"] = person
+        doc.setdefault("people", {})[str(person)] = state
+        tmp = self.folder / (UI_STATE_NAME + ".tmp")
+        tmp.write_text(json.dumps(doc))
+        os.replace(tmp, self.folder / UI_STATE_NAME)
+
+
+def open_editing_session(input_path: str | Path, session_dir: Path | None = None, person: int | None = None,
+                         videos: Path | None = None, read_only: bool = False,
+                         progress: Progress | None = None) -> EditWorkspace:
+    """The people of a video, a session folder or a reconstruction, ready to edit (``person`` opened).
+
+    A reconstruction (``reconstruction.json``) is edited over the videos of the session it came from (its
+    provenance says which; ``videos`` overrides). ``person``: the one to open first (default: the one edited last
+    in this folder, else the one seen in most frames).
+    """
+    target = resolve_input(input_path, session_dir)
+    if not read_only:
+        target.folder.mkdir(parents=True, exist_ok=True)
+    say = progress or (lambda _m: None)
+    if target.kind == "video":
+        ws = _open_video(target, say, read_only)
+    else:
+        ws = _open_calibrated(target, videos, say, read_only)
+    if person is None:
+        last = ws.ui_state().get("person")
+        person = int(last) if last is not None and int(last) in ws.people and ws.has_session(int(last)) else ws.first
+    elif person not in ws.people:
+        raise PolyposeError(f"person {person} is not in {target.path} (people: {sorted(ws.people)})",
+                            fix="choose one of them with --person")
+    else:  # asked for by name: the page opens on this person
+        ws.save_ui_state(person, ws.ui_state().get("people", {}).get(str(person), {}))
+    if read_only and not ws.has_session(person):
+        raise PolyposeError(f"{target.folder}: person {person} has no editing session yet; open it without "
+                            "--read-only to create one")
+    say(f"opening person {person}'s editing session …")
+    ws.person(person)
+    ws.current = person
+    return ws
+
+
+def _open_video(target: EditTarget, say: Progress, read_only: bool) -> EditWorkspace:
     from ..detect.run import detect_camera
     from ..edit.init import monocular_track
 
+    path, folder = target.path, target.folder
     source = open_source(path)
+    say(f"detecting the person in {path.name} ({source.n_frames} frames; cached after the first time) …")
     det = detect_camera(source, cache_dir=folder / "detections", masks=True)
     media = VideoMedia(source, det)
-    db = folder / "edit.sqlite"
-    log = EditLog(db) if db.exists() else EditLog(db, monocular_track(det, fps=getattr(source, "fps", 30.0)),
-                                                   {"source": str(path.name), "kind": "video"})
-    return OpenedSession(EditSession(log, media), folder, (source.name,), VideoFrames(media),
-                         f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)")
+    frames_seen = int((media.slot >= 0).sum())
+    fps = float(getattr(source, "fps", 30.0))
+
+    def make(pid: int) -> OpenedSession:
+        db = folder / "edit.sqlite"
+        if db.exists():
+            log = EditLog(db, read_only=read_only)
+        else:
+            say("fitting the body to the detections …")
+            log = EditLog(db, monocular_track(det, fps=fps), {"source": str(path.name), "kind": "video"})
+        return OpenedSession(EditSession(log, media), folder, (source.name,), VideoFrames(media),
+                             f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)", pid)
+
+    return EditWorkspace(target, {0: frames_seen}, (source.name,), VideoFrames(media),
+                         f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)", read_only, None,
+                         fps, _make=make)
 
 
-def _open_reconstruction(path: Path, folder: Path, person: int | None, videos: Path | None) -> OpenedSession:
-    from ..io.reconstruction import read_reconstruction
-
-    recon = read_reconstruction(path)
-    root = videos or (Path(recon.provenance["session"]) if "session" in recon.provenance else None)
-    if root is None or not root.is_dir():
-        raise MissingInputError("the reconstruction's session folder (its videos) is not found", path,
-                                "give it with --videos SESSION_FOLDER")
-    return _open_calibrated(root, folder, person, recon)
-
-
-def _open_calibrated(path: Path, folder: Path, person: int | None, recon: object = None) -> OpenedSession:
-    from ..edit.init import multiview_track
+def _source_reconstruction(target: EditTarget, videos: Path | None, say: Progress) -> tuple[Any, Path]:
+    """The reconstruction whose people are edited, and the session folder of its videos."""
+    from ..io.reconstruction import read_reconstruction, write_reconstruction
     from ..io.video import open_session
     from ..reconstruct import reconstruct
-    from ..reconstruction import Reconstruction
 
-    session = open_session([path])
-    if session.calibration is None and recon is None:
-        raise PolyposeError(f"{path}: a session folder for editing needs a calibration (calibration.toml or "
+    if target.kind == "reconstruction":
+        recon = read_reconstruction(target.path)
+        root = videos or (Path(recon.provenance["session"]) if "session" in recon.provenance else None)
+        if root is None or not root.is_dir():
+            raise MissingInputError("the reconstruction's session folder (its videos) is not found", target.path,
+                                    "give it with --videos SESSION_FOLDER")
+        return recon, root
+    session = open_session([target.path])
+    if session.calibration is None:
+        raise PolyposeError(f"{target.path}: a session folder for editing needs a calibration (calibration.toml or "
                             "another format polypose reads); for one video, give the video file")
-    db = folder / "edit.sqlite"
-    if db.exists():
-        log = EditLog(db)
-    else:
-        rec = recon if isinstance(recon, Reconstruction) else reconstruct(session)
-        log = EditLog(db, multiview_track(rec, person), {"source": str(path.name), "kind": "calibrated"})
-    track = log.base()
-    assert track.rig is not None
-    missing = [n for n in track.rig.names if n not in session.camera_names]
-    if missing:
-        raise PolyposeError(f"{path}: the editing session's cameras {missing} have no video in the session")
-    media = SessionMedia([session.sources[session.camera_names.index(n)] for n in track.rig.names], track.frames)
-    return OpenedSession(EditSession(log, media), folder, track.camera_names, media,
-                         f"{path.name}: {len(track.frames)} frames, {len(session.sources)} calibrated cameras")
+    made = target.folder / "source_reconstruction.json"
+    if made.is_file():
+        return read_reconstruction(made), target.path
+    say(f"reconstructing {target.path.name} with its calibration ({len(session.sources)} cameras; once, then "
+        "kept in the editing folder) …")
+    recon = reconstruct(session)
+    if target.folder.is_dir():
+        write_reconstruction(recon, made)
+    return recon, target.path
 
+
+def _cached_detections(session: Any, names: tuple[str, ...]) -> list[Any] | None:
+    """Each camera's detections when the detector's default cache holds every frame (never runs the detector)."""
+    from ..detect.blazepose import BlazePoseOptions
+    from ..detect.run import detect_camera
+    from ..io.detection_cache import CacheKey
+
+    out = []
+    opts = BlazePoseOptions()
+    for name in names:
+        src = session.sources[session.camera_names.index(name)]
+        key = CacheKey.for_source(session.detections_dir, src.name, src.path, f"{opts.key()}_m0_stride1")
+        if len(key.done_frames()) < src.n_frames:
+            return None
+        out.append(detect_camera(src, options=opts, cache_dir=session.detections_dir))
+    return out
+
+
+def _open_calibrated(target: EditTarget, videos: Path | None, say: Progress, read_only: bool) -> EditWorkspace:
+    from ..edit.init import multiview_track
+    from ..io.video import open_session
+
+    recon, root = _source_reconstruction(target, videos, say)
+    if recon.rig is None:
+        raise PolyposeError(f"{target.path}: the reconstruction has no cameras (rig); a multi-view edit needs them")
+    session = open_session([root])
+    names = recon.rig.names
+    missing = [n for n in names if n not in session.camera_names]
+    if missing:
+        raise PolyposeError(f"{root}: the reconstruction's cameras {missing} have no video in the session")
+    seen = np.isfinite(recon.points_3d).all(-1).sum(-1) >= 6  # (T, P)
+    people = {int(p): int(seen[:, k].sum()) for k, p in enumerate(recon.person_ids)}
+    if not people:
+        raise PolyposeError(f"{target.path}: the reconstruction has nobody in it; nothing to edit")
+    try:
+        dets = _cached_detections(session, names)
+    except Exception:  # an unreadable cache only costs the per-view disagreement
+        dets = None
+    media = SessionMedia([session.sources[session.camera_names.index(n)] for n in names], recon.frames, dets)
+    description = f"{target.name}: {len(recon.frames)} frames, {len(names)} calibrated cameras, {len(people)} " + (
+        "person" if len(people) == 1 else "people")
+    _migrate_single_log(target.folder, min(people, key=lambda p: (-people[p], p)), read_only)
+
+    def make(pid: int) -> OpenedSession:
+        folder = target.folder / f"p{pid}"
+        db = folder / "edit.sqlite"
+        if db.exists():
+            log = EditLog(db, read_only=read_only)
+        elif read_only:
+            raise PolyposeError(f"{target.folder}: person {pid} has no editing session yet (read-only: nothing is "
+                                "created); open it in the editor that holds this folder")
+        else:
+            say(f"fitting the body to person {pid} …")
+            folder.mkdir(parents=True, exist_ok=True)
+            log = EditLog(db, multiview_track(recon, pid), {"source": str(target.path.name), "kind": "calibrated",
+                                                            "person": str(pid)})
+        return OpenedSession(EditSession(log, media), folder, names, media, description, pid)
+
+    return EditWorkspace(target, people, names, media, description, read_only, recon, float(recon.fps), _make=make)
+
+
+def _migrate_single_log(folder: Path, first: int, read_only: bool) -> None:
+    """An editing folder from before sessions were per person (``edit/edit.sqlite``) becomes ``edit/p<first>/``."""
+    old = folder / "edit.sqlite"
+    if read_only or not old.is_file() or (folder / f"p{first}").exists():
+        return
+    log = EditLog(old)
+    person = log.meta().get("person")
+    log.close()
+    new = folder / f"p{int(person) if person is not None else first}"
+    new.mkdir(parents=True)
+    shutil.move(str(old), new / "edit.sqlite")
+
+
+def edited_reconstruction(ws: EditWorkspace) -> Any:
+    """The workspace's people with their edits, as a Reconstruction.
+
+    ``provenance['edited_frames']``: per person id, the frame numbers an edit changed.
+
+    A single video: the edited body (every joint ``ESTIMATED``, the camera-aligned model frame). A reconstruction:
+    the source with, for every person who has an editing session, the frames an edit changed replaced by the
+    edited body's joints (``ESTIMATED``; joints the body lacks are missing there); every other frame and person
+    exactly as reconstructed.
+    """
+    from dataclasses import replace
+
+    from ..body.fit import skeleton_from_body
+    from ..edit.log import Diff
+    from ..reconstruction import JointStatus
+
+    sessions = [ws.person(p) for p in sorted(ws.people) if ws.has_session(p)]
+    if ws.source is None:
+        track = sessions[0].session.track
+        recon = track.to_reconstruction()
+        frames = Diff.between(sessions[0].session.log.base(), track).frames
+        return replace(recon, provenance={**recon.provenance, "source": ws.target.path.name,
+                                          "edited_frames": {"0": [int(track.frames[t]) for t in frames]}})
+    src = ws.source
+    pts, conf, status = src.points_3d.copy(), src.confidence.copy(), src.status.copy()
+    reproj, n_views = src.reproj_error_px.copy(), src.n_views.copy()
+    edited: dict[str, list[int]] = {}
+    ids = [int(i) for i in src.person_ids]
+    for o in sessions:
+        track = o.session.track
+        changed = Diff.between(o.session.log.base(), track).frames
+        edited[str(o.person)] = [int(src.frames[t]) for t in changed]
+        if not len(changed):
+            continue
+        k = ids.index(o.person)
+        body = skeleton_from_body(track.positions()[changed], src.skeleton)
+        ok = np.isfinite(body).all(-1)
+        pts[changed, k] = body
+        conf[changed, k] = ok.astype(float)
+        status[changed, k] = np.where(ok, JointStatus.ESTIMATED, JointStatus.MISSING)
+        reproj[changed, k] = np.nan
+        n_views[changed, k] = 0
+    return replace(src, points_3d=pts, confidence=conf, status=status, reproj_error_px=reproj, n_views=n_views,
+                   provenance={**src.provenance, "edited": True, "edited_frames": edited})
+
+
+def export_edits(ws: EditWorkspace) -> list[str]:
+    """Write the edited reconstruction (JSON), TRC and BVH into ``exports/``; their paths."""
+    return write_exports(edited_reconstruction(ws), ws.folder / "exports")
+
+
+def write_exports(recon: Any, out: Path) -> list[str]:
+    """``recon`` as ``out/reconstruction.json``, ``edited*.trc`` and ``edited*.bvh`` (one per person); the paths.
+
+    A plain function of picklable arguments: the editor runs it in a worker process, so that the BVH fit does not
+    hold the server's interpreter while the page waits.
+    """
+    from ..io.export import write_bvh_people, write_trc
+    from ..io.reconstruction import write_reconstruction
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [write_reconstruction(recon, out / "reconstruction.json")]
+    paths += write_trc(recon, out / "edited.trc", axes="zup" if recon.rig is None else "yup")
+    paths += write_bvh_people(recon, out / "edited.bvh")
+    return [str(p) for p in paths]

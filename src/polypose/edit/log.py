@@ -15,7 +15,9 @@ for the history and for the scripted user's statistics. A new edit after an undo
 branch), as editors do.
 
 Every write is one transaction that also checks and bumps ``version``: a writer holding a stale version gets
-:class:`EditConflict` instead of overwriting another tab's edit.
+:class:`EditConflict` instead of overwriting another tab's edit. After every write the WAL is checkpointed into the
+database file (and on close), so ``edit.sqlite`` copied alone is the whole session. ``read_only=True`` opens an
+existing log for reading: every write raises :class:`EditLogError`.
 """
 
 from __future__ import annotations
@@ -156,17 +158,23 @@ class EditRecord:
 class EditLog:
     """An editing session's database (``path``, created with ``base`` when new)."""
 
-    def __init__(self, path: str | Path, base: BodyTrack | None = None, meta: dict[str, str] | None = None) -> None:
+    def __init__(self, path: str | Path, base: BodyTrack | None = None, meta: dict[str, str] | None = None,
+                 read_only: bool = False) -> None:
         self.path = Path(path)
+        self.read_only = read_only
         new = not self.path.exists()
-        if new and base is None:
+        if new and (base is None or read_only):
             raise EditLogError(f"{self.path}: no such editing session; create it from a video, a session folder "
                                "or a reconstruction first (polypose edit <input>)")
         try:
-            self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=FULL")
-            self.db.executescript(SCHEMA)
+            if read_only:
+                self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, isolation_level=None,
+                                          check_same_thread=False)
+            else:
+                self.db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=FULL")
+                self.db.executescript(SCHEMA)
         except sqlite3.DatabaseError as exc:
             raise EditLogError(f"{self.path}: not an editing session database ({exc}); choose another file") from exc
         if new:
@@ -179,8 +187,15 @@ class EditLog:
             raise EditLogError(f"{self.path}: the session has no initial body track; recreate it")
 
     def _tx(self) -> sqlite3.Connection:
+        if self.read_only:
+            raise EditLogError(f"{self.path}: this editing session is open read-only (another editor holds it)")
         self.db.execute("BEGIN IMMEDIATE")
         return _Commit(self.db)  # type: ignore[return-value]
+
+    def set_meta(self, key: str, value: str) -> None:
+        """Store a metadata value (not an edit: the version does not change)."""
+        with self._tx():
+            self.db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, value))
 
     @property
     def version(self) -> int:
@@ -244,9 +259,17 @@ class EditLog:
             self.db.execute("UPDATE edits SET undone = ? WHERE seq = ?", (int(not undone), row[0]))
         return Diff.from_bytes(row[1])
 
+    def checkpoint(self) -> None:
+        """Write the WAL into the database file (``edit.sqlite`` alone is then the whole session)."""
+        if not self.read_only:
+            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
     def close(self) -> None:
-        """Close the database."""
-        self.db.close()
+        """Checkpoint and close the database."""
+        try:
+            self.checkpoint()
+        finally:
+            self.db.close()
 
 
 class _Commit:
@@ -260,3 +283,5 @@ class _Commit:
 
     def __exit__(self, exc_type: object, *_: object) -> None:
         self.db.execute("ROLLBACK" if exc_type is not None else "COMMIT")
+        if exc_type is None:  # acknowledged = in the database file itself, not only in its WAL
+            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")

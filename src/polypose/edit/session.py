@@ -148,6 +148,11 @@ class EditSession:
         """(15, 2) px handle positions (``HANDLES`` order) of frame index t in ``camera``."""
         return self.track.view(t, camera).project(self.positions(t)[list(HANDLES)])
 
+    def base_handles_px(self, t: int, camera: int = 0) -> FloatArray:
+        """(15, 2) px handle positions of the automatic track (before any edit) in frame index t of ``camera``."""
+        base = self._base
+        return base.view(t, camera).project(base.pose(t).fk(base.model)[0][list(HANDLES)])
+
     def edited_frames(self) -> list[int]:
         """Frame indices some active edit changed by hand (the timeline's markers; propagation not counted)."""
         out: set[int] = set()

@@ -98,7 +98,7 @@ class BodyTrack:
         return forward_kinematics(self.model, self.local, self.root)[0]
 
     def to_reconstruction(self, skeleton: Skeleton = SHELF14) -> Reconstruction:
-        """The edited body as a Reconstruction (one person, id 0).
+        """The edited body as a Reconstruction (one person, id 0; every joint ``ESTIMATED``: placed by the body model).
 
         ``skeleton``: default SHELF14, every joint of which is a body point. Monocular tracks are in the
         camera-aligned model frame (x right, y down, z away, pelvis at the origin; ``provenance['frame']`` says so);
@@ -109,7 +109,7 @@ class BodyTrack:
         ok = np.isfinite(pts).all(-1)
         frame = "world (z up)" if self.rig is not None else "camera-aligned model frame (x right, y down, z away)"
         return Reconstruction(skeleton, self.frames.astype(np.int64), self.fps, np.array([0], np.int64), pts,
-                              ok.astype(float), np.where(ok, JointStatus.TRIANGULATED, JointStatus.MISSING).astype(
+                              ok.astype(float), np.where(ok, JointStatus.ESTIMATED, JointStatus.MISSING).astype(
                                   np.int8), np.full((T, 1, J), np.nan), np.zeros((T, 1, J), np.int32), self.rig,
                               {"edited": True, "frame": frame, "shape": asdict(self.shape)})
 

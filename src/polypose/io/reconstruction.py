@@ -5,7 +5,7 @@
     {"format": "polypose-reconstruction", "version": 1,
      "skeleton": "BODY25", "joints": [...], "fps": 60.0, "frames": [...], "person_ids": [...],
      "arrays": "<name>.npz", "units": "m, world z up",
-     "status_codes": {"0": "missing", "1": "triangulated", "2": "interpolated"},
+     "status_codes": {"0": "missing", "1": "triangulated", "2": "interpolated", "3": "estimated"},
      "rig": [{"name", "image_size": [w, h], "K", "dist", "R_cam_from_world", "t_cam_from_world"}, ...] or null,
      "provenance": {...}}
 
@@ -57,7 +57,7 @@ def write_reconstruction(recon: Reconstruction, path: str | Path) -> Path:
     doc = {"format": FORMAT, "version": VERSION, "skeleton": recon.skeleton.name,
            "joints": list(recon.skeleton.joints), "fps": recon.fps, "frames": recon.frames.tolist(),
            "person_ids": recon.person_ids.tolist(), "arrays": npz.name, "units": "m, world z up",
-           "status_codes": {"0": "missing", "1": "triangulated", "2": "interpolated"},
+           "status_codes": {"0": "missing", "1": "triangulated", "2": "interpolated", "3": "estimated"},
            "rig": _rig_doc(recon.rig), "provenance": recon.provenance}
     atomic_write_bytes(path, json.dumps(doc, indent=1).encode())
     return path
