@@ -132,6 +132,13 @@ def open_editor(browser, server: Server):
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.goto(server.url())
     page.wait_for_selector("#h-left_wrist", timeout=30000)
-    if page.locator("#auto-snap").is_visible():  # a single video; a calibrated rig has no masks to snap to
-        page.locator("#auto-snap").click()
+    snap_off(page)
     return page
+
+
+def snap_off(page) -> None:
+    """Turn auto-snap off where it is on (a single video; a calibrated rig has no masks to snap to)."""
+    box = page.locator("#auto-snap")
+    if box.is_visible() and box.get_attribute("aria-checked") == "true":
+        box.click()
+        wait(lambda: box.get_attribute("aria-checked") == "false", what="auto-snap off")

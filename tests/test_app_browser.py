@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, state, wait
+from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, snap_off, state, wait
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 
@@ -41,7 +41,8 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         page.goto(server.url())
         page.wait_for_selector("#h-left_wrist", timeout=30000)
         page.screenshot(path=str(shots / "1_opened.png"))
-        page.locator("#auto-snap").click()  # the edit below is the drag alone (snapping: engine tests)
+        assert page.locator("#auto-snap").get_attribute("aria-checked") == "true"  # on by default
+        snap_off(page)  # the edit below is the drag alone (snapping: engine tests)
         before = server.state(0)
         trips = drag(page, "left_wrist", 45, -35)
         wait(lambda: server.state(0)["version"] > before["version"], what="the drag to be recorded")
@@ -63,8 +64,9 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         page.locator("#redo").click()
         wait(lambda: np.allclose(server.state(0)["positions_m"], after["positions_m"], atol=1e-9), what="redo")
 
-        page.reload()  # a browser reload: the edit is still drawn where it was left
+        page.reload()  # a browser reload: the edit is still drawn where it was left, auto-snap still off
         page.wait_for_selector("#h-left_wrist", timeout=30000)
+        assert page.locator("#auto-snap").get_attribute("aria-checked") == "false"
         x, y = handle_centre(page, "left_wrist")
         img = page.locator("#frame-view img").first.bounding_box()
         assert img is not None
@@ -88,6 +90,10 @@ def test_edit_in_the_browser_survives_reload_and_restart(video, tmp_path, browse
         recon = read_reconstruction(exports / "reconstruction.json")
         want = skeleton_from_body(np.array(after["positions_m"])[None], SHELF14)[0]
         np.testing.assert_allclose(recon.points_3d[0, 0], want, atol=1e-6)
+        from polypose.reconstruction import JointStatus
+
+        assert (recon.status == JointStatus.ESTIMATED).all()  # a monocular body: estimated, not triangulated
+        assert recon.provenance["edited_frames"] == {"0": [int(after["frame"])]}
         trc = next(exports.glob("*.trc")).read_text().splitlines()
         assert trc[0].startswith("PathFileType") and "left_wrist" in trc[3]
 
@@ -178,7 +184,7 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
         page.goto(server.url())
         page.wait_for_selector("#h-left_wrist", timeout=30000)
-        thumbs = page.locator("img[src*='thumb=1']")
+        thumbs = page.locator("img[src*='thumb=1']:visible")
         wait(lambda: thumbs.count() == 3, what="the three other cameras")
         assert not page.locator("#auto-snap").is_visible()  # no person masks to snap to in a calibrated rig
         before = {c: server.state(0) if c == 0 else state(server, 0, c) for c in range(4)}
@@ -202,7 +208,7 @@ def test_multi_view_session_shows_every_camera(pose2sim_demo, blazepose_models, 
         drag(page, "right_wrist", -15, 10)
         wait(lambda: server.state(0)["version"] == v + 1, what="the wrist's drag in camera 1")
         put1 = np.array(state(server, 0, 1)["handles_px"][kw])  # where camera 1's drag put it
-        page.locator("img[src*='thumb=1']").first.click()  # back to camera 0
+        page.locator("img[src*='thumb=1']:visible").first.click()  # back to camera 0
         wait(lambda: "/frame/0/" in (page.locator("#frame-view img").first.get_attribute("src") or ""),
               what="the main view to switch back to camera 0")
         page.wait_for_timeout(500)
@@ -236,7 +242,7 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
         for tab in tabs:
             tab.goto(server.url())
             tab.wait_for_selector("#h-left_wrist", timeout=30000)
-            tab.locator("#auto-snap").click()
+            snap_off(tab)  # (the second tab opens with the first tab's choice: it is kept in the session)
         before = server.state(0)
         drag(tabs[0], "left_wrist", 40, -30)
         wait(lambda: server.state(0)["version"] == before["version"] + 1, what="tab 1's edit")

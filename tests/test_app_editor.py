@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, wait
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
@@ -316,7 +317,7 @@ def test_reload_keeps_the_view_and_a_second_tab_follows(demo_out, tmp_path, brow
         for _ in range(4):
             page.keyboard.press("ArrowRight")
         wait(lambda: "(5/100)" in page.inner_text("body"), what="frame index 4")
-        page.locator("img[src*='thumb=1']").nth(1).click()  # cam03
+        page.locator("img[src*='thumb=1']:visible").nth(1).click()  # cam03
         wait(lambda: "cam03" in page.inner_text("#header"), what="camera cam03")
         page.get_by_label("τ frames").fill("9")
         page.keyboard.press("Tab")

@@ -213,12 +213,14 @@ def test_make_demo_leaves_exports_that_read_back(tmp_path, pose2sim_multi, blaze
     # the new user's next step: `polypose edit OUT` opens the demo's reconstruction over its videos
     from polypose.app.sessions import open_editing_session
 
-    opened = open_editing_session(tmp_path)
-    assert opened.folder == tmp_path / "edit" and len(opened.camera_names) == 4
-    track = opened.session.track
+    ws = open_editing_session(tmp_path)
+    assert ws.folder == tmp_path / "edit" and len(ws.camera_names) == 4
+    assert ws.people == {int(p): len(recon.frames) for p in recon.person_ids}  # both people, every frame
+    assert ws.current == int(recon.person_ids[0]) and (ws.folder / f"p{ws.current}" / "edit.sqlite").is_file()
+    track = ws.person(ws.current).session.track
     assert track.rig is not None and track.n_frames == len(recon.frames)
     w, h = track.rig[2].image_size
-    assert opened.frames_rgb.rgb(0, 2).shape == (h, w, 3)
+    assert ws.media.rgb(0, 2).shape == (h, w, 3)
     # the body sits on the reconstruction's first person (the body fit's error, not the edit's)
     from polypose.body.fit import skeleton_from_body
 

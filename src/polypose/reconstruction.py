@@ -71,8 +71,8 @@ class Reconstruction:
 
     @property
     def present(self) -> NDArray[np.bool_]:
-        """(T, P) person has at least one triangulated joint in the frame."""
-        return np.asarray((self.status == JointStatus.TRIANGULATED).any(-1))
+        """(T, P) person has at least one triangulated (or, edited / monocular, estimated) joint in the frame."""
+        return np.asarray(np.isin(self.status, (JointStatus.TRIANGULATED, JointStatus.ESTIMATED)).any(-1))
 
     def person(self, person_id: int) -> int:
         """Slot of a person id."""

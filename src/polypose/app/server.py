@@ -390,6 +390,7 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                     "dense id=tau").classes("w-24")
                 ui.button("propagate", on_click=lambda: propagate()).props("id=propagate dense")
                 ui.button("export", on_click=lambda: export()).props("id=export dense")
+            others = ui.row().classes("gap-1")
             scene = ui.scene(width=380, height=300, grid=(4, 8)).props("id=scene3d")
             scene.move_camera(x=0.6, y=-2.2, z=1.4, look_at_x=0.0, look_at_y=0.0, look_at_z=0.85)
             if calibrated and len(editor.camera_names) > 1:
@@ -400,7 +401,6 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                         "id=second-width").classes("w-40").tooltip("the second view's width")
                 second = ui.interactive_image(frame_url(vs.second, vs.t, thumb=True), sanitize=False).props(
                     "id=second-view")
-            others = ui.row().classes("gap-1")
             with ui.expansion("shape", value=False).classes("w-96"):
                 sliders: dict[str, Any] = {}
                 for name, lo, hi in (("height_m", 1.2, 2.2), ("leg_scale", 0.7, 1.3), ("arm_scale", 0.7, 1.3),
@@ -489,36 +489,47 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                                        ids=False))
         second.style(f"width: {vs.second_width}px")
 
+    views: dict[Any, Any] = {}  # the other cameras' thumbnails (camera → (column, image)) or the depth views
+
     def draw_others() -> None:
-        others.clear()
-        track = cur().track
-        with others:
-            if track.rig is not None and len(track.rig) > 1:
-                for c, name in enumerate(editor.camera_names):
-                    if c == vs.camera:
-                        continue
-                    s = THUMB_SCALE * editor.scale(c)
+        """Update the other viewpoints in place (made once: a click on one is never lost to a rebuild)."""
+        if calibrated and len(editor.camera_names) > 1:
+            if not views:
+                with others:
+                    for c, name in enumerate(editor.camera_names):
+                        s = THUMB_SCALE * editor.scale(c)
+                        with ui.column().classes("gap-0 items-center") as col:
+                            img = ui.interactive_image(frame_url(c, vs.t, thumb=True), events=["click"],
+                                                       sanitize=False).style(
+                                f"width: {editor.camera_size(c)[0] * s:.0f}px")
+                            img.on_mouse(lambda _e, c=c: switch_camera(c))
+                            img.tooltip(f"{name} (click to edit in this view)")
+                            ui.label(name).classes("text-xs").props(f"id=thumb-{name}")
+                        views[c] = (col, img)
+            for c, (col, img) in views.items():
+                col.set_visibility(c != vs.camera)
+                if c != vs.camera:
                     p2, _ = editor.points_px(vs.person, vs.t, c)
-                    with ui.column().classes("gap-0 items-center"):
-                        img = ui.interactive_image(frame_url(c, vs.t, thumb=True), content=overlay_svg(
-                            p2, None, s, handles=False), events=["click"], sanitize=False).style(
-                            f"width: {editor.camera_size(c)[0] * s:.0f}px")
-                        img.on_mouse(lambda _e, c=c: switch_camera(c))
-                        img.tooltip(f"{name} (click to edit in this view)")
-                        ui.label(name).classes("text-xs").props(f"id=thumb-{name}")
-            else:  # drag a handle here to move it along the depth axis (its image position kept)
-                P = cur().positions(vs.t)
-                for name, axes, flip_v, title_ in (("side", (2, 1), False, "side: drag = depth (→ far)"),
-                                                   ("top", (0, 2), True, "top: drag = depth (↑ far)")):
-                    svg = ortho_view_svg(P, axes, flip=(False, flip_v), title=title_, selected=vs.selected)
-                    img = ui.interactive_image("data:image/svg+xml;base64," + base64.b64encode(svg.encode()).decode(),
-                                               events=["mousedown", "mousemove", "mouseup"], cross=False)
+                    img.set_source(frame_url(c, vs.t, thumb=True))
+                    img.set_content(overlay_svg(p2, None, THUMB_SCALE * editor.scale(c), handles=False,
+                                                others=editor.others_px(vs.t, c, vs.person), ids=False))
+            return
+        if not views:  # drag a handle here to move it along the depth axis (its image position kept)
+            with others:
+                for name, axes, flip_v in (("side", (2, 1), False), ("top", (0, 2), True)):
+                    img = ui.interactive_image(events=["mousedown", "mousemove", "mouseup"], cross=False)
                     img.props(f"id={name}-view").style("width: 220px").tooltip(
                         "drag a joint here to move it in depth: a wrist, ankle or neck keeps its image position "
                         "(the elbow or knee bends); a joint on a single bone can only take the depths where its "
                         "pixel's ray meets the bone, and moves in the image as the bone requires (flip: the other "
                         "depth, same pixel)")
                     img.on_mouse(lambda e, name=name, axes=axes, flip_v=flip_v: on_ortho(e, name, axes, flip_v))
+                    views[name] = img
+        P = cur().positions(vs.t)
+        for name, axes, flip_v, title_ in (("side", (2, 1), False, "side: drag = depth (→ far)"),
+                                           ("top", (0, 2), True, "top: drag = depth (↑ far)")):
+            svg = ortho_view_svg(P, axes, flip=(False, flip_v), title=title_, selected=vs.selected)
+            views[name].set_source("data:image/svg+xml;base64," + base64.b64encode(svg.encode()).decode())
 
     def draw_timeline() -> None:
         session = cur()
@@ -596,6 +607,7 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
             cam_sel.value = c
         redraw_all()
         remember()
+        ui.run_javascript("document.getElementById('frame-view').scrollIntoView({block: 'nearest'})")
 
     async def switch_person(q: int) -> None:
         if q == vs.person:
@@ -937,7 +949,11 @@ def serve(ws: EditWorkspace, host: str = "127.0.0.1", port: int = 8765, token: s
     On exit (Ctrl-C included) every session's log is checkpointed and closed, then ``lock`` released.
     """
     from nicegui import app, ui
+    from nicegui import run as nicegui_run
 
+    # the export's worker process: spawned, not forked (a fork of this threaded server can hang in a worker's
+    # first numeric call)
+    nicegui_run.process_pool_start_method = "spawn"
     build_app(Editor(ws), token)
     if lock is not None:
         app.on_shutdown(lock.release)
