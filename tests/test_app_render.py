@@ -6,6 +6,7 @@ import asyncio
 import re
 
 import numpy as np
+import pytest
 
 from polypose.app.render import box_corner, nearest_handle, ortho_view_svg, overlay_svg
 from polypose.app.server import GuardMiddleware
@@ -68,3 +69,40 @@ def test_guard_needs_the_token_and_limits_bodies():
     assert _call(mw, "/", "token=s3cret", headers={"content-length": str(2 << 20)})[0] == 413
     open_mw = GuardMiddleware(None, token=None)  # type: ignore[arg-type]
     assert _call(open_mw, "/")[0] == 200
+
+
+def test_the_editors_frame_reader_gives_the_videos_frames(pose2sim_demo):
+    """The reader kept open between requests (forward steps, jumps back and far ahead) returns exactly the frames
+    a fresh decode of each frame number does."""
+    from polypose.app.sessions import FrameReader
+    from polypose.io.video import open_source
+
+    source = open_source(pose2sim_demo / "videos" / "cam02.mp4")
+    reader = FrameReader(source)
+    order = [0, 1, 2, 5, 4, 40, 41, 90, 3, 60]  # steps, a step back, jumps beyond max_forward, back to the start
+    for f in order:
+        want = next(img for _, img in source.frames([f]))
+        got = reader.rgb(f)
+        assert got is not None and np.array_equal(got, want), f
+    assert reader.rgb(10_000) is None  # past the end: None, and the reader recovers
+    assert np.array_equal(reader.rgb(7), next(img for _, img in source.frames([7])))
+
+
+def test_view_window_zooms_about_the_cursor_and_stays_in_the_image():
+    from polypose.app.render import ViewWindow
+
+    size = (1088, 1920)
+    w = ViewWindow.whole(size, 0.45)
+    z = w.zoomed(200.0, 300.0, 1.25, size, 0.45, 4.0)
+    assert z.to_image(200.0, 300.0) == pytest.approx(w.to_image(200.0, 300.0))  # the point under the cursor
+    assert z.scale == pytest.approx(0.5625) and (z.width, z.height) == (w.width, w.height)
+    far = z.panned(-1e5, -1e5, size)  # dragged far: clamped to the image's far corner
+    assert far.x0 + far.width / far.scale == pytest.approx(size[0]) and far.y0 + far.height / far.scale == \
+        pytest.approx(size[1])
+    out = w.zoomed(10, 10, 0.5, size, 0.45, 4.0)  # never smaller than the whole frame (centred on it)
+    assert out.scale == w.scale and abs(out.x0) < 1 and abs(out.y0) < 1
+    box = np.array([400.0, 600.0, 600.0, 1200.0])
+    a = w.around(box, size, 0.45, 4.0)
+    x0, y0 = a.to_image(0, 0)
+    x1, y1 = a.to_image(a.width, a.height)
+    assert x0 <= 400 and y0 <= 600 and x1 >= 600 and y1 >= 1200 and a.scale > w.scale  # the box, larger

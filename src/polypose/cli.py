@@ -619,6 +619,7 @@ def edit(
     except BaseException:
         if lock is not None:
             lock.release()
+            lock.remove_if_alone()  # a rejected input leaves no editing folder behind
         raise
     console.print(f"{ws.description}\nediting folder: {ws.folder} (person {ws.current}"
                   + (", read-only" if read_only else "") + f")\neditor: {url}")

@@ -28,6 +28,7 @@ import time
 from collections.abc import Awaitable, Callable, MutableMapping
 from dataclasses import dataclass
 from http.cookies import SimpleCookie
+from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs
 
@@ -53,7 +54,7 @@ from .render import (
 from .sessions import EditLock, EditWorkspace, SessionMedia, edited_reconstruction, write_exports
 
 MAX_BODY_BYTES = 1 << 20
-DISPLAY_HEIGHT_PX = 860
+DISPLAY_HEIGHT_PX = 720  # the frame, the timeline and the panel fit a 1000 px tall window
 TOKEN_COOKIE = "polypose_token"
 
 Scope = MutableMapping[str, Any]
@@ -131,6 +132,7 @@ class ViewState:
     follow: bool = False  # the main view follows the person ("fit person")
     second: int = 1  # the large second view's camera (calibrated sessions)
     second_width: int = 480
+    busy: bool = False  # a person's session is being opened: the frame takes no input
     drawn_version: tuple[int, int] = (-1, -1)  # (person, version) last drawn: another tab's edit redraws this one
     full_due: float | None = None  # when the views a frame step left out are drawn (perf_counter s)
     markers: tuple[int, ...] | None = None  # the edited frames the timeline shows
@@ -335,7 +337,11 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
         ro = " (read-only)" if ws.read_only else ""
         return f"polypose edit — {ws.target.name} — person {vs.person}{cam}{ro}"
 
+    edits: list[Any] = []  # the controls that change the session (disabled when read-only)
     header = ui.label().classes("text-base font-medium").props("id=header")
+    with ui.dialog().props("persistent") as busy, ui.card().classes("items-center"):
+        ui.spinner(size="lg")
+        busy_text = ui.label().props("id=busy")
     ui.label(ws.description).classes("text-sm text-gray-600")
 
     def frame_url(camera: int, t: int, thumb: bool = False) -> str:
@@ -365,21 +371,23 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                 slider = ui.slider(min=0, max=T - 1, value=vs.t).props("label-always").classes("w-96")
                 frame_label = ui.label()
             markers = ui.row().classes("gap-1")
-            status = ui.label().classes("text-xs text-gray-500").props("id=status")
+            status = ui.label().classes("text-xs text-gray-500").props("id=status").style(
+                "max-width: 600px; overflow-wrap: anywhere")
             disagreement = ui.label().classes("text-sm").props("id=view-disagreement")
             notice = ui.label().classes("text-xs text-gray-700").props("id=propagation-notice").style(
                 "max-width: 600px")
         with ui.column().classes("gap-2"):
             with ui.row().classes("items-center"):
                 mode = ui.toggle(["camera", "shape", "pose"], value="pose").props("id=mode")
-                ui.button("undo", on_click=lambda: do(cur().undo)).props("id=undo dense")
-                ui.button("redo", on_click=lambda: do(cur().redo)).props("id=redo dense")
+                edits.append(ui.button("undo", on_click=lambda: do(cur().undo)).props("id=undo dense"))
+                edits.append(ui.button("redo", on_click=lambda: do(cur().redo)).props("id=redo dense"))
             mode_note = ui.label().classes("text-xs text-orange-800").props("id=mode-note").style("max-width: 420px")
             with ui.row().classes("items-center"):
                 chain_box = ui.checkbox("limb follows", value=False).props("id=chain").tooltip(
                     "a dragged joint carries the joints below it (off: the paper's ring / two-bone constraints "
                     "keep them)")
-                ui.button("flip", on_click=lambda: flip()).props("id=flip dense").tooltip(
+                edits.append(ui.button("flip", on_click=lambda: flip()).props("id=flip dense"))
+                edits[-1].tooltip(
                     "the selected joint to the other side of its ring or sphere: same image position, the other "
                     "depth")
             with ui.row().classes("items-center"):
@@ -388,8 +396,8 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                 snap_box.set_visibility(not calibrated)  # a calibrated session has no person masks to snap to
                 tau_in = ui.number("τ frames", value=vs.tau, min=0, max=60, step=1, precision=0).props(
                     "dense id=tau").classes("w-24")
-                ui.button("propagate", on_click=lambda: propagate()).props("id=propagate dense")
-                ui.button("export", on_click=lambda: export()).props("id=export dense")
+                edits.append(ui.button("propagate", on_click=lambda: propagate()).props("id=propagate dense"))
+                edits.append(ui.button("export", on_click=lambda: export()).props("id=export dense"))
             others = ui.row().classes("gap-1")
             scene = ui.scene(width=380, height=300, grid=(4, 8)).props("id=scene3d")
             scene.move_camera(x=0.6, y=-2.2, z=1.4, look_at_x=0.0, look_at_y=0.0, look_at_z=0.85)
@@ -409,11 +417,11 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                     ui.label(name).classes("text-xs")
                     sliders[name] = ui.slider(min=lo, max=hi, step=0.005,
                                               value=float(getattr(cur().track.shape, name) or 0)).props("label")
-                ui.button("apply shape", on_click=lambda: apply_shape()).props("id=apply-shape dense")
+                edits.append(ui.button("apply shape", on_click=lambda: apply_shape()).props("id=apply-shape dense"))
             with ui.expansion("rotate joint (3D widget)", value=False).classes("w-96"):
                 joint_sel = ui.select({j: JOINTS[j] for j in range(24)}, value=JOINTS.index("left_elbow"))
                 rot = {a: ui.slider(min=-45, max=45, step=1, value=0).props("label") for a in "xyz"}
-                ui.button("rotate", on_click=lambda: rotate()).props("id=rotate dense")
+                edits.append(ui.button("rotate", on_click=lambda: rotate()).props("id=rotate dense"))
 
     # --- drawing -----------------------------------------------------------------------------------------
     def follow_window() -> None:
@@ -480,7 +488,9 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
     def draw_second() -> None:
         if not (calibrated and len(editor.camera_names) > 1):
             return
-        c = vs.second
+        c = vs.second if vs.second != vs.camera else (vs.camera + 1) % len(editor.camera_names)
+        if second_sel.value != c:
+            second_sel.value = c
         s = vs.second_width / editor.camera_size(c)[0]
         p2, _ = editor.points_px(vs.person, vs.t, c)
         second.set_source(f"/polypose/frame/{c}/{vs.t}.jpg?x0=0&y0=0&s={s:.5f}&w={vs.second_width}"
@@ -541,8 +551,9 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
             with markers:
                 for f in edited:
                     ui.button(str(f), on_click=lambda _e, f=f: goto(f)).props("dense flat size=sm color=orange")
-        status.set_text(f"version {session.version}; last drag update {vs.last_drag_ms:.1f} ms"
-                        + ("; read-only: another editor holds this session" if ws.read_only else ""))
+        status.set_text(("read-only: another editor holds this session; " if ws.read_only else "")
+                        + f"{len(edited)} frames edited, every edit saved (version {session.version}); last drag "
+                        f"preview {vs.last_drag_ms:.1f} ms")
 
     def draw_disagreement() -> None:
         d = editor.disagreement_px(vs.person, vs.t)
@@ -610,26 +621,32 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
         ui.run_javascript("document.getElementById('frame-view').scrollIntoView({block: 'nearest'})")
 
     async def switch_person(q: int) -> None:
-        if q == vs.person:
+        if q == vs.person or vs.busy:
             return
-        if not ws.is_open(q):
-            n = ui.notification(f"opening person {q} …", spinner=True, timeout=None)
+        if not ws.is_open(q):  # the first time: the body is fitted to them (seconds); the page waits, visibly
+            vs.busy = True
+            busy_text.set_text(f"opening person {q}: fitting the body to their reconstruction …")
+            busy.open()
             try:
                 await run.io_bound(ws.person, q)
             except Exception as exc:
-                n.dismiss()
                 ui.notify(str(exc), type="negative")
                 return
-            n.dismiss()
+            finally:
+                vs.busy = False
+                busy.close()
         vs.person, vs.selected, vs.last_drag = q, None, None
         _restore(vs, ws.ui_state().get("people", {}).get(str(q), {}), T, len(editor.camera_names), keep_t=True)
         ws.current = q
+        if calibrated and cam_sel.value != vs.camera:
+            cam_sel.value = vs.camera
         redraw_all()
         remember()
 
     def reset_zoom() -> None:
         vs.window, vs.follow = None, False
         redraw_all(light=True)
+        remember()
 
     def fit_person() -> None:
         vs.follow = True
@@ -654,6 +671,8 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
         return who
 
     async def on_mouse(e: Any) -> None:
+        if vs.busy:
+            return
         w = window()
         x, y = w.to_image(e.image_x, e.image_y)
         session = cur()
@@ -662,7 +681,7 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
             if vs.mode == "pose":
                 p2, _ = editor.points_px(vs.person, vs.t, vs.camera)
                 r = handle_radius_px((p2 - [w.x0, w.y0]) * w.scale)
-                vs.drag_joint = nearest_handle(p2, x, y, max(18.0, 2 * r) / w.scale)
+                vs.drag_joint = None if ws.read_only else nearest_handle(p2, x, y, max(18.0, 2 * r) / w.scale)
                 if vs.drag_joint is not None and vs.drag_joint != vs.selected:
                     vs.selected = vs.drag_joint
                     draw_others()  # the side and top views show the selection too
@@ -672,7 +691,7 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
                         await switch_person(q)
                         return
                     vs.pan_from = (e.image_x, e.image_y, w)
-            elif vs.mode == "camera" and track.weak is not None:
+            elif vs.mode == "camera" and track.weak is not None and not ws.read_only:
                 box = session.box(vs.t)
                 vs.drag_box = box_corner(box, x, y, 12 / w.scale) or (
                     "move" if box[0] <= x <= box[2] and box[1] <= y <= box[3] else None)
@@ -772,12 +791,11 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
         try:  # in a worker process: the page keeps answering while the BVH is fitted
             paths = await run.cpu_bound(write_exports, edited_reconstruction(ws), ws.folder / "exports")
         except Exception as exc:
-            n.dismiss()
-            ui.notify(str(exc), type="negative")
+            n.message, n.type, n.spinner, n.timeout = f"export failed: {exc}", "negative", False, 10
             return
-        n.dismiss()
-        ui.notify("exported: " + ", ".join(paths), multi_line=True, timeout=8000)
-        status.set_text("exported: " + ", ".join(paths))
+        n.message, n.type, n.spinner, n.timeout = (f"exported {len(paths)} files to {ws.folder / 'exports'}",
+                                                   "positive", False, 6)
+        status.set_text("exported: " + ", ".join(Path(p).name for p in paths))
 
     def apply_shape() -> None:
         vals = {k: float(s.value) for k, s in sliders.items()}
@@ -847,6 +865,9 @@ async def _page(editor: Editor, ui: Any, run: Any) -> None:
         draw_second()
         remember()
 
+    if ws.read_only:
+        for b in edits:
+            b.disable()
     image.on_mouse(on_mouse)
     image.on("wheel.prevent", on_wheel, ["offsetX", "offsetY", "deltaY"])
     fit_btn.on_click(fit_person)

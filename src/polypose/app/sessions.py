@@ -22,6 +22,7 @@ import fcntl
 import json
 import os
 import shutil
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -83,6 +84,12 @@ class EditLock:
         os.fsync(fd)
         self._fd = fd
 
+    def remove_if_alone(self) -> None:
+        """Remove the (released) lock file, and its folder when nothing else is in it."""
+        with contextlib.suppress(OSError):
+            self.path.unlink()
+            self.path.parent.rmdir()  # only when empty
+
     def release(self) -> None:
         """Give the lock back."""
         if self._fd is not None:
@@ -90,6 +97,45 @@ class EditLock:
                 os.ftruncate(self._fd, 0)
             os.close(self._fd)  # closing the descriptor releases the flock
             self._fd = None
+
+
+class FrameReader:
+    """One camera's frames for display, decoded by a video reader kept open between requests.
+
+    Stepping or playing forwards decodes only the frames in between (a few ms each) instead of opening the file
+    and seeking for every frame (75–150 ms for the demo's 1088x1920 H.264). Thread-safe: the web server asks from
+    its worker threads.
+    """
+
+    def __init__(self, source: FrameSource, max_forward: int = 30) -> None:
+        self.source, self.max_forward = source, max_forward
+        self._cap: Any = None
+        self._pos = 0  # the frame number the next read returns
+        self._lock = threading.Lock()
+
+    def rgb(self, frame: int) -> np.ndarray | None:
+        """(h, w, 3) uint8 frame number ``frame``; None when it cannot be decoded."""
+        from ..io.video import VideoSource
+
+        if not isinstance(self.source, VideoSource):
+            return next((img for _, img in self.source.frames([frame])), None)
+        with self._lock:
+            if self._cap is None:
+                self._cap = cv2.VideoCapture(str(self.source.path))
+                self._pos = 0
+            if frame < self._pos or frame - self._pos > self.max_forward:
+                self._cap.set(cv2.CAP_PROP_POS_FRAMES, frame)
+                self._pos = frame
+            while self._pos < frame:
+                self._cap.grab()
+                self._pos += 1
+            ok, bgr = self._cap.read()
+            if not ok:
+                self._cap.release()
+                self._cap = None
+                return None
+            self._pos += 1
+            return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
 
 
 class SessionMedia:
@@ -103,6 +149,7 @@ class SessionMedia:
                  detections: list[Any] | None = None) -> None:
         self.sources, self.frames = sources, frames
         self.detections = detections  # CameraDetections per camera (rig order), or None
+        self.readers = [FrameReader(s) for s in sources]
         self._cache: dict[tuple[int, int], np.ndarray] = {}
 
     def rgb(self, t: int, camera: int = 0) -> np.ndarray:
@@ -111,8 +158,8 @@ class SessionMedia:
         if key not in self._cache:
             if len(self._cache) > 64:
                 self._cache.clear()
-            frame = int(self.frames[t])
-            for _, img in self.sources[camera].frames([frame]):
+            img = self.readers[camera].rgb(int(self.frames[t]))
+            if img is not None:
                 self._cache[key] = img
         if key not in self._cache:
             raise PolyposeError(f"frame {int(self.frames[t])} cannot be decoded from {self.sources[camera].path}")
@@ -163,7 +210,8 @@ class SessionMedia:
         if found is None or not len(found):
             return None
         ref = np.asarray(reference_px, float)
-        size = float(np.nanmax(np.ptp(ref, axis=0))) if np.isfinite(ref).any() else np.nan
+        seen = np.isfinite(ref).all(-1)
+        size = float(np.ptp(ref[seen], axis=0).max()) if seen.sum() >= 2 else np.nan
         d = np.nanmedian(np.linalg.norm(found - ref, axis=-1), axis=1) if np.isfinite(found).any() else None
         if d is None or not np.isfinite(d).any() or not np.isfinite(size):
             return None
@@ -178,6 +226,7 @@ class VideoFrames:
 
     def __init__(self, media: VideoMedia) -> None:
         self.media = media
+        self.reader = FrameReader(media.source)
         self._cache: dict[int, np.ndarray] = {}
 
     def rgb(self, t: int, camera: int = 0) -> np.ndarray:
@@ -185,8 +234,8 @@ class VideoFrames:
         if t not in self._cache:
             if len(self._cache) > 64:
                 self._cache.clear()
-            frame = int(self.media.det.frames[t])
-            for _, img in self.media.source.frames([frame]):
+            img = self.reader.rgb(int(self.media.det.frames[t]))
+            if img is not None:
                 self._cache[t] = img
         if t not in self._cache:
             raise PolyposeError(f"frame {t} cannot be decoded from {self.media.source.path}")
@@ -267,6 +316,7 @@ class EditWorkspace:
     current: int = 0  # the person the editor opens on
     _opened: dict[int, OpenedSession] = field(default_factory=dict)
     _make: Callable[[int], OpenedSession] | None = None
+    _lock: Any = field(default_factory=threading.Lock)
 
     @property
     def folder(self) -> Path:
@@ -288,12 +338,13 @@ class EditWorkspace:
             self.folder / f"p{pid}" / "edit.sqlite").exists()
 
     def person(self, pid: int) -> OpenedSession:
-        """Person ``pid``'s editing session (opened once, created the first time)."""
+        """Person ``pid``'s editing session (opened once, created the first time; safe from several threads)."""
         if pid not in self.people:
             raise PolyposeError(f"person {pid} is not in {self.target.path} (people: {sorted(self.people)})")
-        if pid not in self._opened:
-            assert self._make is not None
-            self._opened[pid] = self._make(pid)
+        with self._lock:
+            if pid not in self._opened:
+                assert self._make is not None
+                self._opened[pid] = self._make(pid)
         return self._opened[pid]
 
     def opened(self) -> list[OpenedSession]:

@@ -226,10 +226,12 @@ def snap_joint(model: BodyModel, pose: Pose, view: View, joint: int, mask: np.nd
         return SnapResult(p, applied, message, ang, t, frac, src, dst)
 
     if frac < options.min_inlier_fraction:
-        return result(pose, False, f"alignment declined: {frac:.0%} inliers")
+        return result(pose, False, f"the {part.name} was left where you put it: its outline matches the person's "
+                                   f"mask at {frac:.0%} of its points (needs {options.min_inlier_fraction:.0%})")
     shift = float(np.linalg.norm(moved - ends, axis=1).max())
     if shift > options.max_shift * length:
-        return result(pose, False, f"alignment declined: it moves the {part.name} {shift:.0f} px")
+        return result(pose, False, f"the {part.name} was left where you put it: fitting it to the mask would move "
+                                   f"it {shift:.0f} px, more than {options.max_shift:.0%} of its length")
     new = pose
     if part.a in HANDLES and part.a in enabled:
         new = drag_joint(model, new, view, part.a, moved[0])
