@@ -142,3 +142,11 @@ def snap_off(page) -> None:
     if box.is_visible() and box.get_attribute("aria-checked") == "true":
         box.click()
         wait(lambda: box.get_attribute("aria-checked") == "false", what="auto-snap off")
+
+
+def edit(page, server: Server, joint: str, dx: float, dy: float, person: int | None = None) -> dict:
+    """Drag a handle and wait until the server recorded it (one new version); the state after it (frame 0)."""
+    v = server.state(0, person=person)["version"]
+    drag(page, joint, dx, dy)
+    wait(lambda: server.state(0, person=person)["version"] == v + 1, what=f"the {joint} drag to be recorded")
+    return server.state(0, person=person)

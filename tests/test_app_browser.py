@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, snap_off, state, wait
+from editor_driver import CHROMIUM, Server, drag, edit, free_port, handle_centre, open_editor, snap_off, state, wait
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 
@@ -273,9 +273,7 @@ def test_editor_answers_while_a_propagation_runs(video, tmp_path, browser):
     server.start()
     try:
         page = open_editor(browser, server)
-        before = server.state(0)
-        drag(page, "left_wrist", 40, -30)
-        wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the drag")
+        edit(page, server, "left_wrist", 40, -30)
         v, frame30 = server.state(0)["version"], server.state(30)["positions_m"]
         page.get_by_label("τ frames").fill("60")
         page.locator("#propagate").click()

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from editor_driver import CHROMIUM, Server, drag, free_port, handle_centre, open_editor, wait
+from editor_driver import CHROMIUM, Server, drag, edit, free_port, handle_centre, open_editor, wait
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 
@@ -104,12 +104,8 @@ def test_one_writer_and_the_database_file_alone_is_the_session(demo_out, tmp_pat
     server.start()
     try:
         page = open_editor(browser, server)
-        before = server.state(0)
-        drag(page, "left_wrist", 35, -30)
-        wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the first edit")
-        drag(page, "right_ankle", -15, 12)
-        wait(lambda: server.state(0)["version"] == before["version"] + 2, what="the second edit")
-        edited = server.state(0)
+        edit(page, server, "left_wrist", 35, -30)
+        edited = edit(page, server, "right_ankle", -15, 12)
         second = subprocess.run([sys.executable, "-m", "polypose.cli", "edit", str(demo_out), "--session-dir",
                                  str(folder), "--port", str(free_port())], capture_output=True, text=True,
                                 timeout=120)
@@ -150,10 +146,7 @@ def test_export_leaves_the_page_answering(demo_out, tmp_path, browser):
     server.start()
     try:
         page = open_editor(browser, server)
-        before = server.state(0)
-        drag(page, "left_wrist", 35, -30)
-        wait(lambda: server.state(0)["version"] == before["version"] + 1, what="the edit")
-        edited = server.state(0)
+        edited = edit(page, server, "left_wrist", 35, -30)
         idle = []
         for k in range(2):  # the same key press without an export, for comparison
             t0 = time.perf_counter()
