@@ -596,12 +596,12 @@ def edit(
     import ipaddress
     import secrets
 
-    from .app.server import serve
+    from .app.server import check_port_free, serve
     from .app.sessions import EditLock, open_editing_session, resolve_input
 
     if not 1 <= port <= 65535:
         raise PolyposeError(f"--port {port} is not a port", fix="give one from 1 to 65535 (default 8765)")
-    _check_port_free(host, port)
+    check_port_free(host, port)
     try:
         loopback = ipaddress.ip_address(host).is_loopback
     except ValueError:
@@ -627,20 +627,6 @@ def edit(
         console.print("[bold]this editor is reachable from other machines: share the URL above (with its token) "
                       "only with people who may edit[/bold]")
     serve(ws, host, port, token, open_browser, lock)
-
-
-def _check_port_free(host: str, port: int) -> None:
-    """One clear line when ``port`` cannot be served on ``host`` (before anything is opened or printed)."""
-    import socket
-
-    try:
-        info = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
-        with socket.socket(info[0], socket.SOCK_STREAM) as s:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
-            s.bind(info[4])
-    except OSError as exc:
-        raise PolyposeError(f"cannot serve on {host}:{port} ({exc.strerror or exc}); another program (another "
-                            "editor?) uses it", fix="choose another with --port") from None
 
 
 @eval_app.command("edit")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hmac
 import json
+import socket
 from collections.abc import Awaitable, Callable, MutableMapping
 from http.cookies import SimpleCookie
 from typing import Any
@@ -27,6 +28,7 @@ from ..body.model import JOINTS, PARENTS
 from ..body.surface import sample_surface
 from ..edit.pose import HANDLES, Pose
 from ..edit.session import EditSession
+from ..errors import PolyposeError
 from .render import (
     ViewWindow,
 )
@@ -259,6 +261,21 @@ def build_app(editor: Editor, token: str | None) -> Any:
 
     app.on_shutdown(editor.ws.close)
     return app
+
+
+def check_port_free(host: str, port: int) -> None:
+    """One clear line when ``port`` cannot be served on ``host`` (before anything is opened or printed).
+
+    A bind and close on the editor's own address: nothing is sent or received.
+    """
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+        with socket.socket(info[0], socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+            s.bind(info[4])
+    except OSError as exc:
+        raise PolyposeError(f"cannot serve on {host}:{port} ({exc.strerror or exc}); another program (another "
+                            "editor?) uses it", fix="choose another with --port") from None
 
 
 def serve(ws: EditWorkspace, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
