@@ -88,10 +88,15 @@ def wait(pred, timeout_s: float = 15.0, what: str = "condition") -> None:
     raise TimeoutError(f"timed out waiting for {what}")
 
 
-def handle_centre(page, joint: str) -> tuple[float, float]:
-    box = page.locator(f"#h-{joint}").bounding_box()
-    assert box is not None, joint
-    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+def handle_centre(page, joint: str, timeout_s: float = 5.0) -> tuple[float, float]:
+    """The handle's centre on screen (waiting out a redraw: the overlay is replaced whole when the pose changes)."""
+    deadline = time.time() + timeout_s
+    while True:
+        box = page.locator(f"#h-{joint}").bounding_box()
+        if box is not None:
+            return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        assert time.time() < deadline, f"no handle #h-{joint} on the page"
+        time.sleep(0.05)
 
 
 TRIP_PROBE = """() => {

@@ -244,9 +244,14 @@ def test_two_tabs_do_not_lose_each_others_edits(video, tmp_path, browser):
             tab.wait_for_selector("#h-left_wrist", timeout=30000)
             snap_off(tab)  # (the second tab opens with the first tab's choice: it is kept in the session)
         before = server.state(0)
+        old = tabs[1].locator("#h-left_wrist").get_attribute("cx")
         drag(tabs[0], "left_wrist", 40, -30)
         wait(lambda: server.state(0)["version"] == before["version"] + 1, what="tab 1's edit")
-        drag(tabs[1], "right_elbow", -25, 20)  # tab 2 has not redrawn since tab 1's edit
+        # tab 2 is redrawn with tab 1's edit (pushed), and its own drag starts from it
+        tabs[1].wait_for_function(f"document.querySelector('#h-left_wrist') && "
+                                  f"document.querySelector('#h-left_wrist').getAttribute('cx') !== '{old}'",
+                                  timeout=5000)
+        drag(tabs[1], "right_elbow", -25, 20)
         wait(lambda: server.state(0)["version"] == before["version"] + 2, what="tab 2's edit")
         after = server.state(0)
         P0, P1 = np.array(before["positions_m"]), np.array(after["positions_m"])
