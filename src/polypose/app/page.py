@@ -136,6 +136,7 @@ class EditorPage:
                 self.status = ui.label().classes("text-xs text-gray-500").props("id=status").style(
                     "max-width: 600px; overflow-wrap: anywhere")
                 self.disagreement = ui.label().classes("text-sm").props("id=view-disagreement")
+                ui.html(handle_legend(), sanitize=False).classes("text-xs text-gray-600").props("id=legend")
                 self.notice = ui.label().classes("text-xs text-gray-700").props("id=propagation-notice").style(
                     "max-width: 600px")
             with ui.column().classes("gap-2"):
@@ -704,6 +705,21 @@ class EditorPage:
             self.vs.second_width = int(width)
         self._draw_second()
         self._remember()
+
+
+def handle_legend() -> str:
+    """What the handle colours mean, from the joint classes themselves (HTML)."""
+    from ..edit.pose import JOINT_CLASS
+    from .render import CLASS_COLOURS
+
+    parts = []
+    for cls, colour in CLASS_COLOURS.items():
+        names = dict.fromkeys(JOINTS[j].removeprefix("left_").removeprefix("right_").replace("spine3", "chest")
+                              for j in HANDLES
+                              if JOINT_CLASS[j] == cls)
+        parts.append(f'<b style="color:{colour}">●</b> {", ".join(names)}')
+    return ("handles: " + " · ".join(parts) + "; light blue dots: the body's surface; grey lines: the other "
+            "people")
 
 
 def _restore(vs: ViewState, saved: dict[str, Any], n_frames: int, n_cams: int, keep_t: bool = False) -> None:
