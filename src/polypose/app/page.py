@@ -46,7 +46,7 @@ from .render import (
     overlay_svg,
 )
 from .server import THUMB_SCALE, Editor
-from .sessions import edited_reconstruction, write_exports
+from .sessions import background_exports, edited_reconstruction
 
 MAX_ZOOM = 4.0  # display px per image px at most
 
@@ -87,6 +87,7 @@ class EditorPage:
 
     def __init__(self, editor: Editor) -> None:
         self.editor = editor
+        self.shown_width = -1  # the main view's width in the browser
 
     async def build(self) -> None:
         """Lay the page out, restore what the tab showed last, wire the events."""
@@ -396,10 +397,14 @@ class EditorPage:
         vs = self.vs
         self._follow_window()
         w = self._window()
-        self.image.style(f"width: {w.width}px")
+        if w.width != self.shown_width:  # only what changed goes to the browser
+            self.shown_width = w.width
+            self.image.style(f"width: {w.width}px")
         self.image.set_source(self._frame_url(vs.camera, vs.t))
-        self.header.set_text(self._title())
-        ui.page_title(self._title())
+        title = self._title()
+        if title != self.header.text:
+            self.header.set_text(title)
+            ui.page_title(title)
         self._draw_overlay()
         self._draw_timeline()
         if light:
@@ -625,7 +630,7 @@ class EditorPage:
     async def _export(self) -> None:
         n = ui.notification("exporting: the reconstruction, TRC and BVH …", spinner=True, timeout=None)
         try:  # in a worker process: the page keeps answering while the BVH is fitted
-            paths = await run.cpu_bound(write_exports, edited_reconstruction(self.ws), self.ws.folder / "exports")
+            paths = await run.cpu_bound(background_exports, edited_reconstruction(self.ws), self.ws.folder / "exports")
         except Exception as exc:
             n.message, n.type, n.spinner, n.timeout = f"export failed: {exc}", "negative", False, 10
             return

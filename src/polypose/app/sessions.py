@@ -591,6 +591,18 @@ def export_edits(ws: EditWorkspace) -> list[str]:
     return write_exports(edited_reconstruction(ws), ws.folder / "exports")
 
 
+def background_exports(recon: Any, out: Path) -> list[str]:
+    """:func:`write_exports` at a low CPU priority (nice 10).
+
+    Run in the editor's worker process: on a small machine the page, the server and the browser keep the CPU while
+    the BVH is fitted.
+    """
+    now = os.nice(0)
+    if now < 10:
+        os.nice(10 - now)
+    return write_exports(recon, out)
+
+
 def write_exports(recon: Any, out: Path) -> list[str]:
     """``recon`` as ``out/reconstruction.json``, ``edited*.trc`` and ``edited*.bvh`` (one per person); the paths.
 
