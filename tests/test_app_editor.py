@@ -82,6 +82,8 @@ def test_every_person_has_their_own_session(demo_out, tmp_path, browser):
         page.screenshot(path=str(shots / "people_2_person1_edited.png"))
         page.locator("#person-0").click()  # switch in the page
         wait(lambda: "person 0" in page.inner_text("#header"), what="the switch to person 0")
+        shown = page.inner_text("#header").split("camera ")[1].split()[0]
+        assert shown in page.inner_text("#camera-select")  # the selector names the camera the header names
         wait(lambda: page.locator("#other-1").count() == 1, what="person 1 drawn dimmed")
         v0 = second.state(0, person=0)["version"]
         drag(page, "right_knee", 15, 10)

@@ -281,7 +281,7 @@ class EditorPage:
         Q[:, 2] -= floor  # feet on the grid
         self.scene.clear()
         with self.scene:
-            for _q, R in _other_positions(self.editor, vs):
+            for _q, R in self.editor.others(vs.t, vs.person):
                 Rq = R - origin
                 Rq[:, 2] -= floor
                 for j in range(1, 25):
@@ -438,8 +438,7 @@ class EditorPage:
         vs.t = int(np.clip(t, 0, self.n_frames - 1))
         if self.slider.value != vs.t:
             self.slider.value = vs.t
-        self._redraw_all(light=True)
-        self._remember()
+        self._redraw_all(light=True)  # remembered with the full redraw when the stepping pauses (not per step)
 
     def _switch_camera(self, c: int) -> None:
         self.vs.camera = c
@@ -681,6 +680,7 @@ class EditorPage:
             self._redraw_all()  # another tab (or, read-only, the editor holding the session) changed it
         elif vs.full_due is not None and time.perf_counter() >= vs.full_due:
             self._redraw_all()
+            self._remember()
 
     def _set_mode(self, e: Any) -> None:
         vs = self.vs
@@ -749,23 +749,6 @@ def _reloaded(session: EditSession) -> bool:
         return False
     session.reload()
     return True
-
-
-def _other_positions(editor: Editor, vs: ViewState) -> list[tuple[int, np.ndarray]]:
-    """(id, (25, 3) world m) of the other people in frame index t (for the 3D view)."""
-    from ..body.fit import body_points
-
-    src = editor.ws.source
-    if src is None:
-        return []
-    out = []
-    for k, q in enumerate(int(i) for i in src.person_ids):
-        if q == vs.person:
-            continue
-        P = editor.session(q).positions(vs.t) if editor.ws.is_open(q) else body_points(src.points_3d[vs.t, k],
-                                                                                          src.skeleton)
-        out.append((q, np.asarray(P, float)))
-    return out
 
 
 def propagation_notice(details: dict[str, Any], ms: float) -> str:

@@ -150,15 +150,15 @@ class Editor:
         cloud, _ = sample_surface(P, track.shape.height_m, 24)
         return view.project(P), view.project(cloud)
 
-    def others_px(self, t: int, camera: int, person: int) -> list[tuple[int, np.ndarray]]:
-        """(id, (25, 2) image px) of everybody but ``person`` in frame index t.
+    def others(self, t: int, person: int) -> list[tuple[int, np.ndarray]]:
+        """(id, (25, 3) world m) of everybody but ``person`` seen in frame index t (6 body points or more).
 
         Their edited body where their session is open, else the reconstruction's joints.
         """
         from ..body.fit import body_points
 
         src = self.ws.source
-        if src is None or self.rig is None:
+        if src is None:
             return []
         out = []
         for k, q in enumerate(int(i) for i in src.person_ids):
@@ -167,8 +167,14 @@ class Editor:
             P = self.session(q).positions(t) if self.ws.is_open(q) else body_points(src.points_3d[t, k],
                                                                                      src.skeleton)
             if np.isfinite(P).all(-1).sum() >= 6:
-                out.append((q, np.asarray(self.rig[camera].project(P), float)))
+                out.append((q, np.asarray(P, float)))
         return out
+
+    def others_px(self, t: int, camera: int, person: int) -> list[tuple[int, np.ndarray]]:
+        """:meth:`others` as (id, (25, 2) image px) in ``camera``."""
+        if self.rig is None:
+            return []
+        return [(q, np.asarray(self.rig[camera].project(P), float)) for q, P in self.others(t, person)]
 
     def disagreement_px(self, person: int, t: int) -> dict[str, float | None]:
         """Per camera: mean px between the pose's handles and this person's detection in that view.
@@ -189,7 +195,6 @@ class Editor:
         track = session.track
         P = session.positions(t)
         bones = np.linalg.norm(P[1:24] - P[PARENTS[1:]], axis=-1)
-        ui_state = self.ws.ui_state()
         return {"version": session.version, "person": pid, "people": {str(k): v for k, v in self.ws.people.items()},
                 "camera_names": list(self.camera_names), "frame_index": t, "frame": int(track.frames[t]),
                 "n_frames": track.n_frames, "joints": list(JOINTS) + ["head_top"], "positions_m": P.tolist(),
@@ -198,8 +203,7 @@ class Editor:
                 "edited_frames": session.edited_frames(), "shape": vars(track.shape),
                 "weak": None if track.weak is None else track.weak[t].tolist(),
                 "detections_px": self._detections_px(session, t, camera),
-                "disagreement_px": self.disagreement_px(pid, t), "read_only": self.ws.read_only,
-                "ui": ui_state}
+                "disagreement_px": self.disagreement_px(pid, t), "read_only": self.ws.read_only}
 
     def _detections_px(self, session: EditSession, t: int, camera: int) -> list[list[float | None]] | None:
         """The detector's positions of the handles in frame index t (``HANDLES`` order; None where missing)."""
@@ -287,8 +291,8 @@ def serve(ws: EditWorkspace, host: str = "127.0.0.1", port: int = 8765, token: s
     from nicegui import app, ui
     from nicegui import run as nicegui_run
 
-    # the export's worker process: spawned, not forked (a fork of this threaded server can hang in a worker's
-    # first numeric call)
+    # the export's worker process: spawned, not forked — forking a threaded server is unsafe (Python's advice;
+    # NiceGUI warns and will default to spawn)
     nicegui_run.process_pool_start_method = "spawn"
     build_app(Editor(ws), token)
     if lock is not None:

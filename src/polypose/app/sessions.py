@@ -244,13 +244,10 @@ class VideoFrames:
 
 @dataclass
 class OpenedSession:
-    """One person's editing session ready for the editor: the engine, the images, names, where it lives."""
+    """One person's editing session: the engine, where it lives, whose it is."""
 
     session: EditSession
     folder: Path
-    camera_names: tuple[str, ...]
-    frames_rgb: SessionMedia | VideoFrames
-    description: str
     person: int = 0
 
 
@@ -347,10 +344,6 @@ class EditWorkspace:
                 self._opened[pid] = self._make(pid)
         return self._opened[pid]
 
-    def opened(self) -> list[OpenedSession]:
-        """The people's sessions open now, by id."""
-        return [self._opened[p] for p in sorted(self._opened)]
-
     def close(self) -> None:
         """Checkpoint and close every open session's log."""
         for o in self._opened.values():
@@ -431,8 +424,7 @@ def _open_video(target: EditTarget, say: Progress, read_only: bool) -> EditWorks
         else:
             say("fitting the body to the detections …")
             log = EditLog(db, monocular_track(det, fps=fps), {"source": str(path.name), "kind": "video"})
-        return OpenedSession(EditSession(log, media), folder, (source.name,), VideoFrames(media),
-                             f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)", pid)
+        return OpenedSession(EditSession(log, media), folder, pid)
 
     return EditWorkspace(target, {0: frames_seen}, (source.name,), VideoFrames(media),
                          f"{path.name}: {len(det.frames)} frames, monocular (weak perspective)", read_only, None,
@@ -507,7 +499,6 @@ def _open_calibrated(target: EditTarget, videos: Path | None, say: Progress, rea
     media = SessionMedia([session.sources[session.camera_names.index(n)] for n in names], recon.frames, dets)
     description = f"{target.name}: {len(recon.frames)} frames, {len(names)} calibrated cameras, {len(people)} " + (
         "person" if len(people) == 1 else "people")
-    _migrate_single_log(target.folder, min(people, key=lambda p: (-people[p], p)), read_only)
 
     def make(pid: int) -> OpenedSession:
         folder = target.folder / f"p{pid}"
@@ -522,9 +513,11 @@ def _open_calibrated(target: EditTarget, videos: Path | None, say: Progress, rea
             folder.mkdir(parents=True, exist_ok=True)
             log = EditLog(db, multiview_track(recon, pid), {"source": str(target.path.name), "kind": "calibrated",
                                                             "person": str(pid)})
-        return OpenedSession(EditSession(log, media), folder, names, media, description, pid)
+        return OpenedSession(EditSession(log, media), folder, pid)
 
-    return EditWorkspace(target, people, names, media, description, read_only, recon, float(recon.fps), _make=make)
+    ws = EditWorkspace(target, people, names, media, description, read_only, recon, float(recon.fps), _make=make)
+    _migrate_single_log(target.folder, ws.first, read_only)
+    return ws
 
 
 def _migrate_single_log(folder: Path, first: int, read_only: bool) -> None:
@@ -584,11 +577,6 @@ def edited_reconstruction(ws: EditWorkspace) -> Any:
         n_views[changed, k] = 0
     return replace(src, points_3d=pts, confidence=conf, status=status, reproj_error_px=reproj, n_views=n_views,
                    provenance={**src.provenance, "edited": True, "edited_frames": edited})
-
-
-def export_edits(ws: EditWorkspace) -> list[str]:
-    """Write the edited reconstruction (JSON), TRC and BVH into ``exports/``; their paths."""
-    return write_exports(edited_reconstruction(ws), ws.folder / "exports")
 
 
 def background_exports(recon: Any, out: Path) -> list[str]:

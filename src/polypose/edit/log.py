@@ -192,10 +192,6 @@ class EditLog:
         self.db.execute("BEGIN IMMEDIATE")
         return _Commit(self.db)  # type: ignore[return-value]
 
-    def set_meta(self, key: str, value: str) -> None:
-        """Store a metadata value (not an edit: the version does not change)."""
-        with self._tx():
-            self.db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, value))
 
     @property
     def version(self) -> int:
