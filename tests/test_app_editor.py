@@ -142,8 +142,8 @@ def test_export_leaves_the_page_answering(demo_out, tmp_path, browser):
     (in the same time as without an export, within a bound far below the export's ~10 s); the files read back, the
     edited frame marked as estimated, everything else as reconstructed.
 
-    The issue's 200 ms is a timing target, reported here and in the README, not asserted: on these 2 cores the same
-    press *without* an export takes 38–366 ms from run to run (chromium, the server and the test share them).
+    The issue's 200 ms is a timing target, measured by `make bench-editor` (bench/RESULTS_editor.md) and printed
+    here, not asserted: chromium, the server, the export and the test share these 2 cores.
     """
     from polypose.io.reconstruction import read_reconstruction
     from polypose.reconstruction import JointStatus

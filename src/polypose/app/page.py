@@ -45,10 +45,16 @@ from .render import (
     ortho_view_svg,
     overlay_svg,
 )
+from .segments3d import Segments
 from .server import THUMB_SCALE, Editor
-from .sessions import background_exports, edited_reconstruction
+from .sessions import edited_reconstruction
 
 MAX_ZOOM = 4.0  # display px per image px at most
+# the 3D view's render rate (three.js redraws the canvas this often whether anything changed or not; a browser
+# without a GPU does it in software): low while the pointer is elsewhere, smooth while it turns the view
+SCENE_IDLE_FPS, SCENE_ACTIVE_FPS = 2, 20
+# the bones as (parent, child) index pairs: the body tree and the nose's bone to the head
+BONES = np.array([(JOINTS.index("head") if j == 24 else int(PARENTS[j]), j) for j in range(1, 25)])
 
 
 @dataclass
@@ -115,6 +121,7 @@ class EditorPage:
             with ui.column():
                 with ui.row().classes("items-center gap-2"):
                     self.people_row = ui.row().classes("gap-1 items-center").props("id=people")
+                    self.people_drawn: int | None = None  # the person the list was drawn for
                     if self.calibrated:
                         self.cam_sel = ui.select({c: n for c, n in enumerate(editor.camera_names)}, value=vs.camera,
                                             label="camera").props("dense id=camera-select").classes("w-32")
@@ -132,7 +139,7 @@ class EditorPage:
                     self.play = ui.button(icon="play_arrow").props("id=play dense")
                     self.slider = ui.slider(min=0, max=self.n_frames - 1, value=vs.t).props("label-always").classes(
                         "w-96")
-                    self.frame_label = ui.label()
+                    self.frame_label = ui.label().props("id=frame-label")
                 self.markers = ui.row().classes("gap-1")
                 self.status = ui.label().classes("text-xs text-gray-500").props("id=status").style(
                     "max-width: 600px; overflow-wrap: anywhere")
@@ -164,8 +171,14 @@ class EditorPage:
                     self._edit_button("propagate", self._propagate)
                     self._edit_button("export", self._export)
                 self.others = ui.row().classes("gap-1")
-                self.scene = ui.scene(width=380, height=300, grid=(4, 8)).props("id=scene3d")
+                self.scene = ui.scene(width=380, height=300, grid=(4, 8), fps=SCENE_IDLE_FPS).props("id=scene3d")
+                self.scene.on("mouseenter", lambda: self._scene_rate(SCENE_ACTIVE_FPS))
+                self.scene.on("mouseleave", lambda: self._scene_rate(SCENE_IDLE_FPS))
                 self.scene.move_camera(x=0.6, y=-2.2, z=1.4, look_at_x=0.0, look_at_y=0.0, look_at_z=0.85)
+                with self.scene:  # made once, updated in place (a rebuild per frame step was its largest cost)
+                    self.bones_others = Segments().material("#90a4ae")
+                    self.bones = Segments().material("#26a69a")
+                    self.joints3d = {j: self.scene.sphere(0.035).material("#ffca28") for j in HANDLES}
                 if self.calibrated and len(editor.camera_names) > 1:
                     with ui.row().classes("items-center gap-2"):
                         self.second_sel = ui.select({c: n for c, n in enumerate(editor.camera_names)}, value=vs.second,
@@ -269,32 +282,36 @@ class EditorPage:
         self.image.set_content(overlay_svg(p2, c2, w.scale, vs.selected, box, handles=vs.mode == "pose",
                                       offset=(w.x0, w.y0), others=self.editor.others_px(vs.t, vs.camera, vs.person)))
 
+    def _scene_rate(self, fps: int) -> None:
+        self.scene.props["fps"] = fps
+
     def _draw_3d(self) -> None:
         vs = self.vs
         track = self._cur().track
         P = self._cur().positions(vs.t)
         origin = P[0].copy()
-        Q = P - origin
-        if track.rig is None:  # camera-aligned model frame → z up for the viewer
-            Q = np.stack([Q[:, 0], Q[:, 2], -Q[:, 1]], axis=-1)
-        floor = np.nanmin(Q[:, 2])
-        Q[:, 2] -= floor  # feet on the grid
-        self.scene.clear()
-        with self.scene:
-            for _q, R in self.editor.others(vs.t, vs.person):
-                Rq = R - origin
-                Rq[:, 2] -= floor
-                for j in range(1, 25):
-                    p = JOINTS.index("head") if j == 24 else int(PARENTS[j])
-                    if np.isfinite(Rq[[p, j]]).all():
-                        self.scene.line(Rq[p].tolist(), Rq[j].tolist()).material("#90a4ae")
-            for j in range(1, 25):
-                p = JOINTS.index("head") if j == 24 else int(PARENTS[j])
-                self.scene.line(Q[p].tolist(), Q[j].tolist()).material("#26a69a")
-            for j in HANDLES:
-                self.scene.sphere(0.035).move(*Q[j].tolist()).material("#ff7043" if j == vs.selected else "#ffca28")
+        up = track.rig is None  # camera-aligned model frame → z up for the viewer
+
+        def shown(X: np.ndarray) -> np.ndarray:
+            Q = X - origin
+            return np.stack([Q[:, 0], Q[:, 2], -Q[:, 1]], axis=-1) if up else Q
+
+        Q = shown(P)
+        floor = np.array([0.0, 0.0, np.nanmin(Q[:, 2])])  # feet on the grid
+        Q -= floor
+        others = [shown(R) - floor for _q, R in self.editor.others(vs.t, vs.person)]
+        self.bones.set_segments(Q[BONES])
+        self.bones_others.set_segments(np.concatenate([R[BONES] for R in others]) if others else None)
+        for j, ball in self.joints3d.items():
+            ball.visible(bool(np.isfinite(Q[j]).all()))
+            if np.isfinite(Q[j]).all():
+                ball.move(*(round(float(v), 4) for v in Q[j]))
+            ball.material("#ff7043" if j == vs.selected else "#ffca28")
 
     def _draw_people(self) -> None:
+        if self.people_drawn == self.vs.person:  # the list changes with the person edited only
+            return
+        self.people_drawn = self.vs.person
         self.people_row.clear()
         with self.people_row:
             ui.label("people:").classes("text-sm")
@@ -315,8 +332,8 @@ class EditorPage:
             self.second_sel.value = c
         s = vs.second_width / editor.camera_size(c)[0]
         p2, _ = editor.points_px(vs.person, vs.t, c)
-        self.second.set_source(f"/polypose/frame/{c}/{vs.t}.jpg?x0=0&y0=0&s={s:.5f}&w={vs.second_width}"
-                          f"&h={round(editor.camera_size(c)[1] * s)}")
+        self.second.set_source(f"/polypose/frame/{c}/{vs.t}.jpg?view=second&x0=0&y0=0&s={s:.5f}"
+                               f"&w={vs.second_width}&h={round(editor.camera_size(c)[1] * s)}")
         self.second.set_content(overlay_svg(p2, None, s, handles=False, others=editor.others_px(vs.t, c, vs.person),
                                        ids=False))
         self.second.style(f"width: {vs.second_width}px")
@@ -628,12 +645,10 @@ class EditorPage:
 
     async def _export(self) -> None:
         n = ui.notification("exporting: the reconstruction, TRC and BVH …", spinner=True, timeout=None)
-        try:  # in a worker process: the page keeps answering while the BVH is fitted
-            paths = await run.cpu_bound(background_exports, edited_reconstruction(self.ws), self.ws.folder / "exports")
+        try:  # in the worker process: the page keeps answering while the BVH is fitted
+            paths = await self.editor.exports().export(edited_reconstruction(self.ws), self.ws.folder / "exports")
         except Exception as exc:
             n.message, n.type, n.spinner, n.timeout = f"export failed: {exc}", "negative", False, 10
-            return
-        if paths is None:  # the server is shutting down
             return
         n.message, n.type, n.spinner, n.timeout = (f"exported {len(paths)} files to {self.ws.folder / 'exports'}",
                                                    "positive", False, 6)

@@ -5,7 +5,8 @@ projections, the per-view disagreement, the state JSON. Each tab is an :class:`~
 (layout, view state, actions); every change of a pose goes through that person's ``EditSession``.
 
 Serving: frames come from ``/polypose/frame/<camera>/<index>.jpg`` (``?x0&y0&s&w&h``: the part a zoomed view
-shows), decoded from the session's videos (no file of the disk is served); ``/polypose/api/state?t&camera&person``
+shows; ``?view=second|thumb``: who asks), decoded from the session's videos (no file of the disk is served) by one
+worker, the main view first (:class:`FrameQueue`); ``/polypose/api/state?t&camera&person``
 returns a person's pose as JSON (for scripts and tests). Bound to 127.0.0.1 by default; on another interface every
 request needs the token printed in the terminal (``?token=`` once, then a cookie). Request bodies over 1 MiB are
 refused. On exit (Ctrl-C included) every log is checkpointed and closed and the editing folder's lock released.
@@ -14,9 +15,13 @@ refused. On exit (Ctrl-C included) every log is checkpointed and closed and the 
 from __future__ import annotations
 
 import hmac
+import itertools
 import json
+import queue
 import socket
+import threading
 from collections.abc import Awaitable, Callable, MutableMapping
+from concurrent.futures import Future
 from http.cookies import SimpleCookie
 from typing import Any
 from urllib.parse import parse_qs
@@ -32,7 +37,7 @@ from ..errors import PolyposeError
 from .render import (
     ViewWindow,
 )
-from .sessions import EditLock, EditWorkspace, SessionMedia
+from .sessions import EditLock, EditWorkspace, ExportWorker, SessionMedia
 
 MAX_BODY_BYTES = 1 << 20
 DISPLAY_HEIGHT_PX = 720  # the frame, the timeline and the panel fit a 1000 px tall window
@@ -89,6 +94,54 @@ async def _plain(send: Callable[[Any], Awaitable[None]], status: int, text: str)
     await send({"type": "http.response.body", "body": text.encode()})
 
 
+class FrameQueue:
+    """Frames made one at a time, most wanted first: the main view, the second view, thumbnails, read-ahead.
+
+    A frame step asks for up to six images (main view, second view, one thumbnail per other camera). Made in the
+    web server's threads all at once they shared two cores with the browser (and an export), and the one the user
+    waits for — the main view — came last as often as first (decode 40–160 ms, encode up to 250 ms each, measured
+    during an export). One worker, highest priority first, makes the main view's image as soon as the one in hand
+    is done, then reads the next frame ahead so that the next step finds it decoded.
+    """
+
+    MAIN, SECOND, THUMB, AHEAD = range(4)
+
+    def __init__(self) -> None:
+        self._jobs: queue.PriorityQueue[tuple[int, int, Future[Any] | None, Callable[[], Any]]] = queue.PriorityQueue()
+        self._order = itertools.count()
+        self._ahead: set[tuple[int, int]] = set()
+        threading.Thread(target=self._work, name="polypose-frames", daemon=True).start()
+
+    def make(self, priority: int, job: Callable[[], bytes]) -> bytes:
+        """Run ``job`` in turn (its priority's place in the queue) and return what it made."""
+        done: Future[bytes] = Future()
+        self._jobs.put((priority, next(self._order), done, job))
+        return done.result()
+
+    def read_ahead(self, key: tuple[int, int], job: Callable[[], Any]) -> None:
+        """Queue ``job`` (a decode for later) after everything else; once per ``key`` while it waits."""
+        if key not in self._ahead:
+            self._ahead.add(key)
+
+            def ahead() -> Any:
+                self._ahead.discard(key)
+                return job()
+
+            self._jobs.put((self.AHEAD, next(self._order), None, ahead))
+
+    def _work(self) -> None:
+        while True:
+            _p, _n, done, job = self._jobs.get()
+            try:
+                out = job()
+            except Exception as exc:  # handed to the request that waits; a read-ahead that fails is dropped
+                if done is not None:
+                    done.set_exception(exc)
+            else:
+                if done is not None:
+                    done.set_result(out)
+
+
 class Editor:
     """The editor's server side for one input: its people (one editing session each), frames, state for the API."""
 
@@ -99,6 +152,18 @@ class Editor:
         self.n_frames = first.n_frames
         self.frames = first.frames
         self._image_size = (int(first.image_size[0]), int(first.image_size[1]))
+        self._exports: ExportWorker | None = None
+
+    def exports(self) -> ExportWorker:
+        """The export process (started on first use; :func:`serve` starts it with the editor)."""
+        if self._exports is None:
+            self._exports = ExportWorker()
+        return self._exports
+
+    def close(self) -> None:
+        """Stop the export process."""
+        if self._exports is not None:
+            self._exports.close()
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -237,17 +302,30 @@ def build_app(editor: Editor, token: str | None) -> Any:
         if not (0 <= t < T) or not (0 <= camera < n_cams):
             raise HTTPException(404, f"frame index 0..{T - 1}, camera 0..{n_cams - 1}")
 
+    frames = FrameQueue()
+    media = editor.ws.media
+
     @app.get("/polypose/frame/{camera}/{t}.jpg")
-    def frame(camera: int, t: int, thumb: int = 0, x0: float | None = None, y0: float | None = None,
-              s: float | None = None, w: int | None = None, h: int | None = None) -> Response:
+    def frame(camera: int, t: int, thumb: int = 0, view: str = "main", x0: float | None = None,
+              y0: float | None = None, s: float | None = None, w: int | None = None,
+              h: int | None = None) -> Response:
         check(t, camera)
+        priority = {"main": FrameQueue.MAIN, "second": FrameQueue.SECOND, "thumb": FrameQueue.THUMB}.get(view)
+        if priority is None:
+            raise HTTPException(422, "view is main, second or thumb")
+        if thumb:
+            priority = FrameQueue.THUMB
         if None not in (x0, y0, s, w, h):
             assert x0 is not None and y0 is not None and s is not None and w is not None and h is not None
             if not (0 < s <= 16 and 0 < w <= 4096 and 0 < h <= 4096):
                 raise HTTPException(422, "window out of range")
-            data = editor.frame_jpeg(camera, t, ViewWindow(x0, y0, s, w, h))
+            window = ViewWindow(x0, y0, s, w, h)
+            data = frames.make(priority, lambda: editor.frame_jpeg(camera, t, window))
         else:
-            data = editor.frame_jpeg(camera, t, scale=THUMB_SCALE * editor.scale(camera) if thumb else None)
+            scale = THUMB_SCALE * editor.scale(camera) if thumb else None
+            data = frames.make(priority, lambda: editor.frame_jpeg(camera, t, scale=scale))
+        if priority == FrameQueue.MAIN and t + 1 < T and not media.has(t + 1, camera):  # the next step's frame
+            frames.read_ahead((camera, t + 1), lambda: media.rgb(t + 1, camera))
         return Response(data, media_type="image/jpeg", headers={"Cache-Control": "max-age=3600"})
 
     @app.get("/polypose/api/state")
@@ -294,7 +372,10 @@ def serve(ws: EditWorkspace, host: str = "127.0.0.1", port: int = 8765, token: s
     # the export's worker process: spawned, not forked — forking a threaded server is unsafe (Python's advice;
     # NiceGUI warns and will default to spawn)
     nicegui_run.process_pool_start_method = "spawn"
-    build_app(Editor(ws), token)
+    editor = Editor(ws)
+    editor.exports()  # its interpreter loads now, not during the first export
+    app.on_shutdown(editor.close)
+    build_app(editor, token)
     if lock is not None:
         app.on_shutdown(lock.release)
     ui.run(host=host, port=port, reload=False, show=show, title="polypose edit", uvicorn_logging_level="warning",

@@ -24,6 +24,7 @@ import os
 import shutil
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,6 +139,37 @@ class FrameReader:
             return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
 
 
+class FrameCache:
+    """The frames decoded last (the least recently used dropped first), shared by the web server's threads.
+
+    48 frames of the demo's 1088x1920 video are ~300 MB: a step back, a second view or a thumbnail of a frame
+    seen a moment ago is not decoded again.
+    """
+
+    def __init__(self, size: int = 48) -> None:
+        self.size = size
+        self._frames: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __contains__(self, key: tuple[int, int]) -> bool:
+        with self._lock:
+            return key in self._frames
+
+    def get(self, key: tuple[int, int], decode: Callable[[], np.ndarray | None]) -> np.ndarray | None:
+        """The frame under ``key`` (camera, frame index), decoded by ``decode`` when it is not kept (None: failed)."""
+        with self._lock:
+            if key in self._frames:
+                self._frames.move_to_end(key)
+                return self._frames[key]
+        img = decode()  # outside the lock: the readers have their own, one per camera
+        if img is not None:
+            with self._lock:
+                self._frames[key] = img
+                while len(self._frames) > self.size:
+                    self._frames.popitem(last=False)
+        return img
+
+
 class SessionMedia:
     """The videos of a calibrated session, and (when cached) the detector's people in each camera.
 
@@ -150,20 +182,18 @@ class SessionMedia:
         self.sources, self.frames = sources, frames
         self.detections = detections  # CameraDetections per camera (rig order), or None
         self.readers = [FrameReader(s) for s in sources]
-        self._cache: dict[tuple[int, int], np.ndarray] = {}
+        self._cache = FrameCache()
 
     def rgb(self, t: int, camera: int = 0) -> np.ndarray:
         """(h, w, 3) uint8 frame index t of ``camera``."""
-        key = (camera, t)
-        if key not in self._cache:
-            if len(self._cache) > 64:
-                self._cache.clear()
-            img = self.readers[camera].rgb(int(self.frames[t]))
-            if img is not None:
-                self._cache[key] = img
-        if key not in self._cache:
+        img = self._cache.get((camera, t), lambda: self.readers[camera].rgb(int(self.frames[t])))
+        if img is None:
             raise PolyposeError(f"frame {int(self.frames[t])} cannot be decoded from {self.sources[camera].path}")
-        return self._cache[key]
+        return img
+
+    def has(self, t: int, camera: int = 0) -> bool:
+        """Whether frame index t of ``camera`` is decoded already."""
+        return (camera, t) in self._cache
 
     def gray(self, t: int, camera: int = 0) -> np.ndarray:
         """(h, w) uint8."""
@@ -227,19 +257,18 @@ class VideoFrames:
     def __init__(self, media: VideoMedia) -> None:
         self.media = media
         self.reader = FrameReader(media.source)
-        self._cache: dict[int, np.ndarray] = {}
+        self._cache = FrameCache()
 
     def rgb(self, t: int, camera: int = 0) -> np.ndarray:
         """(h, w, 3) uint8 frame index t."""
-        if t not in self._cache:
-            if len(self._cache) > 64:
-                self._cache.clear()
-            img = self.reader.rgb(int(self.media.det.frames[t]))
-            if img is not None:
-                self._cache[t] = img
-        if t not in self._cache:
+        img = self._cache.get((0, t), lambda: self.reader.rgb(int(self.media.det.frames[t])))
+        if img is None:
             raise PolyposeError(f"frame {t} cannot be decoded from {self.media.source.path}")
-        return self._cache[t]
+        return img
+
+    def has(self, t: int, camera: int = 0) -> bool:
+        """Whether frame index t is decoded already."""
+        return (0, t) in self._cache
 
 
 @dataclass
@@ -579,16 +608,48 @@ def edited_reconstruction(ws: EditWorkspace) -> Any:
                    provenance={**src.provenance, "edited": True, "edited_frames": edited})
 
 
-def background_exports(recon: Any, out: Path) -> list[str]:
-    """:func:`write_exports` at a low CPU priority (nice 10).
+EXPORT_NICE = 19  # the export process's niceness: it runs on what the editor leaves
 
-    Run in the editor's worker process: on a small machine the page, the server and the browser keep the CPU while
-    the BVH is fitted.
+
+class ExportWorker:
+    """The editor's export process: one worker, spawned when the editor starts, at the lowest CPU priority.
+
+    Exports run there so that the BVH fit never holds the server's interpreter, and at nice 19 so that on a small
+    machine the page, the server and the browser keep the CPU while it runs (the scheduler's weight of a nice 19
+    process is 1.5% of a nice 0 one's; at nice 10, 11%). Started (its interpreter and imports loaded) with the
+    editor: the first export pays none of that while the user steps through frames.
     """
+
+    def __init__(self) -> None:
+        import multiprocessing
+
+        # spawned, not forked: forking a threaded server is unsafe
+        self._pool = multiprocessing.get_context("spawn").Pool(1, initializer=_lower_priority)
+        self._pool.apply_async(os.getpid)  # start it now
+
+    async def export(self, recon: Any, out: Path) -> list[str]:
+        """:func:`write_exports` in the worker; the paths written."""
+        import asyncio
+
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[list[str]] = loop.create_future()
+
+        def settle(fn: Callable[[Any], Any], value: Any) -> None:
+            loop.call_soon_threadsafe(lambda: done.done() or fn(value))
+
+        self._pool.apply_async(write_exports, (recon, out), callback=lambda v: settle(done.set_result, v),
+                               error_callback=lambda e: settle(done.set_exception, e))
+        return await done
+
+    def close(self) -> None:
+        """Stop the worker now (an export under way is abandoned: its files are written whole or not at all)."""
+        self._pool.terminate()
+
+
+def _lower_priority() -> None:
     now = os.nice(0)
-    if now < 10:
-        os.nice(10 - now)
-    return write_exports(recon, out)
+    if now < EXPORT_NICE:
+        os.nice(EXPORT_NICE - now)
 
 
 def write_exports(recon: Any, out: Path) -> list[str]:
