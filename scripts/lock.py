@@ -50,7 +50,7 @@ def _write(path: Path, header: str, rows: list[tuple[str, str, str]]) -> None:
 def main() -> None:
     """Resolve and write both locks."""
     boot = {b.split("==")[0] for b in BOOTSTRAP}
-    deps = [r for r in _resolve(["--no-build-isolation", "-e", ".[dev]", *BOOTSTRAP]) if r[0] not in boot]
+    deps = [r for r in _resolve(["--no-build-isolation", "-e", ".[dev,kinematics]", *BOOTSTRAP]) if r[0] not in boot]
     deps += _resolve(["--no-deps", *NO_DEPS])
     names = {n.lower() for n, _, _ in deps}
     if len(names) != len(deps):

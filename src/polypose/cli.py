@@ -705,6 +705,37 @@ def export(
 
 
 @app.command()
+def kinematics(
+    reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],
+    person: Annotated[int | None, typer.Option(help="only this person id (default: everybody)")] = None,
+    model: Annotated[str, typer.Option(help="the OpenSim model: simple (Pose2Sim's, without muscles)")] = "simple",
+    out: Annotated[Path | None, typer.Option(help="output folder (default: kinematics/ beside the reconstruction)")
+                   ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
+) -> None:
+    """Joint angles: OpenSim scaling and inverse kinematics per person (Pose2Sim's model and setups; needs opensim).
+
+    Writes <stem>_p<id>.mot (angles in degrees), the scaled <stem>_p<id>.osim, the markers given to OpenSim
+    (<stem>_p<id>_markers.trc) and the IK marker errors per frame (<stem>_p<id>_ik_errors.csv).
+    """
+    from .io.reconstruction import read_reconstruction
+    from .kinematics import run_kinematics
+
+    recon = read_reconstruction(reconstruction)
+    folder = out or reconstruction.parent / "kinematics"
+    results = run_kinematics(recon, folder, reconstruction.stem, person, model,
+                             progress=None if as_json else console.print)
+    if as_json:
+        print(json.dumps({"people": {str(r.person): r.summary() for r in results}}))
+        return
+    for r in results:
+        s = r.summary()
+        console.print(f"person {r.person}: {s['frames']} frames, IK marker RMS {100 * s['marker_rms_m_median']:.1f} cm "
+                      f"median ({100 * s['marker_rms_m_p95']:.1f} cm p95); static frames {s['static_frames']}; "
+                      f"→ {r.mot}")
+
+
+@app.command()
 def view(
     reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose")],
     out: Annotated[Path | None, typer.Option(help=".rrd file (default: beside the reconstruction, or the viewer "

@@ -12,7 +12,7 @@ import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .errors import FileFormatError, MissingInputError
@@ -68,3 +68,39 @@ def fetch_wheel(requirement: str, filename: str, sha256: str, pip_args: Sequence
                                   "the registry served another file; fetch the pinned wheel by hand")
         got.replace(dest)  # same file system: atomic, so a crash never leaves a half wheel under the final name
     return dest
+
+
+def extract_from_wheel(wheel: Path, prefix: str, target: Path,
+                       finish: Callable[[Path], None] | None = None) -> list[str]:
+    """Extract the members of ``wheel`` under ``prefix`` into ``target``; ``finish(target)``; the manifest last.
+
+    The manifest (one ``<sha256>  <path>`` line per extracted file), written last, marks a complete extraction: a
+    folder without one is extracted again. Returns the manifest's lines.
+    """
+    import zipfile
+
+    lines = []
+    with zipfile.ZipFile(wheel) as zf:
+        for m in sorted(n for n in zf.namelist() if n.startswith(prefix) and not n.endswith("/")):
+            data = zf.read(m)  # zipfile checks each member's CRC
+            path = target / m[len(prefix):]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+            lines.append(f"{sha256_bytes(data)}  {m[len(prefix):]}")
+    if not lines:
+        raise FileFormatError(f"{wheel.name} has no files under {prefix}", wheel, "delete it; it is fetched again")
+    if finish is not None:
+        finish(target)
+    (target / "manifest.sha256").write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def verify_manifest(target: Path) -> list[str]:
+    """Files under ``target`` whose sha256 no longer matches its ``manifest.sha256`` (empty list = intact)."""
+    bad = []
+    for line in (target / "manifest.sha256").read_text().splitlines():
+        digest, name = line.split("  ", 1)
+        path = target / name
+        if not path.is_file() or sha256_file(path) != digest:
+            bad.append(name)
+    return bad

@@ -5,10 +5,9 @@ Taken from the PyPI wheel ``pose2sim==0.10.49`` (BSD-3) into the user cache on f
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 
-from ..fetch import cache_dir, fetch_wheel, sha256_bytes, sha256_file
+from ..fetch import cache_dir, extract_from_wheel, fetch_wheel, verify_manifest
 from ..io.calibration import read_calibration, write_toml_calibration
 
 WHEEL_NAME = "pose2sim-0.10.49-py3-none-any.whl"
@@ -36,30 +35,17 @@ def demo_dir(demo: str = "Demo_SinglePerson") -> Path:
 
 
 def _extract(demo: str, target: Path) -> None:
-    prefix = f"Pose2Sim/{demo}/"
-    lines = []
-    with zipfile.ZipFile(fetch_demo_wheel()) as zf:
-        for m in sorted(n for n in zf.namelist() if n.startswith(prefix) and not n.endswith("/")):
-            data = zf.read(m)  # zipfile checks each member's CRC
-            path = target / m[len(prefix):]
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
-            lines.append(f"{sha256_bytes(data)}  {m[len(prefix):]}")
+    extract_from_wheel(fetch_demo_wheel(), f"Pose2Sim/{demo}/", target, finish=_convert_calibration)
+
+
+def _convert_calibration(target: Path) -> None:
     rig = read_calibration(target / "calibration" / "Calib.qca.txt")
     write_toml_calibration(rig, target / "calibration.toml")
-    (target / "manifest.sha256").write_text("\n".join(lines) + "\n")  # written last: marks a complete extraction
 
 
 def verify_demo(demo: str = "Demo_SinglePerson") -> list[str]:
     """Files of the extracted demo whose sha256 no longer matches the manifest (empty list = intact)."""
-    target = demo_dir(demo)
-    bad = []
-    for line in (target / "manifest.sha256").read_text().splitlines():
-        digest, name = line.split("  ", 1)
-        path = target / name
-        if not path.is_file() or sha256_file(path) != digest:
-            bad.append(name)
-    return bad
+    return verify_manifest(demo_dir(demo))
 
 
 def demo_calibration(demo: str = "Demo_SinglePerson") -> Path:
