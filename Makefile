@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-editor bench-scale bench-load fuzz clean
+.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-editor bench-kinematics bench-scale bench-load fuzz clean
 
 all: test
 
@@ -51,7 +51,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-editor bench-scale bench-load
+bench: bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sim bench-active bench-edit bench-editor bench-kinematics bench-scale bench-load
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -86,6 +86,10 @@ bench-edit: $(STAMP)
 bench-editor: $(STAMP)
 	test -f out/demo/reconstruction.json || $(MAKE) demo
 	$(VENV)/bin/python bench/bench_editor.py --out bench/RESULTS_editor.md --input out/demo
+
+bench-kinematics: $(STAMP) $(BENCH_STAMP)
+	test -f out/demo/reconstruction.json || $(MAKE) demo
+	$(VENV)/bin/python bench/bench_kinematics.py --out bench/RESULTS_kinematics.md --input out/demo --peer-python $(BENCH_VENV)/bin/python
 
 bench-scale: $(STAMP)
 	$(VENV)/bin/python bench/bench_scale.py --out bench/RESULTS_scale.md

@@ -79,6 +79,20 @@ def blazepose_models():
         pytest.skip(f"BlazePose models unavailable: {exc}")
 
 
+@pytest.fixture(scope="session")
+def demo_out(pose2sim_multi, blazepose_models, tmp_path_factory) -> Path:
+    """`make demo`'s output folder: the two-person demo's reconstruction (its session: the demo's videos)."""
+    from polypose.io.reconstruction import write_reconstruction
+    from polypose.io.video import open_session
+    from polypose.reconstruct import reconstruct
+
+    out = tmp_path_factory.mktemp("demo_out")
+    recon = reconstruct(open_session([pose2sim_multi]))
+    assert len(recon.person_ids) == 2
+    write_reconstruction(recon, out / "reconstruction.json")
+    return out
+
+
 def _ray_env() -> dict[str, str]:
     return {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}, "RAY_USAGE_STATS_ENABLED": "0"}
 

@@ -23,20 +23,6 @@ from editor_driver import CHROMIUM, Server, drag, edit, free_port, handle_centre
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed")
 
 
-@pytest.fixture(scope="module")
-def demo_out(pose2sim_multi, blazepose_models, tmp_path_factory) -> Path:
-    """`make demo`'s output folder: the two-person demo's reconstruction (its session: the demo's videos)."""
-    from polypose.io.reconstruction import write_reconstruction
-    from polypose.io.video import open_session
-    from polypose.reconstruct import reconstruct
-
-    out = tmp_path_factory.mktemp("demo_out")
-    recon = reconstruct(open_session([pose2sim_multi]))
-    assert len(recon.person_ids) == 2
-    write_reconstruction(recon, out / "reconstruction.json")
-    return out
-
-
 def _shots(tmp_path: Path) -> Path:
     shots = tmp_path / "screenshots"
     shots.mkdir(exist_ok=True)

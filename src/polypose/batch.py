@@ -32,7 +32,7 @@ from typing import Any
 from .errors import PolyposeError
 from .io.atomic import atomic_write_bytes
 
-STEPS = ("detect", "calibrate", "reconstruct", "export")
+STEPS = ("detect", "calibrate", "reconstruct", "export", "kinematics")
 ProgressFn = Callable[[str, int, int], None]
 """progress(what just finished, tasks done, tasks total)"""
 
@@ -131,7 +131,7 @@ def session_task(folder: str, options: BatchOptions, *detected: dict[str, Any]) 
     try:
         kind = session_kind(root)
         recon = None
-        for step in ("calibrate", "reconstruct", "export"):
+        for step in ("calibrate", "reconstruct", "export", "kinematics"):
             if step not in options.steps or (step == "calibrate" and kind == "simulated"):
                 continue
             if _done(root, step):
@@ -175,7 +175,14 @@ def _run_step(step: str, root: Path, kind: str, options: BatchOptions, recon: An
         return recon
     recon = recon or _existing_reconstruction(root)
     if recon is None:
-        raise PolyposeError(f"{root}: nothing to export (run the reconstruct step first)")
+        raise PolyposeError(f"{root}: nothing to {step} (run the reconstruct step first)")
+    if step == "kinematics":
+        from .kinematics import run_kinematics
+
+        people = run_kinematics(recon, root / "kinematics", "poses")
+        _mark(root, step, {"people": {str(k.person): {**k.summary(), "mot": str(k.mot.relative_to(root)),
+                                                      "osim": str(k.osim.relative_to(root))} for k in people}})
+        return recon
     from .io.export import write_bvh_people, write_c3d, write_trc
 
     out = root / "exports"

@@ -711,6 +711,8 @@ def kinematics(
     model: Annotated[str, typer.Option(help="the OpenSim model: simple (Pose2Sim's, without muscles)")] = "simple",
     out: Annotated[Path | None, typer.Option(help="output folder (default: kinematics/ beside the reconstruction)")
                    ] = None,
+    smoothing: Annotated[float, typer.Option(help="weight of the term holding each rotation near its previous "
+                                                  "frame's value (0: OpenSim's IK alone, as Pose2Sim)")] = 1e-4,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """Joint angles: OpenSim scaling and inverse kinematics per person (Pose2Sim's model and setups; needs opensim).
@@ -723,8 +725,10 @@ def kinematics(
 
     recon = read_reconstruction(reconstruction)
     folder = out or reconstruction.parent / "kinematics"
+    if smoothing < 0:
+        raise typer.BadParameter("--smoothing must be 0 or more")
     results = run_kinematics(recon, folder, reconstruction.stem, person, model,
-                             progress=None if as_json else console.print)
+                             progress=None if as_json else console.print, smoothing=smoothing)
     if as_json:
         print(json.dumps({"people": {str(r.person): r.summary() for r in results}}))
         return
@@ -979,7 +983,7 @@ def active_demo(
 @app.command()
 def batch(
     sessions: Annotated[list[Path], typer.Argument(help="session folders (videos/ or polypose sim output)")],
-    steps: Annotated[str, typer.Option(help="comma-separated: detect,calibrate,reconstruct,export")]
+    steps: Annotated[str, typer.Option(help="comma-separated: detect,calibrate,reconstruct,export,kinematics")]
     = "detect,reconstruct,export",
     ray_address: Annotated[str | None, typer.Option(help="a running Ray cluster (ray start --head ...)")] = None,
     workers: Annotated[int | None, typer.Option(help="CPUs when Ray starts on this machine (default: all)")] = None,
@@ -1027,6 +1031,7 @@ def demo(
     from .io.export import write_bvh_people, write_c3d, write_trc
     from .io.reconstruction import write_reconstruction
     from .io.video import open_session
+    from .kinematics import run_kinematics
     from .reconstruct import reconstruct as run
     from .viz.report import write_report
 
@@ -1036,12 +1041,18 @@ def demo(
     with _camera_progress(session.camera_names, quiet=False) as progress:
         recon = run(session, workers=workers, progress=progress)
     path = write_reconstruction(recon, out / "reconstruction.json")
-    html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson")
     exports = write_trc(recon, out / "demo.trc") + [write_c3d(recon, out / "demo.c3d")] + write_bvh_people(
         recon, out / "demo.bvh")
+    people = run_kinematics(recon, out / "kinematics", "demo", progress=console.print)
+    html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson",
+                             kinematics=people)
     console.print(_reconstruction_summary(recon))
     console.print(f"reconstruction: {path}\nreport: {html_path}\nexports (OpenSim, y up): "
                   + ", ".join(str(p) for p in exports))
+    for k in people:
+        s = k.summary()
+        console.print(f"joint angles of person {k.person}: {k.mot} (IK marker RMS {100 * s['marker_rms_m_median']:.1f} "
+                      "cm median)")
     _demo_self_calibration(session, out, workers)
 
 

@@ -21,6 +21,7 @@ from ..reconstruction import Reconstruction
 from .markers import as_reconstruction, marker_track
 from .setup import model_path, skeleton_setup
 from .solve import (
+    SMOOTHING_WEIGHT,
     IKResult,
     inverse_kinematics,
     measurements,
@@ -58,8 +59,8 @@ class PersonKinematics:
                 "static_frames": self.static_frames}
 
 
-def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str, model: str = "simple"
-                      ) -> PersonKinematics:
+def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str, model: str = "simple",
+                      smoothing: float = SMOOTHING_WEIGHT) -> PersonKinematics:
     """Scale the model to person ``person`` of ``recon`` and run IK over their frames; the files go to ``out``."""
     osim = opensim_module()
     osim.Logger.setLevelString("warn")
@@ -75,7 +76,7 @@ def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str, 
     if len(track.frames) < 2:
         raise PolyposeError(f"person {person} is seen in {len(track.frames)} frame(s): too few for kinematics")
     out.mkdir(parents=True, exist_ok=True)
-    base = out / f"{stem}_p{person}"
+    base = out.resolve() / f"{stem}_p{person}"  # absolute: OpenSim reads a setup's paths from the setup's folder
     trc = write_trc(as_reconstruction(recon, slot, track), base.with_name(base.name + "_markers.trc"))[0]
     static = static_frames(track)
     scaling = measurements(setup.scaling)
@@ -88,7 +89,7 @@ def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str, 
     measured = pair_lengths(track, static, pairs)
     scaled = model_marker_distances(osim, osim_file, pairs)
     segments = [(a, b, float(m), float(s)) for (a, b), m, s in zip(pairs, measured, scaled, strict=True)]
-    ik = inverse_kinematics(osim, osim_file, trc, track, setup.ik)
+    ik = inverse_kinematics(osim, osim_file, trc, track, setup.ik, smoothing=smoothing)
     mot = write_mot(osim, ik, base.with_suffix(".mot"))
     errors_csv = _write_errors(ik, base.with_name(base.name + "_ik_errors.csv"))
     return PersonKinematics(person, mot, osim_file, trc, errors_csv, [int(track.frames[i]) for i in static], factors,
@@ -120,7 +121,8 @@ def _write_errors(ik: IKResult, path: Path) -> Path:
 
 
 def run_kinematics(recon: Reconstruction, out: Path, stem: str, person: int | None = None, model: str = "simple",
-                   progress: Callable[[str], None] | None = None) -> list[PersonKinematics]:
+                   progress: Callable[[str], None] | None = None, smoothing: float = SMOOTHING_WEIGHT
+                   ) -> list[PersonKinematics]:
     """:func:`person_kinematics` for ``person`` or everybody.
 
     A person who cannot be scaled is skipped (and said so), unless they were asked for by id: then the error stands.
@@ -131,7 +133,7 @@ def run_kinematics(recon: Reconstruction, out: Path, stem: str, person: int | No
         if progress is not None:
             progress(f"person {p}: scaling the model and solving the joint angles …")
         try:
-            out_list.append(person_kinematics(recon, p, out, stem, model))
+            out_list.append(person_kinematics(recon, p, out, stem, model, smoothing))
         except PolyposeError as exc:
             if person is not None:
                 raise

@@ -28,7 +28,12 @@ from .markers import MarkerTrack
 
 FloatArray = NDArray[np.float64]
 STATIC_FRAMES = 10  # frames the scaling measures lengths over
-DEFAULT_MASS_KG = 70.0  # the model's mass (no effect on the angles; Pose2Sim's default too)
+DEFAULT_MASS_KG = 70.0
+# A rotation the markers hardly constrain (subtalar, wrist deviation, hip rotation) can flip between two poses that
+# fit the markers equally well from one frame to the next (38.9° in one step on the demo, as with Pose2Sim's IK).
+# A weak temporal term holds every free rotation near its previous value (this weight per rad² of change; the marker
+# tasks weigh 0.05-2 per m²).
+SMOOTHING_WEIGHT = 1e-4
 
 
 def opensim_module() -> Any:
@@ -240,8 +245,12 @@ def ik_tasks(ik_setup: Path) -> tuple[dict[str, float], list[tuple[str, float, f
 
 
 def inverse_kinematics(osim: Any, model_file: Path, trc: Path, track: MarkerTrack, ik_setup: Path,
-                       accuracy: float = 1e-5) -> IKResult:
-    """Joint angles of ``track`` (written as ``trc``) on the scaled model, frame by frame."""
+                       accuracy: float = 1e-5, smoothing: float = SMOOTHING_WEIGHT) -> IKResult:
+    """Joint angles of ``track`` (written as ``trc``) on the scaled model, frame by frame.
+
+    ``smoothing``: the weight of a coordinate task holding each free rotation near its value in the previous frame
+    (per rad²; 0: none, OpenSim's IK tool as Pose2Sim runs it).
+    """
     model = osim.Model(str(model_file))
     state = model.initSystem()
     weights, coord_tasks = ik_tasks(ik_setup)
@@ -258,10 +267,18 @@ def inverse_kinematics(osim: Any, model_file: Path, trc: Path, track: MarkerTrac
             ref = osim.CoordinateReference(name, osim.Constant(value))
             ref.setWeight(w)
             coord_refs.push_back(ref)
-    solver = osim.InverseKinematicsSolver(model, refs, coord_refs, math.inf)
-    solver.setAccuracy(accuracy)
     coords = [coord_set.get(i) for i in range(coord_set.getSize())]
     rotational = np.array([c.getMotionType() == 1 for c in coords])
+    tasked = {name for name, _, _ in coord_tasks}
+    # the temporal term: every free rotation pulled weakly towards its value in the previous frame
+    held = [c.getName() for c, r in zip(coords, rotational, strict=True)
+            if r and not c.getLocked(state) and c.getName() not in tasked] if smoothing > 0 else []
+    for name in held:
+        ref = osim.CoordinateReference(name, osim.Constant(0.0))
+        ref.setWeight(0.0)  # no pull towards the default pose in the first frame
+        coord_refs.push_back(ref)
+    solver = osim.InverseKinematicsSolver(model, refs, coord_refs, math.inf)
+    solver.setAccuracy(accuracy)
     col = {n: i for i, n in enumerate(track.names)}
     T = len(track.frames)
     values = np.full((T, len(coords)), np.nan)
@@ -280,6 +297,8 @@ def inverse_kinematics(osim: Any, model_file: Path, trc: Path, track: MarkerTrac
         else:
             solver.track(state)
         values[k] = [c.getValue(state) for c in coords]
+        for name in held:  # the next frame's temporal term: each free rotation's value in this one
+            solver.updateCoordinateReference(name, coord_set.get(name).getValue(state), smoothing)
         for i in range(solver.getNumMarkersInUse()):
             name = solver.getMarkerNameForIndex(i)
             if name in used and track.weight[k, col[name]] > 0:

@@ -10,6 +10,7 @@ import base64
 import html
 import warnings
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -19,6 +20,7 @@ from ..io.atomic import atomic_write_bytes
 from ..io.video import Session
 from ..reconstruction import JointStatus, Reconstruction
 from ..skeleton import BLAZEPOSE33
+from .kinematics import kinematics_section
 from .overlay import _pt, draw_people, track_colour
 
 _MAX_3D_FRAMES = 120
@@ -234,8 +236,12 @@ def _png(rgb: np.ndarray, max_side: int) -> bytes:
 
 
 def write_report(recon: Reconstruction, path: str | Path, session: Session | None = None,
-                 title: str = "polypose reconstruction", per_camera: int = 3) -> Path:
-    """Write the self-contained HTML report; ``session`` (its videos) is needed for the reprojection images."""
+                 title: str = "polypose reconstruction", per_camera: int = 3, kinematics: list[Any] | None = None
+                 ) -> Path:
+    """Write the self-contained HTML report; ``session`` (its videos) is needed for the reprojection images.
+
+    ``kinematics``: :class:`~polypose.kinematics.PersonKinematics` of the people, for the kinematics section.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stills = bool(recon.provenance.get("stills"))
@@ -266,6 +272,7 @@ img{{border:1px solid #ddd}}</style></head><body>
 {recovery_section(recon, session)}
 <h2>Reprojection error</h2>{parts[1]}
 {"" if stills else "<h2>Tracks</h2>" + parts[2]}
+{kinematics_section(kinematics or [])}
 <p style="color:#888">provenance: {html.escape(str(_provenance_text(recon.provenance)))}</p>
 </body></html>"""
     return atomic_write_bytes(path, doc.encode())
