@@ -63,7 +63,6 @@ def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str, 
                       smoothing: float = SMOOTHING_WEIGHT) -> PersonKinematics:
     """Scale the model to person ``person`` of ``recon`` and run IK over their frames; the files go to ``out``."""
     osim = opensim_module()
-    osim.Logger.setLevelString("warn")
     setup = skeleton_setup(recon.skeleton.name)
     hits = np.flatnonzero(recon.person_ids == person)
     if hits.size == 0:

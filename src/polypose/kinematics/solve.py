@@ -43,6 +43,8 @@ def opensim_module() -> Any:
     except ImportError as exc:
         raise PolyposeError(f"OpenSim is not installed ({exc})",
                             fix="pip install 'polypose[kinematics]' (or: pip install opensim==4.6)") from None
+    opensim.Logger.removeFileSink()  # else it writes opensim.log into the working folder
+    opensim.Logger.setLevelString("warn")
     return opensim
 
 
