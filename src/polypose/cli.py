@@ -371,6 +371,8 @@ def report(
     reconstruction: Annotated[Path, typer.Argument(help="reconstruction.json written by polypose reconstruct")],
     session_dir: Annotated[Path | None, typer.Option("--session", help="its session (for images)")] = None,
     out: Annotated[Path | None, typer.Option(help="HTML file (default: report.html beside the input)")] = None,
+    kinematics: Annotated[bool, typer.Option("--kinematics", help="add the joint angles (runs `polypose "
+                                             "kinematics` into kinematics/ beside the input; needs opensim)")] = False,
 ) -> None:
     """Write the self-contained HTML report of a reconstruction."""
     from .io.reconstruction import read_reconstruction
@@ -380,7 +382,13 @@ def report(
     recon = read_reconstruction(reconstruction)
     folder = session_dir or (Path(recon.provenance["session"]) if recon.provenance.get("session") else None)
     session = open_session([folder]) if folder is not None and folder.is_dir() else None
-    path = write_report(recon, out or reconstruction.with_name("report.html"), session)
+    people = None
+    if kinematics:
+        from .kinematics import run_kinematics
+
+        people = run_kinematics(recon, reconstruction.parent / "kinematics", reconstruction.stem,
+                                progress=console.print)
+    path = write_report(recon, out or reconstruction.with_name("report.html"), session, kinematics=people)
     console.print(f"report: {path}")
 
 
