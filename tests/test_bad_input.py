@@ -136,6 +136,22 @@ def test_reconstruction_files(tmp_path):
     np.savez(tmp_path / "shapes" / npz.name, **z)
     with pytest.raises(PolyposeError):
         read_reconstruction(tmp_path / "shapes" / good.name)
+    (tmp_path / "list" / "reconstruction.json").parent.mkdir()
+    (tmp_path / "list" / "reconstruction.json").write_text("[1, 2]")  # JSON, but not an object
+    with pytest.raises(PolyposeError, match="not a polypose-reconstruction file"):
+        read_reconstruction(tmp_path / "list" / "reconstruction.json")
+    (tmp_path / "notes.txt").write_text("x")  # another file: named as given, not with .json put in its place
+    with pytest.raises(PolyposeError, match=r"notes\.txt: not a reconstruction"):
+        read_reconstruction(tmp_path / "notes.txt")
+    shutil.copytree(good.parent, tmp_path / "no_npz")
+    (tmp_path / "no_npz" / npz.name).unlink()
+    with pytest.raises(PolyposeError, match="reconstruction.npz is missing.*keep reconstruction.npz beside"):
+        read_reconstruction(tmp_path / "no_npz" / good.name)
+    shutil.copytree(good.parent, tmp_path / "junk_npz")
+    (tmp_path / "junk_npz" / npz.name).write_bytes(PNG)
+    with pytest.raises(PolyposeError, match="reconstruction.npz is damaged"):
+        read_reconstruction(tmp_path / "junk_npz" / good.name)
+    assert read_reconstruction(good.parent).frames.tolist() == [0, 1, 2]  # a reconstruction's folder
 
 
 def test_videos_and_sessions(tmp_path, pose2sim_demo):

@@ -47,7 +47,9 @@ def test_the_cli_writes_a_mot_per_person_that_opensim_reads(kinematics):
     doc, _, recon = kinematics
     assert set(doc["people"]) == {str(int(p)) for p in recon.person_ids}
     for pid, p in doc["people"].items():
-        assert set(p) == {"mot", "osim", "frames", "marker_rms_m_median", "marker_rms_m_p95", "static_frames"}
+        assert set(p) == {"mot", "osim", "frames", "marker_rms_m_median", "marker_rms_m_p95", "static_frames",
+                          "markers_trc", "ik_errors_csv"}
+        assert osim.TimeSeriesTableVec3(p["markers_trc"]).getNumRows() == p["frames"]
         table = osim.TimeSeriesTable(p["mot"])
         labels = list(table.getColumnLabels())
         for c in ("pelvis_tilt", "pelvis_list", "pelvis_rotation", "hip_flexion_r", "knee_angle_l", "ankle_angle_r",
@@ -154,5 +156,5 @@ def test_the_report_shows_the_angles(kinematics, tmp_path):
 
     text = write_report(recon, tmp_path / "report.html", None, kinematics=people).read_text()
     assert "Kinematics (OpenSim scaling and inverse kinematics)" in text
-    assert text.count("joint angles (°) over time") == len(people) and "knee_angle_r" in text
+    assert text.count("joint angles (°, OpenSim") == len(people) and "knee_angle_r" in text
     assert "scaled model cm" in text

@@ -720,31 +720,36 @@ def kinematics(
     out: Annotated[Path | None, typer.Option(help="output folder (default: kinematics/ beside the reconstruction)")
                    ] = None,
     smoothing: Annotated[float, typer.Option(help="weight of the term holding each rotation near its previous "
-                                                  "frame's value (0: OpenSim's IK alone, as Pose2Sim)")] = 1e-4,
+                                                  "frame's value, 0-1 (0: OpenSim's IK alone, as Pose2Sim)")] = 1e-4,
+    mass_kg: Annotated[float, typer.Option(help="the person's mass for the scaled model (no effect on the angles)")
+                       ] = 70.0,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """Joint angles: OpenSim scaling and inverse kinematics per person (Pose2Sim's model and setups; needs opensim).
 
-    Writes <stem>_p<id>.mot (angles in degrees), the scaled <stem>_p<id>.osim, the markers given to OpenSim
-    (<stem>_p<id>_markers.trc) and the IK marker errors per frame (<stem>_p<id>_ik_errors.csv).
+    Writes, per person, into --out: STEM_p<id>.mot (angles in degrees), the scaled STEM_p<id>.osim, the markers
+    given to OpenSim (STEM_p<id>_markers.trc) and the IK marker errors per frame (STEM_p<id>_ik_errors.csv);
+    STEM is the reconstruction's file name without .json. The model is scaled on the frames where the person
+    stands straightest and is seen whole (listed as the scaling frames).
     """
     from .io.reconstruction import read_reconstruction
-    from .kinematics import run_kinematics
+    from .kinematics import KinematicsOptions, run_kinematics
 
+    options = KinematicsOptions(model, smoothing, mass_kg)
+    if reconstruction.is_dir():  # a reconstruction's folder
+        reconstruction = reconstruction / "reconstruction.json"
     recon = read_reconstruction(reconstruction)
     folder = out or reconstruction.parent / "kinematics"
-    if smoothing < 0:
-        raise typer.BadParameter("--smoothing must be 0 or more")
-    results = run_kinematics(recon, folder, reconstruction.stem, person, model,
-                             progress=None if as_json else console.print, smoothing=smoothing)
+    results = run_kinematics(recon, folder, reconstruction.stem, person, options,
+                             progress=None if as_json else console.print)
     if as_json:
         print(json.dumps({"people": {str(r.person): r.summary() for r in results}}))
         return
     for r in results:
         s = r.summary()
         console.print(f"person {r.person}: {s['frames']} frames, IK marker RMS {100 * s['marker_rms_m_median']:.1f} cm "
-                      f"median ({100 * s['marker_rms_m_p95']:.1f} cm p95); static frames {s['static_frames']}; "
-                      f"→ {r.mot}")
+                      f"median ({100 * s['marker_rms_m_p95']:.1f} cm p95); scaling frames {s['static_frames']}; "
+                      f"angles: {r.mot}", soft_wrap=True)
 
 
 @app.command()

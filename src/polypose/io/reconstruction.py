@@ -65,15 +65,29 @@ def write_reconstruction(recon: Reconstruction, path: str | Path) -> Path:
 
 def read_reconstruction(path: str | Path) -> Reconstruction:
     """Read what :func:`write_reconstruction` wrote (pass the ``.json`` or the ``.npz``)."""
-    path = Path(path).with_suffix(".json")
+    given = Path(path)
+    if given.is_dir() and (given / "reconstruction.json").is_file():
+        given = given / "reconstruction.json"
+    if given.suffix not in (".json", ".npz"):
+        raise FileFormatError("not a reconstruction (.json)", given,
+                              "pass the reconstruction.json written by polypose reconstruct")
+    path = given.with_suffix(".json")
     if not path.is_file():
         raise MissingInputError("reconstruction not found", path, "pass the .json written by polypose reconstruct")
     try:
         doc = json.loads(path.read_text())
-        if doc.get("format") != FORMAT:
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise FileFormatError(f"not a {FORMAT} file", path, "pass the .json written by polypose reconstruct")
-        with np.load(path.with_name(doc["arrays"])) as z:
-            arrays = {k: z[k] for k in ARRAYS}
+        arrays_file = path.with_name(doc["arrays"])
+        if not arrays_file.is_file():
+            raise MissingInputError(f"its arrays file {arrays_file.name} is missing", path,
+                                    f"keep {arrays_file.name} beside the .json (they are written together)")
+        try:
+            with np.load(arrays_file) as z:
+                arrays = {k: z[k] for k in ARRAYS}
+        except (OSError, ValueError, KeyError, EOFError) as exc:
+            raise FileFormatError(f"its arrays file {arrays_file.name} is damaged or not polypose's "
+                                  f"({type(exc).__name__})", path, "write the reconstruction again") from exc
         return Reconstruction(get_skeleton(doc["skeleton"]), np.asarray(doc["frames"], np.int64), float(doc["fps"]),
                               np.asarray(doc["person_ids"], np.int64), arrays["points_3d"], arrays["confidence"],
                               arrays["status"], arrays["reproj_error_px"], arrays["n_views"], _rig_from(doc["rig"]),

@@ -170,6 +170,7 @@ def scale_model(osim: Any, model_file: Path, markers_file: Path, scaling_setup: 
     root = tree.getroot()
     tool = root.find("ScaleTool")
     assert tool is not None, f"{scaling_setup} has no ScaleTool"
+    tool.set("name", out_model.stem)  # the scaled model's name (one per person)
     _set(tool, "mass", f"{mass_kg:g}")
     _set(tool.find("GenericModelMaker"), "model_file", str(with_markers))
     scaler = tool.find("ModelScaler")
