@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from polypose.kinematics.solve import SMOOTHING_WEIGHT
+
 # the angles the report draws (and clinicians read): pelvis, hips, knees, ankles, shoulders, elbows
 MAIN = ("pelvis_tilt", "pelvis_list", "pelvis_rotation", "hip_flexion_r", "hip_adduction_r", "hip_rotation_r",
         "hip_flexion_l", "hip_adduction_l", "hip_rotation_l", "knee_angle_r", "knee_angle_l", "ankle_angle_r",
@@ -88,7 +90,7 @@ def main() -> None:
     if not recon_json.is_file():
         sys.exit(f"bench_kinematics: {recon_json} not found: run `make demo` first")
     work = Path(tempfile.mkdtemp(prefix="bench_kinematics_"))
-    smooth, t_smooth = ours(recon_json, work / "polypose", 1e-4)
+    smooth, t_smooth = ours(recon_json, work / "polypose", SMOOTHING_WEIGHT)
     plain, t_plain = ours(recon_json, work / "polypose_plain", 0.0)
     rows = ["| person | method | IK marker RMS cm (median / p95) | largest step ° (coordinate) | angles vs Pose2Sim: "
             "main RMS ° | all RMS ° | worst coordinate ° | wall s |", "|---|---|---|---|---|---|---|---|"]
@@ -100,7 +102,7 @@ def main() -> None:
         rows.append(f"| {pid} | Pose2Sim 0.10.49 (scaling + IK tool) | {100 * np.median(p2s_rms):.2f} / "
                     f"{100 * np.percentile(p2s_rms, 95):.2f} | {step:.1f} ({coord}) | — | — | — | "
                     f"{p2s['scaling_s'] + p2s['ik_s']:.1f} (process {t_peer:.1f}) |")
-        for label, res, wall in (("polypose (temporal term 1e-4, default)", smooth, t_smooth),
+        for label, res, wall in ((f"polypose (temporal term {SMOOTHING_WEIGHT:g}, default)", smooth, t_smooth),
                                  ("polypose --smoothing 0", plain, t_plain)):
             r = res[pid]
             step, coord = max_step(Path(r["mot"]))

@@ -719,8 +719,9 @@ def kinematics(
     model: Annotated[str, typer.Option(help="the OpenSim model: simple (Pose2Sim's, without muscles)")] = "simple",
     out: Annotated[Path | None, typer.Option(help="output folder (default: kinematics/ beside the reconstruction)")
                    ] = None,
-    smoothing: Annotated[float, typer.Option(help="weight of the term holding each rotation near its previous "
-                                                  "frame's value, 0-1 (0: OpenSim's IK alone, as Pose2Sim)")] = 1e-4,
+    smoothing: Annotated[float | None, typer.Option(
+        help="weight of the term holding each rotation near its previous frame's value, 0-1 (0: OpenSim's IK "
+             "alone, as Pose2Sim; default 7e-5)")] = None,
     mass_kg: Annotated[float, typer.Option(help="the person's mass for the scaled model (no effect on the angles)")
                        ] = 70.0,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
@@ -735,7 +736,8 @@ def kinematics(
     from .io.reconstruction import read_reconstruction
     from .kinematics import KinematicsOptions, run_kinematics
 
-    options = KinematicsOptions(model, smoothing, mass_kg)
+    options = KinematicsOptions(model, mass_kg=mass_kg) if smoothing is None else KinematicsOptions(model, smoothing,
+                                                                                                       mass_kg)
     if reconstruction.is_dir():  # a reconstruction's folder
         reconstruction = reconstruction / "reconstruction.json"
     recon = read_reconstruction(reconstruction)

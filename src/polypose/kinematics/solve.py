@@ -33,7 +33,7 @@ DEFAULT_MASS_KG = 70.0
 # fit the markers equally well from one frame to the next (38.9° in one step on the demo, as with Pose2Sim's IK).
 # A weak temporal term holds every free rotation near its previous value (this weight per rad² of change; the marker
 # tasks weigh 0.05-2 per m²).
-SMOOTHING_WEIGHT = 1e-4
+SMOOTHING_WEIGHT = 7e-5
 
 
 def opensim_module() -> Any:
