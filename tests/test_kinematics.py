@@ -17,7 +17,10 @@ import pytest
 from polypose.errors import PolyposeError
 from polypose.reconstruction import JointStatus
 
-osim = pytest.importorskip("opensim", reason="opensim (the kinematics extra) is not installed")
+pytest.importorskip("opensim", reason="opensim (the kinematics extra) is not installed")
+from polypose.kinematics.solve import opensim_module  # noqa: E402  (OpenSim without its opensim.log in the cwd)
+
+osim = opensim_module()
 
 IK_RMS_TARGET_M = 0.02  # the target: median over frames, every person
 # person 0 of the demo: 3.2 cm median — Pose2Sim's own kinematics gives 3.1 cm on the same markers (its eyes and
