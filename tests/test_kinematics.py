@@ -18,7 +18,7 @@ from polypose.errors import PolyposeError
 from polypose.reconstruction import JointStatus
 
 pytest.importorskip("opensim", reason="opensim (the kinematics extra) is not installed")
-from polypose.kinematics.solve import opensim_module  # noqa: E402  (OpenSim without its opensim.log in the cwd)
+from polypose.kinematics.solve import opensim_module  # OpenSim without its opensim.log in the cwd
 
 osim = opensim_module()
 
