@@ -7,6 +7,7 @@ Screenshots land in the test's temporary folder (the path is printed with ``pyte
 
 from __future__ import annotations
 
+import http.client
 import json
 import signal
 import statistics
@@ -167,11 +168,15 @@ def test_other_interfaces_need_the_token(video, tmp_path):
                 assert e.code in (400, 404, 405), path
                 continue
             assert "polypose-secret-4711" not in body and "root:x:" not in body, path
-        big = urllib.request.Request(server.url("/polypose/api/state"), data=b"x" * (2 << 20), method="POST",
-                                     headers={"Cookie": cookie})
-        with pytest.raises(urllib.error.HTTPError) as err:
-            urllib.request.urlopen(big, timeout=10)
-        assert err.value.code == 413
+        # a body over 1 MiB is refused from its Content-Length, before it is read: the answer comes with the
+        # headers alone (sending the 2 MiB too races the server closing the connection: a broken pipe)
+        conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=10)
+        conn.putrequest("POST", "/polypose/api/state")
+        conn.putheader("Cookie", cookie)
+        conn.putheader("Content-Length", str(2 << 20))
+        conn.endheaders()
+        assert conn.getresponse().status == 413
+        conn.close()
     finally:
         server.stop()
 

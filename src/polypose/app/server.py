@@ -155,7 +155,7 @@ class Editor:
         self._exports: ExportWorker | None = None
 
     def exports(self) -> ExportWorker:
-        """The export process (started on first use; :func:`serve` starts it with the editor)."""
+        """The export process (started on first use)."""
         if self._exports is None:
             self._exports = ExportWorker()
         return self._exports
@@ -373,7 +373,6 @@ def serve(ws: EditWorkspace, host: str = "127.0.0.1", port: int = 8765, token: s
     # NiceGUI warns and will default to spawn)
     nicegui_run.process_pool_start_method = "spawn"
     editor = Editor(ws)
-    editor.exports()  # its interpreter loads now, not during the first export
     app.on_shutdown(editor.close)
     build_app(editor, token)
     if lock is not None:

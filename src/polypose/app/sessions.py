@@ -612,20 +612,24 @@ EXPORT_NICE = 19  # the export process's niceness: it runs on what the editor le
 
 
 class ExportWorker:
-    """The editor's export process: one worker, spawned when the editor starts, at the lowest CPU priority.
+    """The editor's export process: one worker, spawned at the first export, at the lowest CPU priority.
 
     Exports run there so that the BVH fit never holds the server's interpreter, and at nice 19 so that on a small
     machine the page, the server and the browser keep the CPU while it runs (the scheduler's weight of a nice 19
-    process is 1.5% of a nice 0 one's; at nice 10, 11%). Started (its interpreter and imports loaded) with the
-    editor: the first export pays none of that while the user steps through frames.
+    process is 1.5% of a nice 0 one's; at nice 10, 11%) — from its first import on: the priority is set as soon as
+    it is spawned, not by its initializer (which runs after the interpreter has loaded polypose).
     """
 
     def __init__(self) -> None:
         import multiprocessing
 
+        before = {p.pid for p in multiprocessing.active_children()}
         # spawned, not forked: forking a threaded server is unsafe
         self._pool = multiprocessing.get_context("spawn").Pool(1, initializer=_lower_priority)
-        self._pool.apply_async(os.getpid)  # start it now
+        for child in multiprocessing.active_children():  # at nice 19 from its first import on, not only after them
+            if child.pid not in before and child.pid is not None:
+                with contextlib.suppress(OSError):
+                    os.setpriority(os.PRIO_PROCESS, child.pid, EXPORT_NICE)
 
     async def export(self, recon: Any, out: Path) -> list[str]:
         """:func:`write_exports` in the worker; the paths written."""
@@ -644,6 +648,7 @@ class ExportWorker:
     def close(self) -> None:
         """Stop the worker now (an export under way is abandoned: its files are written whole or not at all)."""
         self._pool.terminate()
+        self._pool.join()
 
 
 def _lower_priority() -> None:
