@@ -28,6 +28,7 @@ from .solve import (
     inverse_kinematics,
     measurements,
     model_marker_distances,
+    model_with_markers,
     opensim_module,
     pair_lengths,
     scale_factors,
@@ -100,12 +101,11 @@ def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str,
     static = static_frames(track)
     scaling = measurements(setup.scaling)
     pairs = sorted({p for m in scaling for p in m.pairs})
-    with_markers = _with_markers(osim, unscaled, setup.markers, base.with_name(base.name + "_generic.osim"))
+    with_markers = model_with_markers(osim, unscaled, setup.markers, base.with_name(base.name + "_unscaled.osim"))
     generic = dict(zip(pairs, model_marker_distances(osim, with_markers, pairs).tolist(), strict=True))
-    with_markers.unlink()
     factors = scale_factors(track, static, scaling, generic)
-    osim_file = scale_model(osim, unscaled, setup.markers, setup.scaling, factors, base.with_suffix(".osim"),
-                            opts.mass_kg)
+    osim_file = scale_model(osim, with_markers, setup.scaling, factors, base.with_suffix(".osim"), opts.mass_kg)
+    with_markers.unlink()
     measured = pair_lengths(track, static, pairs)
     scaled = model_marker_distances(osim, osim_file, pairs)
     segments = [(a, b, float(m), float(s)) for (a, b), m, s in zip(pairs, measured, scaled, strict=True)]
@@ -134,14 +134,6 @@ def _make_folder(out: Path) -> None:
 def _marker_names(osim: object, markers_file: Path) -> list[str]:
     ms = osim.MarkerSet(str(markers_file))  # type: ignore[attr-defined]
     return [ms.get(i).getName() for i in range(ms.getSize())]
-
-
-def _with_markers(osim: object, model_file: Path, markers_file: Path, out: Path) -> Path:
-    model = osim.Model(str(model_file))  # type: ignore[attr-defined]
-    model.set_MarkerSet(osim.MarkerSet(str(markers_file)))  # type: ignore[attr-defined]
-    model.initSystem()
-    model.printToXML(str(out))
-    return out
 
 
 def _write_errors(ik: IKResult, path: Path) -> Path:

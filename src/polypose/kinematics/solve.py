@@ -156,16 +156,18 @@ def scale_factors(track: MarkerTrack, frames: NDArray[np.int64], setup: list[Mea
     return out
 
 
-def scale_model(osim: Any, model_file: Path, markers_file: Path, scaling_setup: Path, factors: dict[str, float],
-                out_model: Path, mass_kg: float = DEFAULT_MASS_KG) -> Path:
-    """The model with the marker set, scaled by ``factors`` (OpenSim's ScaleTool, manual scaling only)."""
-    geometry = model_file.parent / "Geometry"
-    osim.ModelVisualizer.addDirToGeometrySearchPaths(str(geometry))
+def model_with_markers(osim: Any, model_file: Path, markers_file: Path, out: Path) -> Path:
+    """The unscaled model with the marker set attached, written to ``out`` (what scaling starts from)."""
     model = osim.Model(str(model_file))
     model.set_MarkerSet(osim.MarkerSet(str(markers_file)))
     model.initSystem()
-    with_markers = out_model.with_name(out_model.stem + "_unscaled.osim")
-    model.printToXML(str(with_markers))
+    model.printToXML(str(out))
+    return out
+
+
+def scale_model(osim: Any, with_markers: Path, scaling_setup: Path, factors: dict[str, float], out_model: Path,
+                mass_kg: float = DEFAULT_MASS_KG) -> Path:
+    """``with_markers`` (:func:`model_with_markers`) scaled by ``factors`` (OpenSim's ScaleTool, manual only)."""
     tree = ET.parse(scaling_setup)
     root = tree.getroot()
     tool = root.find("ScaleTool")
@@ -197,7 +199,6 @@ def scale_model(osim: Any, model_file: Path, markers_file: Path, scaling_setup: 
     if not out_model.is_file():
         raise PolyposeError("OpenSim's ScaleTool failed", setup_file, "see OpenSim's messages above")
     setup_file.unlink()
-    with_markers.unlink()
     return out_model
 
 
@@ -237,10 +238,11 @@ def ik_tasks(ik_setup: Path) -> tuple[dict[str, float], list[tuple[str, float, f
     """The IK setup's marker weights (applied tasks) and its coordinate tasks (name, weight, value)."""
     markers: dict[str, float] = {}
     coords: list[tuple[str, float, float]] = []
-    for task in ET.parse(ik_setup).getroot().iter("IKMarkerTask"):
+    root = ET.parse(ik_setup).getroot()
+    for task in root.iter("IKMarkerTask"):
         if (task.findtext("apply") or "true").strip().lower() == "true":
             markers[task.get("name", "")] = float(task.findtext("weight") or 1.0)
-    for task in ET.parse(ik_setup).getroot().iter("IKCoordinateTask"):
+    for task in root.iter("IKCoordinateTask"):
         if (task.findtext("apply") or "true").strip().lower() == "true":
             coords.append((task.get("name", ""), float(task.findtext("weight") or 1.0),
                            float(task.findtext("value") or 0.0)))
