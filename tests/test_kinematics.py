@@ -23,8 +23,9 @@ from polypose.kinematics.solve import opensim_module  # OpenSim without its open
 osim = opensim_module()
 
 IK_RMS_TARGET_M = 0.02  # the issue's target: median over frames, every person
-# person 0 of the demo: 3.2 cm median — Pose2Sim's own kinematics gives 3.1 cm on the same markers (its eyes and
-# nose lie 6-8 cm from the model's); this bound guards against a regression, the target stays 2 cm
+# person 0 of the demo: 3.05 cm median — Pose2Sim's own kinematics gives 3.14 cm on the same markers (his face's
+# points wander over his pixelated face: nose and eyes 6-8 cm from where the model's head can put them, see
+# bench/RESULTS_kinematics.md); this bound guards against a regression, the target stays 2 cm
 REGRESSION_BOUND_IK_RMS_P0_M = 0.036
 MAX_STEP_DEG = 30.0  # the issue's bound on an angle's change between consecutive frames
 SEGMENT_TOLERANCE = 0.05  # the scaled model's segment lengths against the reconstruction's
@@ -161,3 +162,26 @@ def test_the_report_shows_the_angles(kinematics, tmp_path):
     assert "Kinematics (OpenSim scaling and inverse kinematics)" in text
     assert text.count("joint angles (°, OpenSim") == len(people) and "knee_angle_r" in text
     assert "scaled model cm" in text
+
+
+def test_torso_width_scales_the_shoulders_to_the_reconstruction(kinematics, tmp_path):
+    """The torso's z axis scaled by the shoulder width, its other axes by the torso's measurement (the default): the
+    scaled shoulders lie as far apart as the reconstruction's, and the body markers fit no worse than with Pose2Sim's
+    one factor for the whole torso (--no-torso-width)."""
+    _, people, recon = kinematics
+    from polypose.kinematics import KinematicsOptions, person_kinematics
+
+    wide = next(k for k in people if k.person == 0)
+    plain = person_kinematics(recon, 0, tmp_path, "demo", KinematicsOptions(torso_width=False))
+    sx, sy, sz = wide.scale["torso"]
+    assert sx == sy == plain.scale["torso"][0] and sz != sx
+    shoulders = {(a, b): (m, s) for a, b, m, s in wide.segments}[("LShoulder", "RShoulder")]
+    print(f"\nperson 0 shoulder width: reconstruction {100 * shoulders[0]:.1f} cm, scaled model {100 * shoulders[1]:.1f} "
+          f"cm (without --torso-width: {100 * {(a, b): s for a, b, _, s in plain.segments}[('LShoulder', 'RShoulder')]:.1f})")
+    assert shoulders[1] == pytest.approx(shoulders[0], rel=0.01)
+
+    def body_rms(k):
+        body = [i for i, n in enumerate(k.ik.markers) if n not in ("Nose", "LEye", "REye")]
+        return np.nanmedian(np.sqrt(np.nanmean(k.ik.marker_error_m[:, body] ** 2, axis=1)))
+
+    assert body_rms(wide) <= body_rms(plain)

@@ -724,6 +724,9 @@ def kinematics(
              "alone, as Pose2Sim; default 7e-5)")] = None,
     mass_kg: Annotated[float, typer.Option(help="the person's mass for the scaled model (no effect on the angles)")
                        ] = 70.0,
+    torso_width: Annotated[bool, typer.Option(
+        help="scale the torso's width by the shoulder width (--no-torso-width: one factor for the whole torso, from "
+             "the shoulder-hip lengths, as Pose2Sim's setup)")] = True,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """Joint angles: OpenSim scaling and inverse kinematics per person (Pose2Sim's model and setups; needs opensim).
@@ -735,9 +738,9 @@ def kinematics(
     """
     from .io.reconstruction import read_reconstruction
     from .kinematics import KinematicsOptions, run_kinematics
+    from .kinematics.solve import SMOOTHING_WEIGHT
 
-    options = KinematicsOptions(model, mass_kg=mass_kg) if smoothing is None else KinematicsOptions(model, smoothing,
-                                                                                                       mass_kg)
+    options = KinematicsOptions(model, SMOOTHING_WEIGHT if smoothing is None else smoothing, mass_kg, torso_width)
     if reconstruction.is_dir():  # a reconstruction's folder
         reconstruction = reconstruction / "reconstruction.json"
     recon = read_reconstruction(reconstruction)

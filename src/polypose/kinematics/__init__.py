@@ -25,6 +25,7 @@ from .solve import (
     DEFAULT_MASS_KG,
     SMOOTHING_WEIGHT,
     IKResult,
+    Scale,
     inverse_kinematics,
     measurements,
     model_marker_distances,
@@ -33,6 +34,7 @@ from .solve import (
     pair_lengths,
     scale_factors,
     scale_model,
+    scaling_pairs,
     static_frames,
     write_mot,
 )
@@ -42,11 +44,16 @@ __all__ = ["KinematicsOptions", "PersonKinematics", "person_kinematics", "run_ki
 
 @dataclass(frozen=True)
 class KinematicsOptions:
-    """How the model is made and solved: which model, the temporal term's weight, the body mass."""
+    """How the model is made and solved.
+
+    Which model, the temporal term's weight, the body mass, and whether the torso's width is scaled by the shoulders
+    (:data:`~.solve.WIDTH_MEASUREMENTS`; False: by the torso's height, as Pose2Sim's setup does).
+    """
 
     model: str = "simple"
     smoothing: float = SMOOTHING_WEIGHT
     mass_kg: float = DEFAULT_MASS_KG
+    torso_width: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -68,7 +75,7 @@ class PersonKinematics:
     trc: Path
     errors_csv: Path
     static_frames: list[int]  # frame numbers
-    scale: dict[str, float]  # body → factor
+    scale: dict[str, Scale]  # body → factors along its x, y, z
     segments: list[tuple[str, str, float, float]]  # (marker a, marker b, reconstruction m, scaled model m)
     ik: IKResult
     options: KinematicsOptions
@@ -100,10 +107,10 @@ def person_kinematics(recon: Reconstruction, person: int, out: Path, stem: str,
     trc = write_trc(as_reconstruction(recon, slot, track), base.with_name(base.name + "_markers.trc"))[0]
     static = static_frames(track)
     scaling = measurements(setup.scaling)
-    pairs = sorted({p for m in scaling for p in m.pairs})
+    pairs = scaling_pairs(scaling)
     with_markers = model_with_markers(osim, unscaled, setup.markers, base.with_name(base.name + "_unscaled.osim"))
     generic = dict(zip(pairs, model_marker_distances(osim, with_markers, pairs).tolist(), strict=True))
-    factors = scale_factors(track, static, scaling, generic)
+    factors = scale_factors(track, static, scaling, generic, width=opts.torso_width)
     osim_file = scale_model(osim, with_markers, setup.scaling, factors, base.with_suffix(".osim"), opts.mass_kg)
     with_markers.unlink()
     measured = pair_lengths(track, static, pairs)

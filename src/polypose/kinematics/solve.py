@@ -4,7 +4,10 @@ Scaling: the frames where the person stands straightest and is seen whole (:func
 measurement of the scaling setup (thigh: ``LHip``–``LKnee`` and ``RHip``–``RKnee``, …) its length — the median
 over those frames, left and right averaged — and the measurement's bodies are scaled by that length over the same
 distance on the unscaled model (OpenSim's ``manualScale``, run by its ``ScaleTool``; the markers stay where the
-marker set puts them).
+marker set puts them). One change to the setup (``width=True``, the default of ``polypose kinematics``; off with
+``--no-torso-width``): the torso's width (its z axis) is scaled by the shoulder width (``LShoulder``–``RShoulder``,
+:data:`WIDTH_MEASUREMENTS`), its height and depth by the setup's torso measurement. The setup's one factor for the
+whole torso left the demo's person 0 with shoulders 12.7% (4.5 cm) too wide, 2.9 cm of IK error at the left one.
 
 Inverse kinematics: OpenSim's ``InverseKinematicsSolver`` frame by frame, each marker weighted by its IK task's
 weight times its weight in that frame (1 measured, :data:`~polypose.kinematics.markers.INTERPOLATED_WEIGHT`
@@ -34,6 +37,10 @@ DEFAULT_MASS_KG = 70.0
 # A weak temporal term holds every free rotation near its previous value (this weight per rad² of change; the marker
 # tasks weigh 0.05-2 per m²).
 SMOOTHING_WEIGHT = 7e-5
+# Body → (axis, marker pair): that axis of the body is scaled by the pair's length (the other axes keep the
+# setup's measurement). The torso's z axis points to the right.
+WIDTH_MEASUREMENTS: dict[str, tuple[int, tuple[str, str]]] = {"torso": (2, ("LShoulder", "RShoulder"))}
+Scale = tuple[float, float, float]  # a body's scale factors along its x, y, z axes
 
 
 def opensim_module() -> Any:
@@ -142,18 +149,35 @@ def model_marker_distances(osim: Any, model_file: Path, pairs: list[tuple[str, s
 
 
 def scale_factors(track: MarkerTrack, frames: NDArray[np.int64], setup: list[Measurement],
-                  model_distances: dict[tuple[str, str], float]) -> dict[str, float]:
-    """Body → uniform scale factor: per measurement, the mean over its pairs of (measured length / model length)."""
-    out: dict[str, float] = {}
+                  model_distances: dict[tuple[str, str], float], width: bool = False) -> dict[str, Scale]:
+    """Body → scale factors (x, y, z).
+
+    Per measurement, the mean over its pairs of (measured length / model length), on every axis of its bodies; then,
+    with ``width``, each body of :data:`WIDTH_MEASUREMENTS` has that axis set by its pair's ratio (where both markers
+    are seen). ``model_distances`` must hold every pair of ``setup`` (and of :data:`WIDTH_MEASUREMENTS`).
+    """
+    out: dict[str, Scale] = {}
     for m in setup:
         measured = pair_lengths(track, frames, list(m.pairs))
         model = np.array([model_distances.get(p, np.nan) for p in m.pairs])
         ratio = measured / model
         if not np.isfinite(ratio).any():
             continue  # nothing measures it: the body keeps its size
+        f = float(np.nanmean(ratio))
         for body in m.bodies:
-            out[body] = float(np.nanmean(ratio))
+            out[body] = (f, f, f)
+    for body, (axis, pair) in WIDTH_MEASUREMENTS.items() if width else ():
+        ratio = pair_lengths(track, frames, [pair])[0] / model_distances.get(pair, np.nan)
+        if body in out and np.isfinite(ratio):
+            axes = list(out[body])
+            axes[axis] = float(ratio)
+            out[body] = (axes[0], axes[1], axes[2])
     return out
+
+
+def scaling_pairs(setup: list[Measurement]) -> list[tuple[str, str]]:
+    """Every marker pair the scaling measures: the setup's and :data:`WIDTH_MEASUREMENTS`'."""
+    return sorted({p for m in setup for p in m.pairs} | {pair for _, pair in WIDTH_MEASUREMENTS.values()})
 
 
 def model_with_markers(osim: Any, model_file: Path, markers_file: Path, out: Path) -> Path:
@@ -165,7 +189,7 @@ def model_with_markers(osim: Any, model_file: Path, markers_file: Path, out: Pat
     return out
 
 
-def scale_model(osim: Any, with_markers: Path, scaling_setup: Path, factors: dict[str, float], out_model: Path,
+def scale_model(osim: Any, with_markers: Path, scaling_setup: Path, factors: dict[str, Scale], out_model: Path,
                 mass_kg: float = DEFAULT_MASS_KG) -> Path:
     """``with_markers`` (:func:`model_with_markers`) scaled by ``factors`` (OpenSim's ScaleTool, manual only)."""
     tree = ET.parse(scaling_setup)
@@ -185,7 +209,7 @@ def scale_model(osim: Any, with_markers: Path, scaling_setup: Path, factors: dic
         scale_set.remove(s)
     for body, f in sorted(factors.items()):
         s = ET.SubElement(scale_set, "Scale")
-        ET.SubElement(s, "scales").text = f"{f:.6f} {f:.6f} {f:.6f}"
+        ET.SubElement(s, "scales").text = " ".join(f"{x:.6f}" for x in f)
         ET.SubElement(s, "segment").text = body
         ET.SubElement(s, "apply").text = "true"
     for mf in tool.iter("marker_file"):

@@ -79,7 +79,8 @@ def kinematics_section(people: list[Any]) -> str:
                      f"{100 * s['marker_rms_m_median']:.1f} cm median, {100 * s['marker_rms_m_p95']:.1f} cm p95; "
                      f"scaling frames (where the person stands straightest, seen whole) "
                      f"{html.escape(str(s['static_frames']))}; model {html.escape(o.model)}, {o.mass_kg:g} kg, "
-                     f"temporal term {o.smoothing:g}; files {html.escape(str(k.mot))}, "
+                     f"temporal term {o.smoothing:g}, torso width "
+                     f"{'from the shoulders' if o.torso_width else 'as Pose2Sim'}; files {html.escape(str(k.mot))}, "
                      f"{html.escape(k.osim.name)}, {html.escape(k.errors_csv.name)}</p>")
         parts.append(figure_angles(k).to_html(full_html=False, include_plotlyjs=False))
         rows = "".join(f"<tr><td>{html.escape(a)}–{html.escape(b)}</td><td>{100 * m:.1f}</td><td>{100 * sc:.1f}</td>"
@@ -90,7 +91,8 @@ def kinematics_section(people: list[Any]) -> str:
                      "<th>scaled model cm</th><th>model − reconstruction</th></tr>" + rows + "</table>"
                      "<p>One scale factor per segment for both sides (the model is symmetric): where the "
                      "reconstruction's left and right differ, neither side matches exactly. The pelvis width "
-                     "(LHip–RHip) sets the pelvis scale, so it matches by construction.</p>")
+                     "(LHip–RHip) sets the pelvis scale and, unless --no-torso-width, the shoulder width "
+                     "(LShoulder–RShoulder) the torso's width, so they match by construction.</p>")
     return "\n".join(parts)
 
 
