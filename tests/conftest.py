@@ -13,6 +13,23 @@ NO_SKIPS = "POLYPOSE_NO_SKIPS"
 """Set (to 1) by .ci/run: every input a test needs is there in CI, so any skip is something broken — a failure."""
 
 
+DATA_FIXTURES = {"data_dir"}
+"""Fixtures that read ../shared/data: a test using one (directly or through another fixture) is marked ``data``."""
+NETWORK_FIXTURES = {"pose2sim_demo", "pose2sim_multi", "blazepose_models"}
+"""Fixtures that fetch from the package registry on first use (the demo wheel, the mediapipe wheel's models): a
+test using one is marked ``network``, so that ``pytest -m "not network"`` runs offline on an empty cache."""
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark each test by what it uses (``data``, ``network``), from its fixtures: the markers cannot drift."""
+    for item in items:
+        used = set(getattr(item, "fixturenames", ()))
+        if used & DATA_FIXTURES:
+            item.add_marker(pytest.mark.data)
+        if used & NETWORK_FIXTURES:
+            item.add_marker(pytest.mark.network)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield

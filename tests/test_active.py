@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -163,7 +164,6 @@ def test_training_never_reads_ground_truth_and_resumes(tmp_path, rng):
     assert [r["update"] for r in curve] == [1, 2, 3]
 
 
-@pytest.mark.data
 def test_active_cli_train_then_eval(tmp_path, data_dir):
     from typer.testing import CliRunner
 
@@ -194,3 +194,23 @@ def test_active_cli_train_then_eval(tmp_path, data_dir):
     assert r.exit_code == 0, r.output
     views = json.loads((sim / "active" / "views.json").read_text())
     assert len(views["cameras"]) == 4 and all(2 <= len(v) <= 10 for v in views["cameras"])
+
+
+def test_active_demo_cli(tmp_path, data_dir):
+    """`polypose active demo`: trains a small agent on the simulated dome, writes its policy, curve and the paper's
+    figures, and prints Table 1 for the agent and both baselines."""
+    from typer.testing import CliRunner
+
+    from polypose.cli import app
+
+    r = CliRunner().invoke(app, ["active", "demo", "--out", str(tmp_path), "--updates", "2", "--data", str(data_dir)])
+    assert r.exit_code == 0, r.output
+    for name in ("policy.pt", "curve.png", "curve.json", "fig2_error_vs_cameras.png", "fig3_error_vs_budget.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    rows = {line.split("|")[1].strip(): line for line in r.output.splitlines() if line.startswith("| ")}
+    assert {"actor", "random", "max_azim"} <= set(rows)
+    for m in ("actor", "random", "max_azim"):  # auto: error ± spread (cameras), then the errors at 2..10 cameras
+        cells = [c.strip() for c in rows[m].split("|")[1:-1]]
+        assert cells[1] == "multi" and re.fullmatch(r"[\d.]+ ± [\d.]+ \([\d.]+\)", cells[2]), rows[m]
+        fixed = [float(c) for c in cells[3:]]
+        assert len(fixed) == 9 and fixed[-1] < fixed[0]  # more cameras, smaller error

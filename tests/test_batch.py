@@ -23,31 +23,23 @@ def _env() -> dict[str, str]:
     return {**{k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}, "RAY_USAGE_STATS_ENABLED": "0"}
 
 
-def _sim_session(root: Path, seed: int) -> Path:
+def _sim_session(root: Path, seed: int, data_dir: Path) -> Path:
     from polypose.io.sim_session import write_sim_session
     from polypose.sim import SceneOptions, named_rig, simulate
+    from polypose.sim.scene import default_clip_paths, load_clips
 
-    sim = simulate(named_rig("ring4"), _clips(), SceneOptions(n_people=2, duration_s=2.0, fps=10.0, seed=seed))
+    clips = load_clips(default_clip_paths(data_dir)[:3], 10.0)  # the simulated people move as ../shared/data's mocap
+    sim = simulate(named_rig("ring4"), clips, SceneOptions(n_people=2, duration_s=2.0, fps=10.0, seed=seed))
     return write_sim_session(sim, root, debug_images=False)
 
 
-def _clips():
-    from polypose.datasets import find_data_dir
-    from polypose.sim.scene import default_clip_paths, load_clips
-
-    data = find_data_dir(required=False)
-    if data is None:
-        pytest.skip("../shared/data is absent (the simulated sessions use its mocap clips)")
-    return load_clips(default_clip_paths(data)[:3], 10.0)
-
-
 @pytest.fixture(scope="module")
-def sessions(tmp_path_factory, pose2sim_demo, blazepose_models):
+def sessions(tmp_path_factory, pose2sim_demo, blazepose_models, data_dir):
     """Three simulated sessions, one recorded (the Pose2Sim demo's 4 videos, first 6 frames), one broken."""
     root = tmp_path_factory.mktemp("batch")
-    out = [_sim_session(root / f"sim{s}", s) for s in range(3)]
+    out = [_sim_session(root / f"sim{s}", s, data_dir) for s in range(3)]
     out.append(link_session(pose2sim_demo, root / "demo"))
-    broken = _sim_session(root / "broken", 9)
+    broken = _sim_session(root / "broken", 9, data_dir)
     (broken / "calibration.toml").write_text("[cam_01]\nname = 'x'\nsize = [1, 2\n")  # truncated TOML
     out.append(broken)
     return out

@@ -77,3 +77,56 @@ def test_sim_bad_input_is_one_line_exit_2(tmp_path):
     assert out.returncode == 2 and "unknown rig" in out.stderr and "Traceback" not in out.stderr
     out = run("sim", "--out", str(tmp_path / "s"), "--rig", "ring4", "--people", "12")
     assert out.returncode == 2 and "1-8" in out.stderr
+
+
+def _run_env(*args, **env):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "polypose.cli", *args], capture_output=True, text=True, check=False,
+                          env={**os.environ, **env}, timeout=600)
+
+
+def test_models_lists_each_model_and_its_state(blazepose_models, tmp_path):
+    """`polypose models`: every model with `ok` in the real cache; `missing` and `corrupt` (a file whose sha256 is
+    not the pinned one) where the cache lacks them, with the command that fetches them."""
+    from polypose.detect.models import MODELS
+
+    out = _run_env("models")
+    assert out.returncode == 0, out.stderr
+    for m in MODELS.values():
+        assert m.name in out.stdout
+    assert " ok " in out.stdout and "missing" not in out.stdout and "corrupt" not in out.stdout
+    assert "polypose models --fetch" not in out.stdout
+    first = next(iter(MODELS.values()))
+    (tmp_path / first.name).write_bytes(b"not a model")
+    out = _run_env("models", POLYPOSE_MODEL_DIR=str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("missing") == len(MODELS) - 1 and "corrupt" in out.stdout
+    assert "polypose models --fetch" in out.stdout
+
+
+def test_data_fetch_verifies_the_demo_against_its_manifest(pose2sim_demo, pose2sim_multi, tmp_path):
+    """`polypose data fetch pose2sim-demo` prints each demo's folder, verified; a changed file is named, and the demo
+    extracted again from its wheel."""
+    import shutil
+
+    from polypose.fetch import cache_dir
+
+    out = _run_env("data", "fetch", "pose2sim-demo")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("(verified)") == 2 and str(pose2sim_demo) in out.stdout.replace("\n", "")
+    copy = tmp_path / "cache"
+    shutil.copytree(cache_dir() / "pose2sim_demo", copy / "pose2sim_demo")
+    from polypose.datasets.pose2sim_demo import WHEEL_NAME
+
+    (copy / "wheels").mkdir()
+    shutil.copy(cache_dir() / "wheels" / WHEEL_NAME, copy / "wheels")  # extracted again from it, not downloaded
+    with open(copy / "pose2sim_demo" / "Demo_MultiPerson" / "Config.toml", "a") as f:
+        f.write("\n# changed\n")
+    out = _run_env("data", "fetch", "pose2sim-demo", POLYPOSE_CACHE=str(copy))
+    assert out.returncode == 0, out.stderr
+    assert "Demo_SinglePerson" in out.stdout and out.stdout.count("(verified)") == 1
+    assert "extracted again: 1 file(s) differed from the manifest: Config.toml; verified" in out.stdout
+    assert "# changed" not in (copy / "pose2sim_demo" / "Demo_MultiPerson" / "Config.toml").read_text()
+    out = _run_env("data", "fetch", "no-such-data")
+    assert out.returncode == 2 and "unknown dataset 'no-such-data'" in out.stderr and "pose2sim-demo" in out.stderr

@@ -14,6 +14,7 @@ import tomllib
 from importlib import metadata
 from pathlib import Path
 
+import pytest
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
@@ -83,8 +84,8 @@ def test_no_code_downloads_from_anywhere_but_the_registry():
     assert pip_calls == ["src/polypose/fetch.py"]
 
 
+@pytest.mark.network
 def test_a_downloaded_wheel_with_another_hash_is_refused(tmp_path, monkeypatch):
-    import pytest
 
     from polypose.errors import FileFormatError
     from polypose.fetch import fetch_wheel

@@ -88,3 +88,27 @@ def test_edits_make_the_3d_pose_better(case, tmp_path, user, views, at_most):
     assert r["mpjpe_after_mm"] < at_most * r["mpjpe_before_mm"]
     assert r["mpjpe_propagated_frames_after_mm"] <= r["mpjpe_propagated_frames_before_mm"]
     assert r["propagated_frames"] + r["refused_frames"] >= 80  # the windows between the keyframes
+
+
+def test_eval_edit_cli(case, tmp_path):
+    """`polypose eval edit`: the scripted user through the command line — the JSON report, its edit log (that
+    replays to as many versions), a better 3D pose with two views; a wrong --user or --views is one clear error."""
+    import json
+    import subprocess
+    import sys
+
+    run = [sys.executable, "-m", "polypose.cli", "eval", "edit"]
+    out = subprocess.run([*run, "--views", "cam01,cam03", "--keyframe-every", "50", "--work", str(tmp_path), "--json"],
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["views"] == ["cam01", "cam03"] and r["frames"] == 100 and r["edits_per_100_frames"] <= 2
+    assert r["mpjpe_after_mm"] < r["mpjpe_before_mm"]
+    log = EditLog(tmp_path / r["edit_log"])
+    assert log.version == r["versions"] > 1 and len(log.records()) > 1
+    log.close()
+    for bad, says in ((["--user", "3d"], "--user '3d' is not a scripted user"),
+                      (["--views", "cam03,cam01"], "must name two or more cameras, cam01 first")):
+        out = subprocess.run([*run, *bad, "--work", str(tmp_path / "bad")], capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 2 and says in out.stderr, out.stderr

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import subprocess
 import sys
@@ -157,6 +158,25 @@ def test_rerun_recording(tmp_path, rng):
     assert any(k.startswith("/world/cameras/cam00") for k in rows)
 
 
+def test_view_cli_writes_a_recording(tmp_path, rng):
+    """`polypose view RECON.json --out R.rrd`: the recording holds every person's joints and the cameras."""
+    recon = _recon(rng)
+    write_reconstruction(recon, tmp_path / "r.json")
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    env.pop("DISPLAY", None)
+    out = subprocess.run([sys.executable, "-m", "polypose.cli", "view", str(tmp_path / "r.json"), "--out",
+                          str(tmp_path / "v.rrd")], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0 and "rerun recording" in out.stdout, out.stderr
+    printed = subprocess.run([sys.executable, "-m", "rerun", "rrd", "print", str(tmp_path / "v.rrd")],
+                             capture_output=True, text=True, timeout=120, env={"RERUN_ANALYTICS": "0",
+                                                                                "PATH": "/usr/bin:/bin"})
+    rows: dict[str, int] = {}
+    for m in re.finditer(r"with (\d+) rows .* - (/\S+)", printed.stdout):
+        rows[m.group(2)] = rows.get(m.group(2), 0) + int(m.group(1))
+    assert rows.get("/world/people/4/joints") == 12 and rows.get("/world/people/9/joints") == 8
+    assert {f"/world/cameras/{c.name}" for c in recon.rig} <= set(re.findall(r" - (/\S+)", printed.stdout))
+
+
 def test_export_cli(tmp_path, rng):
     recon = _recon(rng)
     write_reconstruction(recon, tmp_path / "r.json")
@@ -178,7 +198,6 @@ def test_export_cli(tmp_path, rng):
     assert out.returncode == 0 and (tmp_path / "ocv" / "extri.yml").is_file(), out.stderr
 
 
-@pytest.mark.data
 def test_make_demo_leaves_exports_that_read_back(tmp_path, pose2sim_multi, blazepose_models):
     import ezc3d
     from typer.testing import CliRunner

@@ -60,7 +60,6 @@ def test_errors_name_the_file(tmp_path):
         read_calibration(zero_f)
 
 
-@pytest.mark.data
 def test_shelf_both_files_project_alike_and_near_detections(data_dir):
     from polypose.datasets.shelf import IMAGE_SIZE, load_shelf
 
@@ -84,7 +83,6 @@ def test_shelf_both_files_project_alike_and_near_detections(data_dir):
     assert np.median(dists) < 25
 
 
-@pytest.mark.data
 def test_panoptic_ground_truth_lands_in_hd_images(data_dir):
     from polypose.datasets.panoptic import read_panoptic_poses
 
@@ -101,7 +99,6 @@ def test_panoptic_ground_truth_lands_in_hd_images(data_dir):
     assert both.sum() > 20 and (nose_z[both] > ankle_z[both] + 0.5).all()
 
 
-@pytest.mark.data
 def test_pizza_voxelpose_equals_panoptic_rig(data_dir):
     full = read_panoptic_calibration(data_dir / "panoptic" / "calibration_160906.json",
                                      names=["00_03", "00_06", "00_12", "00_13", "00_23"])
@@ -110,7 +107,6 @@ def test_pizza_voxelpose_equals_panoptic_rig(data_dir):
     assert np.nanmax(np.abs(full.project(X) - demo.project(X))) < 0.05
 
 
-@pytest.mark.data
 def test_campus_reads(data_dir):
     rig = read_calibration(data_dir / "campus" / "calibration_voxelpose.json", image_size=(360, 288))
     assert len(rig) == 3 and rig[0].image_size == (360, 288)

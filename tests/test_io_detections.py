@@ -43,7 +43,6 @@ def test_bad_openpose_files(tmp_path):
         read_openpose_folder(tmp_path)
 
 
-@pytest.mark.data
 def test_shelf_candidates_parse_completely(data_dir):
     from polypose.io.detections import read_shelf_candidates
 

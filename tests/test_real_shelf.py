@@ -7,8 +7,6 @@ from polypose import TriangulationOptions, triangulate_rig
 from polypose.metrics import mpjpe, pcp
 from polypose.skeleton import BODY25, SHELF14, convert_joints
 
-pytestmark = pytest.mark.data
-
 
 @pytest.fixture(scope="module")
 def shelf(data_dir):

@@ -65,7 +65,6 @@ def test_missing_asf_names_the_fix(tmp_path):
         read_mocap(tmp_path / "07_01.amc")
 
 
-@pytest.mark.data
 def test_bvh_and_amc_of_01_01_agree(data_dir):
     """The same capture in both formats: legs and pelvis agree exactly; the BVH conversion lost the thorax bone
     (its ``Neck`` OFFSET is 0 where the ASF thorax is 2.065 units long), so its whole upper body sits one thorax
@@ -86,7 +85,6 @@ def test_bvh_and_amc_of_01_01_agree(data_dir):
     np.testing.assert_allclose(thorax, 2.06501 * UNITS_M["cmu"], atol=1e-3)  # ... of the thorax bone's length
 
 
-@pytest.mark.data
 def test_face_offsets_match_panoptic(data_dir):
     """FACE_OFFSETS are the Panoptic band1 medians of the face joints in the torso frame."""
     from polypose.datasets.panoptic import read_panoptic_poses
@@ -108,7 +106,6 @@ def test_face_offsets_match_panoptic(data_dir):
         np.testing.assert_allclose(o, off, atol=0.04, err_msg=name)
 
 
-@pytest.mark.data
 def test_every_shipped_clip_is_a_person(data_dir):
     for path in default_clip_paths(data_dir):
         clip = read_mocap(path)
@@ -132,7 +129,6 @@ def test_resample_is_exact_for_linear_motion():
     np.testing.assert_allclose(out[:, 0, 0], np.arange(26) / 25.0, atol=1e-12)
 
 
-@pytest.mark.data
 def test_scenes_are_seeded_and_keep_people_apart(data_dir):
     clips = load_clips(default_clip_paths(data_dir)[:4], 25.0)
     rig = named_rig("dome31")
@@ -150,7 +146,6 @@ def test_scenes_are_seeded_and_keep_people_apart(data_dir):
     assert np.percentile(feet, 5) > -0.05 and np.median(feet) < 0.2  # standing on the floor
 
 
-@pytest.mark.data
 def test_interacting_pairs_face_each_other(data_dir):
     clips = load_clips(default_clip_paths(data_dir)[:4], 25.0)
     sc = make_scene(named_rig("dome31"), clips, SceneOptions(n_people=2, duration_s=1.0, interaction=True, seed=2))

@@ -129,7 +129,6 @@ def test_drone_viewpoints_look_at_the_centre():
         named_rig("cube9")
 
 
-@pytest.mark.data
 def test_real_rigs(data_dir):
     assert len(named_rig("panoptic").rig) == 31
     assert len(named_rig("panoptic-vga").rig) == 479
@@ -145,7 +144,6 @@ def test_model_json_round_trip_and_bad_file(tmp_path):
         DetectorModel.from_json(tmp_path / "bad.json")
 
 
-@pytest.mark.data
 def test_shipped_model_is_what_the_fit_gives(data_dir):
     from polypose.sim.fit import fit_openpose_shelf
 
@@ -163,7 +161,6 @@ def _close(a, b, rel=1e-3) -> bool:
     return a == b
 
 
-@pytest.mark.data
 def test_simulated_detections_err_like_the_real_ones(data_dir):
     """Simulate OpenPose on Shelf's people with the fitted model, fit again: the same distributions come back."""
     from polypose.sim.fit import FitData, fit_to, shelf_fit_data
@@ -194,7 +191,6 @@ def test_simulated_detections_err_like_the_real_ones(data_dir):
     assert again.confidence_quantiles["visible"][5] == pytest.approx(real.confidence_quantiles["visible"][5], abs=0.02)
 
 
-@pytest.mark.data
 def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
     """A simulated Shelf session through the calibrated pipeline: PCP within a few points of the real Shelf 98.5."""
     runner = CliRunner()
@@ -218,7 +214,6 @@ def test_sim_session_reconstructs_like_real_shelf(tmp_path, data_dir):
     assert 93.5 <= np.mean(scores) <= 100.0, scores  # bench_sim: 93.4 over 5 seeds of 6 s (90-96)
 
 
-@pytest.mark.data
 def test_shipped_blazepose_model_is_what_the_fit_gives(pose2sim_multi, blazepose_models):
     """BlazePose on the Pose2Sim demo against its own reconstruction: residual errors, confidences by visibility."""
     from polypose.sim.fit import fit_blazepose_pose2sim

@@ -120,16 +120,17 @@ DATASETS = ("pose2sim-demo",)
 
 @data_app.command("fetch")
 def data_fetch(name: Annotated[str, typer.Argument(help=f"one of {', '.join(DATASETS)}")]) -> None:
-    """Fetch a dataset into the cache and print where its sessions are."""
+    """Fetch a dataset into the cache and print where its sessions are (a damaged copy is extracted again)."""
     if name not in DATASETS:
-        raise ValueError(f"unknown dataset {name!r}; known: {', '.join(DATASETS)}")
-    from .datasets.pose2sim_demo import DEMOS, demo_dir, verify_demo
+        raise PolyposeError(f"unknown dataset {name!r}", fix=f"choose one of: {', '.join(DATASETS)}")
+    from .datasets.pose2sim_demo import DEMOS, demo_dir, repair_demo
 
     for demo in DEMOS:
         path = demo_dir(demo)
-        bad = verify_demo(demo)
-        state = "verified" if not bad else f"{len(bad)} files differ from the manifest: {bad[:3]}"
-        console.print(f"{demo}: {path} ({state})")
+        bad = repair_demo(demo)
+        state = "verified" if not bad else (f"extracted again: {len(bad)} file(s) differed from the manifest: "
+                                            f"{', '.join(bad[:3])}{' …' if len(bad) > 3 else ''}; verified")
+        console.print(f"{demo}: {path} ({state})", soft_wrap=True)
 
 
 @app.command()

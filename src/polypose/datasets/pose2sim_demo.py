@@ -5,6 +5,7 @@ Taken from the PyPI wheel ``pose2sim==0.10.49`` (BSD-3) into the user cache on f
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 from ..fetch import cache_dir, extract_from_wheel, fetch_wheel, verify_manifest
@@ -46,6 +47,19 @@ def _convert_calibration(target: Path) -> None:
 def verify_demo(demo: str = "Demo_SinglePerson") -> list[str]:
     """Files of the extracted demo whose sha256 no longer matches the manifest (empty list = intact)."""
     return verify_manifest(demo_dir(demo))
+
+
+def repair_demo(demo: str = "Demo_SinglePerson") -> list[str]:
+    """Extract the demo again from its (sha256-checked) wheel if any file differs from the manifest.
+
+    Returns the files that differed (empty: nothing was touched).
+    """
+    bad = verify_demo(demo)
+    if bad:
+        target = demo_dir(demo)
+        shutil.rmtree(target)
+        _extract(demo, target)
+    return bad
 
 
 def demo_calibration(demo: str = "Demo_SinglePerson") -> Path:
