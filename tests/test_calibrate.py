@@ -7,9 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people, intrinsics_only, match_tracks
+from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people
+from polypose.calibrate.placement import intrinsics_only
 from polypose.io.detections import Detections2D
 from polypose.match.appearance import N_BINS, PARTS
+from polypose.match.tracks import match_tracks
 from polypose.metrics import camera_pose_errors
 from polypose.skeleton import COCO17
 from polypose.testing import random_people, random_rig
@@ -62,7 +64,8 @@ def test_body_terms_of_the_calibration(rng):
     """Bones of one person in one frame, one group per bone and person; smoothness only across consecutive frames."""
     from dataclasses import replace
 
-    from polypose.calibrate.from_people import SelfCalibrationOptions, body_terms
+    from polypose.calibrate.from_people import SelfCalibrationOptions
+    from polypose.calibrate.observations import body_terms
 
     T, P, J = 6, 2, len(COCO17)
     keys = np.arange(T * P * J)
@@ -89,7 +92,8 @@ def test_body_terms_of_the_calibration(rng):
 
 def test_number_of_people_given(rng):
     """K given: with appearance and without, as many person clusters as asked, none mixing two true people."""
-    from polypose.calibrate.from_people import SelfCalibrationOptions, match_tracks_geometric
+    from polypose.calibrate.from_people import SelfCalibrationOptions
+    from polypose.match.tracks import match_tracks_geometric
 
     rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
@@ -284,7 +288,7 @@ def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models
 
 
 def test_geometric_track_matching_without_appearance(rng):
-    from polypose.calibrate.from_people import match_tracks_geometric
+    from polypose.match.tracks import match_tracks_geometric
 
     rig, dets = _scene(rng, n_cameras=4, n_people=2, T=60)
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
@@ -301,7 +305,8 @@ def test_geometric_track_matching_without_appearance(rng):
 def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
     """Camera 0's two people exchanged: rematch_tracks restores them from the other cameras (not from camera 0's
     pose, which a wrong match spoils too), and leaves a right matching as it is."""
-    from polypose.calibrate.from_people import SelfCalibrationOptions, _calibrate_matched, rematch_tracks
+    from polypose.calibrate.checks import rematch_tracks
+    from polypose.calibrate.from_people import SelfCalibrationOptions, _calibrate_matched
 
     rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
     right = {(c, 10 * c + k): k for c in range(4) for k in range(3)}
@@ -322,7 +327,7 @@ def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
 def test_labels_made_consistent_over_all_camera_pairs(rng):
     """One camera's people exchanged before any camera is placed: the sum over all camera pairs' epipolar scores
     restores them (relabel_consistently), and a right matching is left as it is."""
-    from polypose.calibrate.from_people import relabel_consistently
+    from polypose.match.tracks import relabel_consistently
 
     rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60)
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
@@ -342,7 +347,7 @@ def test_labels_made_consistent_over_all_camera_pairs(rng):
 def test_geometric_matching_of_many_broken_tracks(rng):
     """Each person's track broken into 6 pieces per camera: (K + 1)^6 = 729 hypotheses exceed the exhaustive budget,
     so the shorter pieces are judged one by one under the best essential matrix; every piece finds its person."""
-    from polypose.calibrate.from_people import match_tracks_geometric
+    from polypose.match.tracks import match_tracks_geometric
 
     rig, dets = _scene(rng, n_cameras=3, n_people=2, T=240, speed_m_s=0.1)  # people stay in view
     ids = dets.track_id.copy()
@@ -363,7 +368,7 @@ def test_self_validation_sets_a_wrong_pair_aside(rng):
     """§3.2: a pair whose rotation no chain through a third camera confirms is not used to place cameras."""
     from scipy.spatial.transform import Rotation
 
-    from polypose.calibrate.from_people import chain_consistency
+    from polypose.calibrate.placement import chain_consistency
     from polypose.geometry.epipolar import RelativePose, RelativePoseStatus
 
     rig = random_rig(rng, n_cameras=5)

@@ -302,13 +302,8 @@ def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys, turned_deg)
 
     from scipy.spatial.transform import Rotation
 
-    from polypose.calibrate.from_people import (
-        CalibrationStatus,
-        SelfCalibration,
-        SelfCalibrationOptions,
-        calibration_status,
-        other_pose_gain,
-    )
+    from polypose.calibrate.checks import calibration_status, other_pose_gain
+    from polypose.calibrate.from_people import CalibrationStatus, SelfCalibration, SelfCalibrationOptions
     from polypose.camera import Rig
     from polypose.cli import _warn_calibration  # what polypose calibrate / reconstruct --calibration auto print
     from polypose.datasets.shelf import read_shelf_calibration, read_shelf_ground_truth

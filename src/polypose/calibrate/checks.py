@@ -1,0 +1,160 @@
+"""Checks of a self-calibrated rig (steps 5-6 of :mod:`polypose.calibrate.from_people`).
+
+Who is who against the cameras found (:func:`rematch_tracks`), each camera against a PnP pose on the other
+cameras' joints (:func:`other_pose_gain`), and the status (:func:`calibration_status`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera import Camera, Rig
+from ..conventions import FloatArray
+from ..geometry import triangulate_rig
+from ..io.detections import Detections2D
+from .observations import observation_grid
+from .placement import ROBUST, pnp, pnp_ransac
+from .types import CalibrationStatus, SelfCalibrationOptions
+
+
+def calibration_status(placed: NDArray[np.bool_], gain: FloatArray, median_error_px: FloatArray,
+                       opts: SelfCalibrationOptions) -> CalibrationStatus:
+    """The status of a placed and adjusted rig, worst first.
+
+    ``POOR_FIT`` when a camera's median reprojection error exceeds ``max_median_error_px`` (or nothing was
+    fitted), ``INCONSISTENT`` when a camera's :func:`other_pose_gain` exceeds ``max_other_pose_gain``,
+    ``PARTIAL`` when some camera was not placed, else ``OK``.
+    """
+    if not (np.nanmax(median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
+        return CalibrationStatus.POOR_FIT
+    if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
+        return CalibrationStatus.INCONSISTENT
+    return CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
+
+
+def other_pose_gain(rig: Rig, obs: FloatArray, max_error_px: float = 12.0) -> FloatArray:
+    """(C,) per camera: how many times more of its observations another pose explains than its own.
+
+    The joints ``obs`` (C, N, 2) are triangulated from the *other* cameras; PnP (RANSAC, then Levenberg-Marquardt;
+    ``max_error_px``) finds the camera's pose on them, and the observations within ``max_error_px`` of those joints
+    are counted under that pose and under the camera's own. A right camera's own pose (from the bundle adjustment
+    of all cameras) explains as many or more; a camera stuck in a wrong minimum of the bundle adjustment fits its
+    observations with joints of its own making (Shelf frames 300-349: camera 0, one actor in view, 125° off at
+    1.2 px) that the other cameras' joints contradict. NaN where fewer than two other cameras or 12 shared joints.
+    """
+    out = np.full(len(rig), np.nan)
+    for c in range(len(rig)):
+        others = [o for o in range(len(rig)) if o != c]
+        if len(others) < 2:
+            break
+        X = triangulate_rig(rig.subset([rig.names[o] for o in others]), obs[others], None, ROBUST).points_3d
+        use = np.isfinite(X).all(-1) & np.isfinite(obs[c]).all(-1)
+        pose = pnp(rig[c], X[use], obs[c, use], max_error_px) if use.sum() >= 12 else None
+        if pose is None:
+            continue
+        there = replace(rig[c], R_cam_from_world=pose[0], t_cam_from_world=pose[1])
+        own, other = (_agreeing(cam, X[use], obs[c, use], max_error_px) for cam in (rig[c], there))
+        out[c] = other / max(own, 1)
+    return out
+
+
+def _agreeing(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) -> int:
+    """How many of the pixels ``x`` (N, 2) lie within ``max_error_px`` of ``cam``'s projection of ``X`` (N, 3)."""
+    with np.errstate(invalid="ignore"):
+        err = np.linalg.norm(cam.project(X) - x, axis=-1)
+        front = cam.world_to_cam(X)[:, 2] > 0
+    return int((front & (err < max_error_px)).sum())
+
+
+def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
+                   min_confidence: float = 0.5, max_error_px: float = 12.0,
+                   placed: NDArray[np.bool_] | None = None, max_exhaustive: int = 24
+                   ) -> dict[tuple[int, int], int]:
+    """Each camera's matched people re-labelled to the labelling that a camera pose explains best.
+
+    For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then ways of giving
+    c's person groups (its tracks, grouped by their current person) to the people are scored by PnP (RANSAC,
+    ``max_error_px``) of c's detections against the people's joints, and the labelling with the most inliers is
+    kept: every way when there are at most ``max_exhaustive``, else steepest ascent from the current labelling
+    over exchanges of two groups' people (or a group given a person c does not hold). Shelf's 301 frames hold 5
+    people: 120 labellings for each camera made the check 14.8 s (0.8 s by the ascent, the same result). c's own
+    pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two other
+    ``placed`` cameras keep their matches.
+    """
+    C = len(dets.camera_names)
+    grid = observation_grid(dets, person_of_track, min_confidence)  # (C, T, K, J, 2)
+    K = grid.shape[2]
+    ok = np.ones(C, bool) if placed is None else np.asarray(placed, bool)
+    out = dict(person_of_track)
+    for c in range(C):
+        others = [o for o in range(C) if o != c and ok[o]]
+        groups = sorted({k for (cam, _), k in person_of_track.items() if cam == c})
+        if len(others) < 2 or not groups:
+            continue
+        X = triangulate_rig(rig.subset([rig.names[o] for o in others]), grid[others], None,
+                            ROBUST).points_3d  # (T, K, J, 3)
+        x = grid[c]  # (T, K, J, 2): c's detections under the current labels
+
+        current = tuple(groups)
+        best, gain = _best_labelling(rig[c], X, x, groups, K, max_error_px, max_exhaustive)
+        if best != current and gain > 0:
+            relabel = dict(zip(groups, best, strict=True))
+            for key, k in person_of_track.items():
+                if key[0] == c:
+                    out[key] = relabel[k]
+    return out
+
+
+def _best_labelling(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], K: int, max_error_px: float,
+                    max_exhaustive: int) -> tuple[tuple[int, ...], int]:
+    """The labelling of :func:`rematch_tracks` for one camera, and its inliers beyond the current labelling's."""
+    score: dict[tuple[int, ...], int] = {}
+
+    def scored(h: tuple[int, ...]) -> int:
+        if h not in score:
+            score[h] = _labelling_inliers(cam, X, x, groups, h, max_error_px)
+        return score[h]
+
+    current = tuple(groups)
+    if math.perm(K, len(groups)) <= max_exhaustive:
+        best = max(itertools.permutations(range(K), len(groups)), key=lambda h: (scored(h), h == current))
+    else:
+        best = current
+        while True:
+            step = max(_exchanges(best, K), key=scored)
+            if scored(step) <= scored(best):
+                break
+            best = step
+    return best, scored(best) - scored(current)
+
+
+def _exchanges(labels: tuple[int, ...], K: int) -> list[tuple[int, ...]]:
+    """The labellings one exchange away: two positions' people swapped, or one position given an unused person."""
+    out = []
+    for i, j in itertools.combinations(range(len(labels)), 2):
+        h = list(labels)
+        h[i], h[j] = h[j], h[i]
+        out.append(tuple(h))
+    for i in range(len(labels)):
+        out += [labels[:i] + (k,) + labels[i + 1:] for k in range(K) if k not in labels]
+    return out
+
+
+def _labelling_inliers(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], labels: tuple[int, ...],
+                       max_error_px: float) -> int:
+    """PnP inliers of ``cam``'s detections ``x`` (T, K, J, 2), group ``groups[i]`` taken as person ``labels[i]``."""
+    pts3, pts2 = [], []
+    for g, k in zip(groups, labels, strict=True):
+        use = np.isfinite(x[:, g]).all(-1) & np.isfinite(X[:, k]).all(-1)
+        pts3.append(X[:, k][use])
+        pts2.append(x[:, g][use])
+    P3, P2 = np.concatenate(pts3), np.concatenate(pts2)
+    if len(P3) < 12:
+        return 0
+    found = pnp_ransac(cam, P3, P2, max_error_px, iterations=500)
+    return len(found[2]) if found is not None else 0

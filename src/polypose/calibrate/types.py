@@ -1,0 +1,173 @@
+"""The options, status and result of a camera self-calibration from people (:mod:`.from_people`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera import Rig
+from ..conventions import FloatArray
+from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult
+from ..geometry.epipolar import RelativePose
+from ..options import check_options
+
+# Field of view across the image's long side assumed when a video's intrinsics are unknown: a middle guess, to be
+# refined (the Pose2Sim demo's cameras: 59.5°, from their focal length of 1681 px; from 65° and from 50° the
+# refinement reaches the same rig there).
+DEFAULT_FOV_DEG = 65.0
+
+
+class CalibrationStatus(IntEnum):
+    """Outcome of :func:`calibrate_from_people`."""
+
+    OK = 0
+    NO_MATCHES = 1  # fewer than 2 cameras share a person
+    NO_PAIR = 2  # no camera pair gave a relative pose
+    PARTIAL = 3  # some cameras could not be placed (their poses are the identity, flagged in ``placed``)
+    POOR_FIT = 4  # a camera's median reprojection error exceeds ``max_median_error_px``: do not trust the rig
+    INCONSISTENT = 5  # the other cameras' joints put a camera elsewhere (``other_pose_gain``): do not trust the rig
+
+
+@dataclass(frozen=True)
+class SelfCalibrationOptions:
+    """Settings of :func:`calibrate_from_people`.
+
+    Attributes
+    ----------
+    min_confidence : float
+        Joints used as correspondences must be this confident in both views.
+    min_track_frames : int
+        Shorter per-camera tracks are ignored for matching.
+    person_height_m : float
+        Stature prior for the metric scale.
+    max_error_px : float
+        Inlier threshold of the essential matrix and PnP.
+    match_error_px : float
+        Inlier threshold when scoring track assignments without appearance: loose, since a detector's joints
+        are ~10 px off (OpenPose on Shelf: 13 px median from the projected ground truth); on Shelf 4 px gave
+        PCP 95.2, 8 px 97.3, 12 px 98.3.
+    bundle : BundleAdjustOptions
+    refine_rounds : int
+        After the first bundle adjustment, rounds of: each detection's left and right joints exchanged where the
+        exchange reprojects better (a detector flips a person seen from behind), observations farther than
+        ``outlier_px`` (or 3x their camera's median) from their reprojection left out, bundle adjustment again.
+    outlier_px : float
+    max_chain_deg : float
+        Self-validation (§3.2): a pair's relative rotation is compared with the chains through each third camera
+        (R_cb R_ac); a pair that no chain confirms within this angle is not used to place cameras.
+    confidence_weights : bool
+        Weight each observation's squared reprojection error by its detection score in the bundle adjustments
+        (Eq. 6's visibility v_ij made the detector's confidence). Off by default, as in the paper: measured
+        against the 0/1 visibility it moves the cameras by 0.03-0.2° and not one way — Shelf 0.64-1.03° instead
+        of 0.66-1.06°, Demo_MultiPerson 0.65-2.45° instead of 0.76-2.56°, but Demo_SinglePerson 0.81-1.86°
+        instead of 0.71-1.68°.
+    n_people : int or None
+        How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    seed_pairs : int
+        Step 3 starts from the pair with the most inliers; while some camera cannot be placed, from the next
+        pairs, up to this many.
+    max_other_pose_gain : float
+        A camera whose observations the joints triangulated by the other cameras explain this many times better
+        from another pose (PnP on them) than from its own makes the status ``INCONSISTENT``
+        (:func:`other_pose_gain`). Measured: on Shelf windows of 50-150 frames (300-449 and 50-frame windows
+        300-600) and both Pose2Sim demos, cameras within 3.4° of the reference 0.95-1.13; the two wrong rigs left
+        (frames 300-349: camera 0 125.8° off at 1.2 px; 450-499: camera 4 28.8° off at 2.7 px) 1.71 and 2.02.
+    relabel : bool
+        After matching, each camera's people are re-labelled where that makes all camera pairs together more
+        epipolar-consistent (:func:`relabel_consistently`, at ``max_error_px``).
+    rematch : bool
+        After the calibration, re-match each camera's tracks to the people the other cameras triangulate
+        (:func:`rematch_tracks`) and calibrate again if that changed the matching; the result with more
+        consistent observations is kept.
+    max_median_error_px : float
+        A camera whose median reprojection error after the bundle adjustment exceeds this makes the status
+        ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.8-6.3 px (the Pose2Sim demos); the second
+        half of Demo_SinglePerson alone (50 frames) converges to a wrong rig (110-124° off) at 12-34 px.
+
+    The bundle adjustments' optional body terms are ``bundle.bone_weight_px_per_m`` (a person's bone keeps one
+    length over the video) and ``bundle.smooth_weight_px_per_m`` (a joint's acceleration between consecutive
+    frames), off by default: measured on Shelf 300-449 and both Pose2Sim demos they move the cameras by at most
+    0.21° (Shelf camera 1: 1.05-1.08° for bone weights 0-1000 and smoothness 0-1000, 1.06° without).
+    """
+
+    min_confidence: float = 0.5
+    min_track_frames: int = 10
+    person_height_m: float = 1.70
+    max_error_px: float = 4.0
+    match_error_px: float = 12.0
+    bundle: BundleAdjustOptions = field(default_factory=BundleAdjustOptions)
+    refine_rounds: int = 2
+    outlier_px: float = 15.0
+    max_chain_deg: float = 5.0
+    confidence_weights: bool = False
+    n_people: int | None = None
+    max_median_error_px: float = 10.0
+    seed_pairs: int = 4
+    max_other_pose_gain: float = 1.2
+    relabel: bool = True
+    rematch: bool = True
+
+    def __post_init__(self) -> None:
+        check_options(self, fractions=("min_confidence",),
+                      positive=("person_height_m", "max_error_px", "match_error_px", "outlier_px", "max_chain_deg",
+                                "max_median_error_px", "max_other_pose_gain"),
+                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "n_people": 1})
+
+
+@dataclass(frozen=True, eq=False)
+class SelfCalibration:
+    """Result of :func:`calibrate_from_people`.
+
+    Attributes
+    ----------
+    rig : Rig
+        The cameras, world z up, metres (scale from the stature prior).
+    status : CalibrationStatus
+    placed : (C,) bool
+    person_of_track : dict
+        (camera index, track id) → person cluster.
+    pairs : dict
+        (a, b) → RelativePose of every camera pair tried.
+    bundle : BundleAdjustResult or None
+        In the frame of the reconstruction before the metric world (its rig holds the placed cameras only).
+    scale_m : float
+        Metres per unit of the first pair's baseline; NaN when the stature prior could not be applied (no
+        ankle, knee, hip, shoulder or eye seen): the rig is then in units of that baseline.
+    observations : (C, N, 2) px
+        The joints the bundle adjustment used (NaN = not seen by that camera), one column per point.
+    point_keys : (N,) int
+        Which (frame, person, joint) each point is: ``np.unravel_index(point_keys, (T, n_people, J))``.
+    n_people : int
+        Number of person clusters.
+    seed_pair : (int, int) or None
+        The camera pair that started the incremental placement.
+    chain_deg : dict
+        (a, b) → the smallest disagreement (degrees) between the pair's rotation and a chain through a third
+        camera (NaN: no chain); pairs over ``max_chain_deg`` were set aside.
+    seconds : dict
+        Wall time of each stage: ``matching`` (who is who across views), ``pairs`` (relative poses and their
+        validation), ``placement`` (incremental PnP), ``bundle`` (first bundle adjustment), ``refine`` (the
+        left/right and outlier rounds), ``world`` (metric scale and floor), ``check`` (:func:`other_pose_gain`)
+        and ``rematch`` (the check of who is who against the cameras found; when it changed the matching, the
+        stages of the calibration redone add to the first's).
+    other_pose_gain : (C,)
+        Per camera, :func:`other_pose_gain` of the final rig (NaN: not placed, or too few shared joints).
+    """
+
+    rig: Rig
+    status: CalibrationStatus
+    placed: NDArray[np.bool_]
+    person_of_track: dict[tuple[int, int], int]
+    pairs: dict[tuple[int, int], RelativePose]
+    bundle: BundleAdjustResult | None
+    scale_m: float
+    observations: FloatArray = field(default_factory=lambda: np.zeros((0, 0, 2)))
+    point_keys: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    n_people: int = 0
+    seed_pair: tuple[int, int] | None = None
+    chain_deg: dict[tuple[int, int], float] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    other_pose_gain: FloatArray = field(default_factory=lambda: np.zeros(0))

@@ -1,0 +1,293 @@
+"""Who is who across uncalibrated views: per-camera tracks matched into people.
+
+Step 1 of the uncalibrated multi-view multi-person paper's §3.1 (:mod:`polypose.calibrate.from_people`).
+
+By appearance (:func:`match_tracks`: constrained clustering of the tracks' part-colour embeddings), by epipolar
+consistency with known intrinsics (:func:`match_tracks_geometric`), then each camera's people re-labelled where
+all camera pairs together agree better (:func:`relabel_consistently`). :func:`correspondences` gives a camera
+pair's 2D-2D joint correspondences under a matching.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ..camera import Camera, Rig
+from ..conventions import FloatArray
+from ..io.detections import Detections2D
+from .constrained import constrained_kmeans
+
+
+def match_tracks(dets: Detections2D, min_track_frames: int = 10, n_people: int | None = None
+                 ) -> dict[tuple[int, int], int]:
+    """Cluster the per-camera tracks of a video session into people by appearance, under §3.1's rules.
+
+    Needs ``dets.appearance``; tracks are the detector's per-camera track ids. K = ``n_people`` if given, else the
+    most long tracks any camera holds at once.
+    """
+    if dets.appearance is None:
+        raise ValueError("matching without geometry needs appearance descriptors (detect with polypose)")
+    keys, feats, views = [], [], []
+    for c in range(len(dets.camera_names)):
+        ids, counts = np.unique(dets.track_id[c][dets.track_id[c] >= 0], return_counts=True)
+        for tid, n in zip(ids, counts, strict=True):
+            if n < min_track_frames:
+                continue
+            sel = dets.track_id[c] == tid
+            desc = dets.appearance[c][sel]  # (n, parts, bins)
+            with np.errstate(invalid="ignore"):
+                mean = np.nanmean(np.where(np.isfinite(desc), desc, np.nan), axis=0)
+            feats.append(np.sqrt(np.nan_to_num(mean, nan=0.0)).ravel())  # Hellinger embedding
+            keys.append((c, int(tid)))
+            views.append(c)
+    if not keys:
+        return {}
+    x, view = np.array(feats), np.array(views)
+    seeds = _seeds(dets, keys, x, n_people)
+    # once per video and tens of tracks: the exact integer programme costs milliseconds (bench-calibrate: the
+    # per-view Hungarian + dissolving is up to 30% worse when people are seen in few views)
+    labels, centres = constrained_kmeans(x, view, seeds, exact=True)
+    frames_of = {k: set(np.nonzero((dets.track_id[k[0]] == k[1]).any(-1))[0].tolist()) for k in keys}
+    # Rule 3 holds per time-freeze: a track that was left out because its camera already gave the person a
+    # track may still be that person later (a detector track that broke and restarted). It joins the nearest
+    # person whose tracks in its camera never overlap it in time, if it is as close as that person's members.
+    for i in np.nonzero(labels < 0)[0]:
+        d = np.linalg.norm(centres - x[i], axis=-1)
+        for k in np.argsort(d):
+            members = np.nonzero(labels == k)[0]
+            if not len(members):
+                continue
+            spread = max((np.linalg.norm(x[m] - centres[k]) for m in members), default=0.0)
+            clash = any(view[m] == view[i] and frames_of[keys[m]] & frames_of[keys[i]] for m in members)
+            if not clash and d[k] <= 1.5 * spread + 1e-9:
+                labels[i] = k
+                break
+    return {k: int(lab) for k, lab in zip(keys, labels, strict=True) if lab >= 0}
+
+
+def _seeds(dets: Detections2D, keys: list[tuple[int, int]], x: FloatArray, n_people: int | None = None
+           ) -> FloatArray:
+    """K initial centres: the tracks of the frame and camera that see the most (long-tracked) people at once.
+
+    With ``n_people``: the longest of those if there are more; if fewer, the tracks farthest from the centres so
+    far are added (farthest-point seeding).
+    """
+    index = {k: i for i, k in enumerate(keys)}
+    best: list[int] = []
+    for c in range(len(dets.camera_names)):
+        for t in range(dets.track_id.shape[1]):
+            here = [index[(c, int(tid))] for tid in dets.track_id[c, t] if (c, int(tid)) in index]
+            if len(here) > len(best):
+                best = here
+    best = best or [0]
+    if n_people is None:
+        return x[best]
+    length = {i: int((dets.track_id[k[0]] == k[1]).sum()) for k, i in index.items()}
+    best = sorted(best, key=lambda i: -length[i])[:n_people]
+    while len(best) < min(n_people, len(x)):
+        d = np.min(np.linalg.norm(x[:, None] - x[best][None], axis=-1), axis=1)
+        d[best] = -1.0
+        best.append(int(np.argmax(d)))
+    return x[best]
+
+
+def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames: int = 30,
+                           min_confidence: float = 0.5, max_error_px: float = 4.0, max_hypotheses: int = 300,
+                           n_people: int | None = None) -> dict[tuple[int, int], int]:
+    """Match per-camera tracks to a reference camera's tracks by epipolar consistency (no appearance needed).
+
+    The reference is the camera whose K longest tracks cover the most frames (K = ``n_people`` if given, else the
+    typical number of people tracked at once). For every other camera, each of its n longest tracks goes to one
+    reference track or to none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and
+    the hypothesis whose pooled joint correspondences fit one essential matrix with the most inliers wins
+    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``). The camera's shorter tracks are then
+    added one at a time, longest first: for each reference track (not overlapping in time with the tracks already
+    given to it), one essential matrix is fitted to the pooled correspondences plus the candidate's, and the
+    candidate joins the reference track whose correspondences that matrix accepts best (inliers minus outliers, if
+    positive): K fits per track instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long
+    tracks per camera and 5 people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best
+    hypothesis' own essential matrix failed: fitted on a few seconds of two people it is not the rig's, and later
+    pieces disagree with it.)
+    """
+    C = len(dets.camera_names)
+    long_tracks = []
+    for c in range(C):
+        ids, n = np.unique(dets.track_id[c][dets.track_id[c] >= 0], return_counts=True)
+        long_tracks.append([int(i) for i, m in sorted(zip(ids, n, strict=True), key=lambda v: -v[1])
+                            if m >= min_track_frames])
+    frames = {(c, tid): (dets.track_id[c] == tid).any(-1) for c in range(C) for tid in long_tracks[c]}
+    simultaneous = [int(np.max(np.sum([frames[(c, tid)] for tid in long_tracks[c]], axis=0)))
+                    if long_tracks[c] else 0 for c in range(C)]
+    K = n_people if n_people is not None else max(int(np.median(simultaneous)), 1)
+    ref = int(np.argmax([sum(frames[(c, tid)].sum() for tid in long_tracks[c][:K]) for c in range(C)]))
+    refs = long_tracks[ref][:K]
+    out = {(ref, tid): k for k, tid in enumerate(refs)}
+    for c in range(C):
+        if c == ref or not long_tracks[c]:
+            continue
+        n_head = max(1, int(np.floor(np.log(max_hypotheses) / np.log(len(refs) + 1) + 1e-9)))
+        head, tail = long_tracks[c][:n_head], long_tracks[c][n_head:]
+        best, best_score = None, -1
+        for hyp in itertools.product(range(-1, len(refs)), repeat=len(head)):
+            if all(h < 0 for h in hyp) or _overlapping(hyp, head, c, frames):
+                continue
+            mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
+                       **{(c, tid): h for tid, h in zip(head, hyp, strict=True) if h >= 0}}
+            xa, xb = correspondences(dets, mapping, ref, c, min_confidence)
+            score = _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
+            if score > best_score:
+                best, best_score = hyp, score
+        if best is None:
+            continue
+        mine = {tid: h for tid, h in zip(head, best, strict=True) if h >= 0}
+        base = {(ref, tid): k for k, tid in enumerate(refs)}
+        for tid in tail:  # greedy, longest first: the reference track its correspondences agree with best
+            agreement = {}
+            pooled = {**base, **{(c, o): h for o, h in mine.items()}}
+            xa, xb = correspondences(dets, pooled, ref, c, min_confidence)
+            for k in range(len(refs)):
+                if any(h == k and (frames[(c, o)] & frames[(c, tid)]).any() for o, h in mine.items()):
+                    continue
+                ya, yb = correspondences(dets, {(ref, refs[k]): 0, (c, tid): 0}, ref, c, min_confidence)
+                if not len(ya):
+                    continue
+                inl = _epipolar_inliers(np.concatenate([xa, ya]), np.concatenate([xb, yb]), intrinsics[ref],
+                                        intrinsics[c], max_error_px)
+                if inl is not None:  # the candidate's own rows, judged by the essential matrix of all of them
+                    agreement[k] = 2 * int(inl[len(xa):].sum()) - len(ya)
+            k_best = max(agreement, key=lambda k: agreement[k], default=None)
+            if k_best is not None and agreement[k_best] > 0:
+                mine[tid] = k_best
+        out.update({(c, tid): h for tid, h in mine.items()})
+    return out
+
+
+def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],
+                         min_confidence: float = 0.5, max_error_px: float = 4.0, max_rounds: int = 20
+                         ) -> dict[tuple[int, int], int]:
+    """Who is who, judged by every camera pair at once: each camera's people re-labelled by steepest ascent.
+
+    Matching each camera to one reference camera judges it by one pair; two people moving alike can fit that
+    pair's essential matrix exchanged (Shelf frames 375-449: camera 4's two actors exchanged). Here the objective
+    is the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
+    correspondences (``max_error_px``: strict, since with a loose threshold a freely fitted matrix accepts wrong
+    pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one). A move
+    exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
+    cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
+    """
+    C = len(dets.camera_names)
+    labels = sorted(set(person_of_track.values()))
+    if len(labels) < 2 or len({c for c, _ in person_of_track}) < 2:
+        return dict(person_of_track)
+    K = max(labels) + 1
+    blocks = {(a, b): _label_blocks(dets, person_of_track, a, b, min_confidence)
+              for a in range(C) for b in range(a + 1, C)}
+    sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
+
+    memo: dict[tuple[int, int, frozenset[tuple[int, int]]], int] = {}
+
+    def pair_score(a: int, b: int, sa: NDArray[np.int64], sb: NDArray[np.int64]) -> int:
+        used = frozenset(k for k in blocks[(a, b)] if sa[k[0]] == sb[k[1]])
+        if (a, b, used) not in memo:  # a move elsewhere leaves this pair's correspondences as they were
+            xa = np.concatenate([blocks[(a, b)][k][0] for k in used] or [np.zeros((0, 2))])
+            xb = np.concatenate([blocks[(a, b)][k][1] for k in used] or [np.zeros((0, 2))])
+            memo[(a, b, used)] = _epipolar_score(xa, xb, intrinsics[a], intrinsics[b], max_error_px) if used else 0
+        return memo[(a, b, used)]
+
+    def camera_score(c: int, s: NDArray[np.int64]) -> int:
+        return sum(pair_score(min(c, d), max(c, d), *((s, sigma[d]) if c < d else (sigma[d], s)))
+                   for d in range(C) if d != c)
+
+    own = [sorted({k for (cam, _), k in person_of_track.items() if cam == c}) for c in range(C)]
+    current = [camera_score(c, sigma[c]) for c in range(C)]
+    for _ in range(max_rounds):
+        best_gain, best_move = 0, None
+        for c in range(C):
+            for i, j in itertools.combinations(range(K), 2):
+                if i not in own[c] and j not in own[c]:
+                    continue
+                s = sigma[c].copy()
+                s[[i, j]] = s[[j, i]]
+                gain = camera_score(c, s) - current[c]
+                if gain > best_gain:
+                    best_gain, best_move = gain, (c, s)
+        if best_move is None:
+            break
+        c, s = best_move
+        sigma[c] = s
+        current = [camera_score(c, sigma[c]) for c in range(C)]
+    return {key: int(sigma[key[0], k]) for key, k in person_of_track.items()}
+
+
+def _label_blocks(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
+                  min_conf: float) -> dict[tuple[int, int], tuple[FloatArray, FloatArray]]:
+    """(person in a, person in b) → pixels (M, 2) in a and b of confident joints seen in the same frame."""
+    out: dict[tuple[int, int], tuple[list[FloatArray], list[FloatArray]]] = {}
+    for ka, kb, xa, xb in joint_pairs(dets, person_of_track, a, b, min_conf):
+        rows = out.setdefault((ka, kb), ([], []))
+        rows[0].append(xa)
+        rows[1].append(xb)
+    return {k: (np.concatenate(xa), np.concatenate(xb)) for k, (xa, xb) in out.items()}
+
+
+def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[tuple[int, int], NDArray[np.bool_]]
+                 ) -> bool:
+    for i in range(len(tracks)):
+        for j in range(i + 1, len(tracks)):
+            if hyp[i] >= 0 and hyp[i] == hyp[j] and (frames[(c, tracks[i])] & frames[(c, tracks[j])]).any():
+                return True
+    return False
+
+
+def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
+                      ) -> NDArray[np.bool_] | None:
+    """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose)."""
+    if len(xa) < 8:
+        return None
+    na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
+    nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
+    cv2.setRNGSeed(0)
+    E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999,
+                                   threshold=max_error_px / float(cam_b.K[0, 0]), maxIters=300)
+    return None if E is None else mask.ravel() > 0
+
+
+def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
+    """Inliers minus outliers of the best essential matrix: a wrong assignment adds more outliers than inliers."""
+    inl = _epipolar_inliers(xa, xb, cam_a, cam_b, max_error_px)
+    if inl is None:
+        return -len(xa) if len(xa) < 8 else 0
+    return 2 * int(inl.sum()) - len(xa)
+
+
+def joint_pairs(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int, min_conf: float
+                 ) -> Iterator[tuple[int, int, FloatArray, FloatArray]]:
+    """Every pair of matched detections in cameras a and b of one frame, in frame order.
+
+    Yields (person in a, person in b, pixels (M, 2) in a, pixels (M, 2) in b) of the joints confident in both.
+    """
+    for t in range(dets.confidence.shape[1]):
+        for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
+            ka = person_of_track.get((a, int(dets.track_id[a, t, pa])))
+            if ka is None:
+                continue
+            for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
+                kb = person_of_track.get((b, int(dets.track_id[b, t, pb])))
+                if kb is None:
+                    continue
+                ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
+                yield ka, kb, dets.keypoints[a, t, pa, ok], dets.keypoints[b, t, pb, ok]
+
+
+def correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
+                     min_conf: float) -> tuple[FloatArray, FloatArray]:
+    """Pixels (M, 2) in a and b of the same person's same joint in the same frame."""
+    pairs = [(xa, xb) for ka, kb, xa, xb in joint_pairs(dets, person_of_track, a, b, min_conf) if ka == kb]
+    if not pairs:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
