@@ -294,18 +294,18 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
 
 
 @pytest.mark.parametrize("turned_deg", [10.0, 30.0, 120.0])
-def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys, turned_deg):
+def test_a_camera_the_others_contradict_is_flagged(data_dir, turned_deg):
     """The real Shelf rig with camera 2 turned about its centre, observing the ground truth's people as the true
     camera does (1 px noise): the joints the other cameras triangulate put camera 2 elsewhere, so its
-    other_pose_gain is high, the other cameras' stay near 1, the status is INCONSISTENT and the CLI names it."""
+    other_pose_gain is high, the other cameras' stay near 1, the status is INCONSISTENT and the warning names it."""
     from dataclasses import replace
 
     from scipy.spatial.transform import Rotation
 
     from polypose.calibrate.checks import calibration_status, other_pose_gain
     from polypose.calibrate.from_people import CalibrationStatus, SelfCalibration, SelfCalibrationOptions
+    from polypose.calibrate.session import calibration_warnings  # what polypose calibrate and the others print
     from polypose.camera import Rig
-    from polypose.cli import _warn_calibration  # what polypose calibrate / reconstruct --calibration auto print
     from polypose.datasets.shelf import read_shelf_calibration, read_shelf_ground_truth
 
     root = data_dir / "shelf"
@@ -330,7 +330,6 @@ def test_a_camera_the_others_contradict_is_flagged(data_dir, capsys, turned_deg)
     assert (gain > opts.max_other_pose_gain).sum() == 1
     status = calibration_status(np.ones(5, bool), gain, np.ones(5), opts)
     assert status == CalibrationStatus.INCONSISTENT
-    capsys.readouterr()
-    _warn_calibration(SelfCalibration(turned, status, np.ones(5, bool), {}, {}, None, 1.0, other_pose_gain=gain))
-    said = " ".join(capsys.readouterr().err.split())
-    assert "warning" in said and f"put {rig.names[2]} ({gain[2]:.1f}x) elsewhere" in said
+    said = calibration_warnings(SelfCalibration(turned, status, np.ones(5, bool), {}, {}, None, 1.0,
+                                                other_pose_gain=gain))
+    assert len(said) == 1 and f"put {rig.names[2]} ({gain[2]:.1f}x) elsewhere" in said[0]

@@ -193,8 +193,8 @@ def _run_step(step: str, root: Path, kind: str, options: BatchOptions, recon: An
 
 
 def _calibrate(root: Path, options: BatchOptions) -> None:
-    from .calibrate.from_people import calibrate_from_people
-    from .detect import BlazePoseOptions, detect_session
+    from .calibrate.session import calibrate_session
+    from .detect import BlazePoseOptions
     from .io.calibration import read_calibration, write_toml_calibration
     from .io.video import FrameRange, open_session
 
@@ -202,9 +202,9 @@ def _calibrate(root: Path, options: BatchOptions) -> None:
     if session.calibration is None:
         raise PolyposeError(f"{root}: calibration from the people needs the cameras' intrinsics; put a "
                             "calibration file (its extrinsics are ignored) in the session")
-    dets = detect_session(session, FrameRange.parse(options.frames),
-                          BlazePoseOptions(detect_interval=options.detect_interval)).to_detections2d()
-    cal = calibrate_from_people(dets, read_calibration(session.calibration))
+    cal, _ = calibrate_session(session, read_calibration(session.calibration),
+                               detect_options=BlazePoseOptions(detect_interval=options.detect_interval),
+                               frames=FrameRange.parse(options.frames))
     write_toml_calibration(cal.rig, root / "calibration_from_people.toml")
 
 

@@ -69,6 +69,21 @@ class Reconstruction:
             if np.shape(getattr(self, name)) != (T, P, J):
                 raise ValueError(f"{name}: expected shape {(T, P, J)}, got {np.shape(getattr(self, name))}")
 
+    def summary(self) -> str:
+        """One line: the people and frames (stills: the people in each) and the median reprojection error.
+
+        The median is over the triangulated joints.
+        """
+        tri = self.status == JointStatus.TRIANGULATED
+        med = float(np.nanmedian(self.reproj_error_px[tri])) if tri.any() else float("nan")
+        if self.provenance.get("stills"):
+            T = len(self.frames)
+            counts = ", ".join(str(int(n)) for n in self.present.sum(axis=1)[:20]) + (", ..." if T > 20 else "")
+            return f"{T} still{'s' if T != 1 else ''}, people in each: {counts}; median reprojection {med:.1f} px"
+        each = ", ".join(f"#{tid}: {int(self.present[:, p].sum())}" for p, tid in enumerate(self.person_ids))
+        return (f"{len(self.person_ids)} people over {len(self.frames)} frames (frames per person {each}); "
+                f"median reprojection {med:.1f} px")
+
     @property
     def present(self) -> NDArray[np.bool_]:
         """(T, P) person has at least one triangulated (or, edited / monocular, estimated) joint in the frame."""

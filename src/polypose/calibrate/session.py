@@ -1,0 +1,105 @@
+"""A recorded session's cameras calibrated from its people.
+
+Detection, :func:`~.from_people.calibrate_from_people`, what went wrong said in words, and the figures against a
+reference calibration: what ``polypose calibrate``, ``polypose reconstruct --calibration auto``, ``polypose demo``
+and the batch's ``calibrate`` step share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..camera import Rig
+from ..io.detections import Detections2D
+from .from_people import calibrate_from_people
+from .types import CalibrationStatus, SelfCalibration, SelfCalibrationOptions
+
+if TYPE_CHECKING:
+    from ..detect.blazepose import BlazePoseOptions
+    from ..io.video import FrameRange, Session
+
+__all__ = ["calibrate_session", "calibration_summary", "calibration_warnings", "starting_intrinsics"]
+
+
+def calibrate_session(session: Session, intrinsics: Rig, options: SelfCalibrationOptions | None = None,
+                      detect_options: BlazePoseOptions | None = None, frames: FrameRange | None = None,
+                      workers: int = 1, progress: Callable[[str, int, int], None] | None = None
+                      ) -> tuple[SelfCalibration, Detections2D]:
+    """Detect everyone in ``session`` (the detections cache is used) and calibrate ``intrinsics``' cameras from them.
+
+    ``intrinsics``: the cameras' intrinsics (their poses are ignored). Returns the calibration and the detections
+    it used (for its report).
+    """
+    from ..detect import detect_session
+
+    dets = detect_session(session, frames, detect_options, workers=workers, progress=progress).to_detections2d()
+    return calibrate_from_people(dets, intrinsics, options), dets
+
+
+def starting_intrinsics(session: Session, intrinsics: Path | None = None, focal_px: float | None = None,
+                        fov_deg: float | None = None) -> tuple[Rig, bool]:
+    """The intrinsics a calibration of ``session`` starts from, and whether they were guessed.
+
+    From the file ``intrinsics``, else the session's calibration file (its extrinsics are ignored either way);
+    guessed (:func:`~.from_people.default_intrinsics`: principal point at the centre, no distortion) when
+    ``focal_px`` or ``fov_deg`` is given or there is no file, with ``fov_deg`` defaulting to
+    :data:`~.types.DEFAULT_FOV_DEG`.
+    """
+    from ..io.calibration import read_calibration
+    from .from_people import default_intrinsics
+    from .types import DEFAULT_FOV_DEG
+
+    source = intrinsics or session.calibration
+    if focal_px is not None or fov_deg is not None or source is None:
+        rig = default_intrinsics(session.camera_names, [s.image_size for s in session.sources], focal_px,
+                                 fov_deg if fov_deg is not None else DEFAULT_FOV_DEG)
+        return rig, True
+    return read_calibration(source), False
+
+
+def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions | None = None) -> list[str]:
+    """What a user must know about ``cal`` before trusting it, one sentence each (empty: nothing to say).
+
+    A poor fit (``POOR_FIT``), no metric scale (no body chain seen), a camera the others put elsewhere
+    (``INCONSISTENT``, :func:`~.checks.other_pose_gain` over ``options.max_other_pose_gain``).
+    """
+    opts = options or SelfCalibrationOptions()
+    out = []
+    if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
+        errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
+        out.append(f"the calibrated cameras reproject the people poorly (median {errors} px): the rig is likely "
+                   "wrong; calibrate from more frames, with the people walking through the whole capture volume")
+    if cal.bundle is not None and not np.isfinite(cal.scale_m):
+        out.append("no ankle, knee, hip, shoulder or eye chain was seen: the calibration is not metric (its unit is "
+                   "the first camera pair's baseline)")
+    if cal.status == CalibrationStatus.INCONSISTENT:
+        names = ", ".join(f"{cam.name} ({g:.1f}x)" for cam, g in zip(cal.rig, cal.other_pose_gain, strict=True)
+                          if g > opts.max_other_pose_gain)
+        out.append(f"the other cameras' joints put {names} elsewhere (that pose explains more of its observations "
+                   "than its own): the rig is likely wrong; calibrate from more frames, with the people walking "
+                   "through the whole capture volume")
+    return out
+
+
+def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> dict[str, Any]:
+    """The figures of ``cal`` as JSON-ready values.
+
+    ``status``; ``median_reprojection_px`` per placed camera (when the bundle adjustment ran); ``focal_px`` per
+    camera; ``cameras``: per camera its ``rotation_error_deg`` and ``center_error_m`` from ``reference`` after one
+    similarity (empty without a reference or with fewer than 3 cameras placed).
+    """
+    from ..metrics import camera_pose_errors
+
+    doc: dict[str, Any] = {"status": cal.status.name, "cameras": {}}
+    if cal.bundle is not None:
+        doc["median_reprojection_px"] = [round(float(v), 2) for v in cal.bundle.median_error_px]
+    doc["focal_px"] = {c.name: round(float(c.K[0, 0]), 1) for c in cal.rig}
+    if reference is not None and cal.placed.sum() >= 3:
+        err = camera_pose_errors(cal.rig, reference.subset(cal.rig.names))
+        doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
+                          for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+    return doc

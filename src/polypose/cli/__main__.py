@@ -1,0 +1,5 @@
+"""``python -m polypose.cli``."""
+
+from . import main
+
+main()
