@@ -15,8 +15,9 @@ NO_SKIPS = "POLYPOSE_NO_SKIPS"
 
 DATA_FIXTURES = {"data_dir"}
 """Fixtures that read ../shared/data: a test using one (directly or through another fixture) is marked ``data``."""
-NETWORK_FIXTURES = {"pose2sim_demo", "pose2sim_multi", "blazepose_models"}
-"""Fixtures that fetch from the package registry on first use (the demo wheel, the mediapipe wheel's models): a
+NETWORK_FIXTURES = {"pose2sim_demo", "pose2sim_multi", "blazepose_models", "opensim_setup"}
+"""Fixtures that fetch from the package registry on first use (the pose2sim wheel's demo and OpenSim setup, the
+mediapipe wheel's models): a
 test using one is marked ``network``, so that ``pytest -m "not network"`` runs offline on an empty cache."""
 
 
@@ -82,6 +83,18 @@ def link_session(demo: Path, root: Path, cameras=("cam01", "cam02", "cam03", "ca
     if calibration:
         shutil.copy(demo / "calibration.toml", root / "calibration.toml")
     return root
+
+
+@pytest.fixture(scope="session")
+def opensim_setup() -> Path:
+    """Pose2Sim's OpenSim model and setup files, extracted from the pose2sim wheel on PyPI on first use."""
+    from polypose.errors import MissingInputError
+    from polypose.kinematics.setup import setup_dir
+
+    try:
+        return setup_dir()
+    except MissingInputError as exc:  # not fetchable here; a wheel with a wrong sha256 fails the tests instead
+        pytest.skip(f"pose2sim wheel unavailable: {exc}")
 
 
 @pytest.fixture(scope="session")

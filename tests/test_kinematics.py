@@ -147,11 +147,11 @@ def test_a_skeleton_without_a_marker_set_is_one_clear_error():
         skeleton_setup("SHELF14")
 
 
-def test_the_setup_files_match_their_manifest():
-    from polypose.kinematics.setup import setup_dir, verify_setup
+def test_the_setup_files_match_their_manifest(opensim_setup):
+    from polypose.kinematics.setup import verify_setup
 
     assert verify_setup() == []
-    assert (setup_dir() / "Model_Pose2Sim_simple.osim").is_file()
+    assert (opensim_setup / "Model_Pose2Sim_simple.osim").is_file()
 
 
 def test_the_report_shows_the_angles(kinematics, tmp_path):
