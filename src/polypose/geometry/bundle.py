@@ -108,6 +108,165 @@ def _project(rvec: FloatArray, t: FloatArray, K: FloatArray, dist: FloatArray, f
                      focal_scale * K[1, 1] * xy[:, 1] + K[1, 2]], -1)
 
 
+class _Problem:
+    """One bundle adjustment's unknowns and residuals.
+
+    The layout of the parameter vector (the free cameras' rotation vectors, translations and log focal scales, the
+    held cameras' focal scales, then the points), the reprojection, bone and smoothness residuals, the gauge
+    term, and the Jacobian's sparsity.
+    """
+
+    def __init__(self, rig: Rig, X0: FloatArray, obs: FloatArray, opts: BundleAdjustOptions,
+                 bones: ArrayLike | None, bone_groups: ArrayLike | None, smooth: ArrayLike | None):
+        self.rig, self.X0, self.obs, self.opts = rig, X0, obs, opts
+        seen = np.isfinite(obs).all(-1)
+        # An observation of a point that starts at or behind its camera has no finite reprojection: leave it out
+        # (the point is then adjusted from its other views, or dropped with fewer than two).
+        with np.errstate(invalid="ignore"):
+            depth = np.stack([cam.world_to_cam(np.nan_to_num(X0))[:, 2] for cam in rig]) if len(X0) else seen * 0.0
+        seen &= depth > 1e-6
+        use_pt = np.isfinite(X0).all(-1) & (seen.sum(0) >= 2)
+        self.cam_idx, self.pt_idx = np.nonzero(seen & use_pt[None])
+        self.pts = np.nonzero(use_pt)[0]
+        remap = np.full(len(X0), -1)
+        remap[self.pts] = np.arange(len(self.pts))
+        self.pt_local = remap[self.pt_idx]
+        self.C, self.N = len(rig), len(self.pts)
+        self.per_cam = 7 if opts.refine_focal else 6
+        self.free = [c for c in range(self.C) if not (opts.fix_first_camera and c == 0)]
+        self.slot = {c: i for i, c in enumerate(self.free)}
+        # cameras whose pose is held keep a focal scale of their own when focal lengths are refined
+        self.held = ({c: i for i, c in enumerate(c for c in range(self.C) if c not in self.slot)}
+                     if opts.refine_focal else {})
+        self.n_cam = len(self.free) * self.per_cam + len(self.held)
+        self.B = np.zeros((0, 2), np.int64)
+        self.G = np.zeros(0, np.int64)
+        if bones is not None and opts.bone_weight_px_per_m > 0:
+            b = np.asarray(bones, np.int64).reshape(-1, 2)
+            g = np.asarray(bone_groups if bone_groups is not None else np.zeros(len(b)), np.int64)
+            keep = use_pt[b].all(-1)
+            self.B, self.G = remap[b[keep]], g[keep]
+        self.lengths = np.zeros(self.G.max() + 1 if len(self.G) else 0)
+        self.S = np.zeros((0, 3), np.int64)
+        if smooth is not None and opts.smooth_weight_px_per_m > 0:
+            s3 = np.asarray(smooth, np.int64).reshape(-1, 3)
+            self.S = remap[s3[use_pt[s3].all(-1)]]
+        # Shrinking the whole scene towards the fixed camera costs no reprojection error but shrinks every bone
+        # and acceleration: with body terms the scale is no longer a free gauge the solver leaves alone, it
+        # collapses it (a smoothed synthetic path: 200 evaluations, not converged). So with them, one more
+        # residual holds the rig's spread (RMS distance of the camera centres from their mean) at the start's.
+        gauge = bool(len(self.B) or len(self.S)) and self.C >= 2
+        self.spread0 = self.spread(self.unpack(self.pack())[0]) if gauge else 1.0
+        self.gauge = gauge and self.spread0 > 1e-9  # cameras at one point: no scale to hold
+        self.gauge_weight = 1e3 * np.sqrt(len(self.cam_idx))  # px: 1% of the spread costs 10 px on every observation
+
+    @property
+    def body_terms(self) -> bool:
+        return bool(len(self.B) or len(self.S))
+
+    def pack(self) -> FloatArray:
+        cams = []
+        for c in self.free:
+            cam = self.rig[c]
+            p = [*Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), *cam.t_cam_from_world]
+            cams += p + ([0.0] if self.opts.refine_focal else [])  # log focal scale: the focal stays > 0
+        return np.concatenate([np.asarray(cams, float), np.zeros(len(self.held)), self.X0[self.pts].ravel()])
+
+    def unpack(self, x: FloatArray) -> tuple[list[tuple[FloatArray, FloatArray, float]], FloatArray]:
+        params = []
+        per_cam, refine = self.per_cam, self.opts.refine_focal
+        for c in range(self.C):
+            if c in self.slot:
+                q = x[self.slot[c] * per_cam:(self.slot[c] + 1) * per_cam]
+                params.append((q[:3], q[3:6], float(np.exp(np.clip(q[6], -5, 5))) if refine else 1.0))
+            else:
+                cam = self.rig[c]
+                s = (float(np.exp(np.clip(x[len(self.free) * per_cam + self.held[c]], -5, 5)))
+                     if c in self.held else 1.0)
+                params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, s))
+        return params, x[self.n_cam:].reshape(self.N, 3)
+
+    def smooth_residuals(self, X: FloatArray) -> FloatArray:
+        S = self.S
+        return self.opts.smooth_weight_px_per_m * (X[S[:, 0]] - 2 * X[S[:, 1]] + X[S[:, 2]]).ravel()
+
+    def bone_residuals(self, X: FloatArray) -> FloatArray:
+        d = np.linalg.norm(X[self.B[:, 0]] - X[self.B[:, 1]], axis=-1)
+        return self.opts.bone_weight_px_per_m * (d - self.lengths[self.G])
+
+    def group_medians(self, X: FloatArray) -> FloatArray:
+        d = np.linalg.norm(X[self.B[:, 0]] - X[self.B[:, 1]], axis=-1)
+        out = np.zeros(len(self.lengths))
+        for k in np.unique(self.G):
+            out[k] = np.median(d[k == self.G])
+        return out
+
+    @staticmethod
+    def spread(params: list[tuple[FloatArray, FloatArray, float]]) -> float:
+        centres = np.stack([-Rotation.from_rotvec(r).as_matrix().T @ t for r, t, _ in params])
+        return float(np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, -1))))
+
+    def residuals(self, x: FloatArray) -> FloatArray:
+        if not self.body_terms:
+            return self.reprojection(x)
+        params, X = self.unpack(x)
+        held_scale = [self.gauge_weight * (self.spread(params) / self.spread0 - 1.0)] if self.gauge else []
+        return np.concatenate([self.reprojection(x), self.bone_residuals(X), self.smooth_residuals(X), held_scale])
+
+    def reprojection(self, x: FloatArray) -> FloatArray:
+        params, X = self.unpack(x)
+        out = np.empty((len(self.cam_idx), 2))
+        for c in range(self.C):
+            sel = self.cam_idx == c
+            if sel.any():
+                r, t, s = params[c]
+                cam = self.rig[c]
+                out[sel] = _project(r, t, cam.K, cam.dist, s, X[self.pt_local[sel]]) - self.obs[c, self.pt_idx[sel]]
+        return out.ravel()
+
+    def sparsity(self) -> lil_matrix:
+        n_obs, B, S, n_cam, per_cam = len(self.cam_idx), self.B, self.S, self.n_cam, self.per_cam
+        sparsity = lil_matrix((2 * n_obs + len(B) + 3 * len(S) + self.gauge, n_cam + 3 * self.N), dtype=np.int8)
+        if self.gauge:
+            sparsity[-1, :n_cam] = 1
+        rows = np.arange(n_obs)
+        for k in range(per_cam):
+            for c in self.free:
+                sel = rows[self.cam_idx == c]
+                sparsity[2 * sel, self.slot[c] * per_cam + k] = 1
+                sparsity[2 * sel + 1, self.slot[c] * per_cam + k] = 1
+        for c, i in self.held.items():
+            sel = rows[self.cam_idx == c]
+            sparsity[2 * sel, len(self.free) * per_cam + i] = 1
+            sparsity[2 * sel + 1, len(self.free) * per_cam + i] = 1
+        for k in range(3):
+            sparsity[2 * rows, n_cam + 3 * self.pt_local + k] = 1
+            sparsity[2 * rows + 1, n_cam + 3 * self.pt_local + k] = 1
+            for end in (0, 1):
+                sparsity[2 * n_obs + np.arange(len(B)), n_cam + 3 * B[:, end] + k] = 1
+            for end in (0, 1, 2):  # the x, y, z rows of a triple's second difference: only that coordinate
+                sparsity[2 * n_obs + len(B) + 3 * np.arange(len(S)) + k, n_cam + 3 * S[:, end] + k] = 1
+        return sparsity
+
+    def result(self, x: FloatArray, initial: float, cost: float, nfev: int, success: bool, message: str
+               ) -> BundleAdjustResult:
+        params, X = self.unpack(x)
+        cams = []
+        for c, (r, t, s) in enumerate(params):
+            cam = self.rig[c]
+            K = cam.K.copy()
+            K[0, 0] *= s
+            K[1, 1] *= s
+            cams.append(replace(cam, K=K, R_cam_from_world=Rotation.from_rotvec(r).as_matrix(),
+                                t_cam_from_world=np.asarray(t, float)))
+        out_pts = np.full_like(self.X0, np.nan)
+        out_pts[self.pts] = X
+        err = np.linalg.norm(self.reprojection(x).reshape(-1, 2), axis=-1)
+        med = np.array([np.median(err[self.cam_idx == c]) if (self.cam_idx == c).any() else np.nan
+                        for c in range(self.C)])
+        return BundleAdjustResult(Rig(tuple(cams)), out_pts, initial, cost, nfev, med, success, message)
+
+
 def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None,
                   bones: ArrayLike | None = None, bone_groups: ArrayLike | None = None,
                   weights: ArrayLike | None = None, smooth: ArrayLike | None = None) -> BundleAdjustResult:
@@ -132,171 +291,39 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     opts = options or BundleAdjustOptions()
     X0 = check_shape("points_3d", points_3d, (None, 3))
     obs = check_shape("observations", observations, (len(rig), X0.shape[0], 2))
-    seen = np.isfinite(obs).all(-1)
-    # An observation of a point that starts at or behind its camera has no finite reprojection: leave it out
-    # (the point is then adjusted from its other views, or dropped with fewer than two).
-    with np.errstate(invalid="ignore"):
-        depth = np.stack([cam.world_to_cam(np.nan_to_num(X0))[:, 2] for cam in rig]) if len(X0) else seen * 0.0
-    seen &= depth > 1e-6
-    use_pt = np.isfinite(X0).all(-1) & (seen.sum(0) >= 2)
-    cam_idx, pt_idx = np.nonzero(seen & use_pt[None])
-    pts = np.nonzero(use_pt)[0]
-    remap = np.full(len(X0), -1)
-    remap[pts] = np.arange(len(pts))
-    pt_local = remap[pt_idx]
-    C, N = len(rig), len(pts)
-    per_cam = 7 if opts.refine_focal else 6
-    free = [c for c in range(C) if not (opts.fix_first_camera and c == 0)]
-    slot = {c: i for i, c in enumerate(free)}
-    # cameras whose pose is held keep a focal scale of their own when focal lengths are refined
-    held = {c: i for i, c in enumerate(c for c in range(C) if c not in slot)} if opts.refine_focal else {}
-    n_cam = len(free) * per_cam + len(held)
-
-    def pack() -> FloatArray:
-        cams = []
-        for c in free:
-            cam = rig[c]
-            p = [*Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), *cam.t_cam_from_world]
-            cams += p + ([0.0] if opts.refine_focal else [])  # log focal scale: the focal stays > 0
-        return np.concatenate([np.asarray(cams, float), np.zeros(len(held)), X0[pts].ravel()])
-
-    def unpack(x: FloatArray) -> tuple[list[tuple[FloatArray, FloatArray, float]], FloatArray]:
-        params = []
-        for c in range(C):
-            if c in slot:
-                q = x[slot[c] * per_cam:(slot[c] + 1) * per_cam]
-                params.append((q[:3], q[3:6], float(np.exp(np.clip(q[6], -5, 5))) if opts.refine_focal else 1.0))
-            else:
-                cam = rig[c]
-                s = float(np.exp(np.clip(x[len(free) * per_cam + held[c]], -5, 5))) if c in held else 1.0
-                params.append((Rotation.from_matrix(cam.R_cam_from_world).as_rotvec(), cam.t_cam_from_world, s))
-        return params, x[n_cam:].reshape(N, 3)
-
-    B = np.zeros((0, 2), np.int64)
-    G = np.zeros(0, np.int64)
-    if bones is not None and opts.bone_weight_px_per_m > 0:
-        b = np.asarray(bones, np.int64).reshape(-1, 2)
-        g = np.asarray(bone_groups if bone_groups is not None else np.zeros(len(b)), np.int64)
-        keep = use_pt[b].all(-1)
-        B, G = remap[b[keep]], g[keep]
-    lengths = np.zeros(G.max() + 1 if len(G) else 0)
-    S = np.zeros((0, 3), np.int64)
-    if smooth is not None and opts.smooth_weight_px_per_m > 0:
-        s3 = np.asarray(smooth, np.int64).reshape(-1, 3)
-        S = remap[s3[use_pt[s3].all(-1)]]
-
-    def smooth_residuals(X: FloatArray) -> FloatArray:
-        return opts.smooth_weight_px_per_m * (X[S[:, 0]] - 2 * X[S[:, 1]] + X[S[:, 2]]).ravel()
-
-    def bone_residuals(X: FloatArray) -> FloatArray:
-        d = np.linalg.norm(X[B[:, 0]] - X[B[:, 1]], axis=-1)
-        return opts.bone_weight_px_per_m * (d - lengths[G])
-
-    def group_medians(X: FloatArray) -> FloatArray:
-        d = np.linalg.norm(X[B[:, 0]] - X[B[:, 1]], axis=-1)
-        out = np.zeros(len(lengths))
-        for k in np.unique(G):
-            out[k] = np.median(d[k == G])
-        return out
-
-    # Shrinking the whole scene towards the fixed camera costs no reprojection error but shrinks every bone and
-    # acceleration: with body terms the scale is no longer a free gauge the solver leaves alone, it collapses it
-    # (a smoothed synthetic path: 200 evaluations, not converged). So with them, one more residual holds the rig's
-    # spread (RMS distance of the camera centres from their mean) at the start's.
-    gauge = bool(len(B) or len(S)) and C >= 2
-
-    def spread(params: list[tuple[FloatArray, FloatArray, float]]) -> float:
-        centres = np.stack([-Rotation.from_rotvec(r).as_matrix().T @ t for r, t, _ in params])
-        return float(np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, -1))))
-
-    spread0 = spread(unpack(pack())[0]) if gauge else 1.0
-    gauge = gauge and spread0 > 1e-9  # cameras at one point: no scale to hold
-    gauge_weight = 1e3 * np.sqrt(len(cam_idx))  # px: 1% of the spread costs as much as 10 px on every observation
-
-    def residuals(x: FloatArray) -> FloatArray:
-        if not (len(B) or len(S)):
-            return reprojection(x)
-        params, X = unpack(x)
-        held_scale = [gauge_weight * (spread(params) / spread0 - 1.0)] if gauge else []
-        return np.concatenate([reprojection(x), bone_residuals(X), smooth_residuals(X), held_scale])
-
-    def reprojection(x: FloatArray) -> FloatArray:
-        params, X = unpack(x)
-        out = np.empty((len(cam_idx), 2))
-        for c in range(C):
-            sel = cam_idx == c
-            if sel.any():
-                r, t, s = params[c]
-                out[sel] = _project(r, t, rig[c].K, rig[c].dist, s, X[pt_local[sel]]) - obs[c, pt_idx[sel]]
-        return out.ravel()
-
-    sparsity = lil_matrix((2 * len(cam_idx) + len(B) + 3 * len(S) + gauge, n_cam + 3 * N), dtype=np.int8)
-    if gauge:
-        sparsity[-1, :n_cam] = 1
-    rows = np.arange(len(cam_idx))
-    for k in range(per_cam):
-        for c in free:
-            sel = rows[cam_idx == c]
-            sparsity[2 * sel, slot[c] * per_cam + k] = 1
-            sparsity[2 * sel + 1, slot[c] * per_cam + k] = 1
-    for c, i in held.items():
-        sel = rows[cam_idx == c]
-        sparsity[2 * sel, len(free) * per_cam + i] = 1
-        sparsity[2 * sel + 1, len(free) * per_cam + i] = 1
-    for k in range(3):
-        sparsity[2 * rows, n_cam + 3 * pt_local + k] = 1
-        sparsity[2 * rows + 1, n_cam + 3 * pt_local + k] = 1
-        for end in (0, 1):
-            sparsity[2 * len(cam_idx) + np.arange(len(B)), n_cam + 3 * B[:, end] + k] = 1
-        for end in (0, 1, 2):  # the x, y, z rows of a triple's second difference: only that coordinate
-            sparsity[2 * len(cam_idx) + len(B) + 3 * np.arange(len(S)) + k, n_cam + 3 * S[:, end] + k] = 1
-    x0 = pack()
-    if not len(cam_idx):
-        return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(C, np.nan), False,
+    pb = _Problem(rig, X0, obs, opts, bones, bone_groups, smooth)
+    sparsity = pb.sparsity()
+    x0 = pb.pack()
+    if not len(pb.cam_idx):
+        return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(len(rig), np.nan), False,
                                   "nothing to adjust: no point is seen in front of two or more cameras")
-    r0 = reprojection(x0)
+    r0 = pb.reprojection(x0)
     # Plain least squares converges in a few steps from far; scipy's robust losses flatten the large initial
     # residuals into a tiny gradient and stall (200 evaluations on Shelf). So the robust loss is applied by
     # iteratively reweighted least squares: each round fixes per-observation weights sqrt(rho'(r²)) from the
     # current residuals and solves the weighted problem with the fast linear trust region.
-    prior = np.ones(len(cam_idx)) if weights is None else np.sqrt(np.clip(
-        check_shape("weights", weights, obs.shape[:2])[cam_idx, pt_idx], 0.0, None))
-    weight = np.ones(len(cam_idx))
+    prior = np.ones(len(pb.cam_idx)) if weights is None else np.sqrt(np.clip(
+        check_shape("weights", weights, obs.shape[:2])[pb.cam_idx, pb.pt_idx], 0.0, None))
+    weight = np.ones(len(pb.cam_idx))
     # The body terms couple the points (a joint over time, a bone's two ends): the trust-region steps solved by
     # LSMR at its default tolerance (1e-6) then stall (Shelf with smoothness: 200 evaluations, not converged);
     # at 1e-10 the same problem converges in 27. The reprojection-only problem keeps the default (faster there).
-    tr_options = {"atol": 1e-10, "btol": 1e-10} if len(B) or len(S) else {}
+    tr_options = {"atol": 1e-10, "btol": 1e-10} if pb.body_terms else {}
     nfev = 0
     rounds = 1 if opts.loss == "linear" else opts.irls_rounds + 1
-    for _ in range(max(rounds, 3 if len(B) else 1)):  # bone lengths are re-estimated between rounds
-        if len(B):
-            lengths[:] = group_medians(unpack(x0)[1])
-        w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(B) + 3 * len(S) + gauge)])
-        res = least_squares(_weighted(residuals, w), x0, jac_sparsity=sparsity, method="trf",
+    for _ in range(max(rounds, 3 if len(pb.B) else 1)):  # bone lengths are re-estimated between rounds
+        if len(pb.B):
+            pb.lengths[:] = pb.group_medians(pb.unpack(x0)[1])
+        w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(pb.B) + 3 * len(pb.S) + pb.gauge)])
+        res = least_squares(_weighted(pb.residuals, w), x0, jac_sparsity=sparsity, method="trf",
                             x_scale="jac", max_nfev=opts.max_nfev, tr_options=tr_options)
         nfev += res.nfev
         x0 = res.x
         if opts.loss != "linear":
-            weight = np.sqrt(_robust_weight(np.linalg.norm(reprojection(x0).reshape(-1, 2), axis=-1), opts))
-    res.nfev = nfev
-    res.fun = reprojection(res.x)
-    res.cost = 0.5 * float(np.sum(_robust(res.fun, opts)))
-    params, X = unpack(res.x)
-    cams = []
-    for c, (r, t, s) in enumerate(params):
-        cam = rig[c]
-        K = cam.K.copy()
-        K[0, 0] *= s
-        K[1, 1] *= s
-        cams.append(replace(cam, K=K, R_cam_from_world=Rotation.from_rotvec(r).as_matrix(),
-                            t_cam_from_world=np.asarray(t, float)))
-    out_pts = np.full_like(X0, np.nan)
-    out_pts[pts] = X
-    err = np.linalg.norm(res.fun.reshape(-1, 2), axis=-1)
-    med = np.array([np.median(err[cam_idx == c]) if (cam_idx == c).any() else np.nan for c in range(C)])
-    initial = float(0.5 * np.sum(_robust(r0, opts)))
-    return BundleAdjustResult(Rig(tuple(cams)), out_pts, initial, float(res.cost), int(res.nfev), med,
-                              bool(res.success), str(res.message))
+            weight = np.sqrt(_robust_weight(np.linalg.norm(pb.reprojection(x0).reshape(-1, 2), axis=-1), opts))
+    cost = 0.5 * float(np.sum(_robust(pb.reprojection(res.x), opts)))
+    return pb.result(res.x, float(0.5 * np.sum(_robust(r0, opts))), cost, int(nfev), bool(res.success),
+                     str(res.message))
 
 
 def _weighted(f: Callable[[FloatArray], FloatArray], w: FloatArray) -> Callable[[FloatArray], FloatArray]:
