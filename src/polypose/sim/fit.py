@@ -13,7 +13,7 @@ the ground truth), person detection by seen fraction, swap rates, score quantile
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -121,56 +121,31 @@ def fit_detector_model(rig: Rig, people: FloatArray, detections: FloatArray, con
     vis, px, scale, match = vis[:, :, :P], px[:, :, :P], scale[:, :, :P], match_all[:, :, :P]
     C, T = vis.shape[:2]
     sizes = np.array([c.image_size for c in rig], float)
-    errors: dict[str, list[FloatArray]] = {}
-    missed: dict[str, list[bool]] = {s: [] for s in STATES}
-    conf_by: dict[str, list[float]] = {s: [] for s in STATES}
-    border_missed: list[bool] = []
-    seen_frac, person_found = [], []
-    swaps: dict[str, list[bool]] = {"arm": [], "leg": []}
+    tally = _Tally()
     for c, t, p in np.ndindex(C, T, P):
         codes = vis[c, t, p]
         inside = np.isin(codes, _STATE_CODES)
         if not inside.any():
             continue
-        seen_frac.append(float((codes == Visibility.VISIBLE).sum() / max((codes != Visibility.MISSING).sum(), 1)))
-        person_found.append(bool(match[c, t, p] >= 0))
-        if match[c, t, p] < 0:
-            continue
-        det, dconf = detections[c, t, match[c, t, p]].copy(), confidence[c, t, match[c, t, p]].copy()
-        for key, parts in (("arm", _ARM), ("leg", _LEG)):
-            sw = _side_swapped(det, px[c, t, p], skeleton, parts)
-            if sw is not None:
-                swaps[key].append(sw)
-            if sw:
-                idx = np.array([j for j, n in enumerate(skeleton.joints) if joint_type(n) in parts])
-                det[idx], dconf[idx] = det[skeleton.flip_permutation[idx]], dconf[skeleton.flip_permutation[idx]]
-        border = np.minimum(px[c, t, p], sizes[c] - 1 - px[c, t, p]).min(-1) / scale[c, t, p]
-        found = np.isfinite(det).all(-1) & (dconf > 0)
-        for j in np.nonzero(inside)[0]:
-            state = STATES[_STATE_CODES.index(Visibility(codes[j]))]
-            if border[j] < border_margin:
-                border_missed.append(not found[j])
-                continue
-            missed[state].append(not found[j])
-            if found[j]:
-                conf_by[state].append(float(dconf[j]))
-                errors.setdefault(joint_type(skeleton.joints[j]), []).append(
-                    (det[j] - px[c, t, p, j]) / scale[c, t, p])
+        tally.seen_frac.append(float((codes == Visibility.VISIBLE).sum() / max((codes != Visibility.MISSING).sum(), 1)))
+        tally.person_found.append(bool(match[c, t, p] >= 0))
+        if match[c, t, p] >= 0:
+            m = match[c, t, p]
+            border = np.minimum(px[c, t, p], sizes[c] - 1 - px[c, t, p]).min(-1) / scale[c, t, p]
+            tally.add_matched(detections[c, t, m].copy(), confidence[c, t, m].copy(), px[c, t, p],
+                              float(scale[c, t, p]), codes, border, skeleton, border_margin)
     fp_count, fp_fraction, fp_conf = _false_positive_stats(detections, confidence, match_all)
-    samples = ErrorSamples({k: np.array(v) for k, v in errors.items()},
-                           {k: np.array(v, bool) for k, v in missed.items()},
-                           {k: np.array(v) for k, v in conf_by.items()})
-    bins = np.array([0.125, 0.375, 0.625, 0.875])
-    which = np.minimum((np.array(seen_frac) * 4).astype(int), 3)
-    found_arr = np.array(person_found)
-    per_bin = [found_arr[which == b] for b in range(4)]
-    filled = [b for b in range(4) if per_bin[b].size >= 20]  # a bin with fewer people borrows its neighbour's rate
-    rates = [float(per_bin[min(filled, key=lambda f: abs(f - b))].mean()) if filled else 1.0 for b in range(4)]
+    samples = ErrorSamples({k: np.array(v) for k, v in tally.errors.items()},
+                           {k: np.array(v, bool) for k, v in tally.missed.items()},
+                           {k: np.array(v) for k, v in tally.conf_by.items()})
+    bins, rates, per_bin = _person_detection_rates(np.array(tally.seen_frac), np.array(tally.person_found))
+    swaps = tally.swaps
     model = DetectorModel(
         name=name, source=source,
         joint_errors={k: _fit_error(v) for k, v in samples.errors.items()},
         miss_rate={k: float(v.mean()) if v.size else 0.0 for k, v in samples.missed.items()},
-        border_margin=border_margin, border_miss_rate=float(np.mean(border_missed)) if border_missed else 0.0,
+        border_margin=border_margin,
+        border_miss_rate=float(np.mean(tally.border_missed)) if tally.border_missed else 0.0,
         person_detection_rate=[round(r, 4) for r in rates], person_bins=bins.tolist(),
         arm_swap_rate=float(np.mean(swaps["arm"])) if swaps["arm"] else 0.0,
         leg_swap_rate=float(np.mean(swaps["leg"])) if swaps["leg"] else 0.0,
@@ -178,13 +153,64 @@ def fit_detector_model(rig: Rig, people: FloatArray, detections: FloatArray, con
                               for k, v in samples.confidence.items()},
         false_positives_per_image=fp_count, false_positive_joint_fraction=fp_fraction,
         false_positive_confidence_quantiles=fp_conf,
-        counts={"images": C * T, "people_in_view": len(person_found), "people_matched": int(found_arr.sum()),
+        counts={"images": C * T, "people_in_view": len(tally.person_found),
+                "people_matched": int(np.sum(tally.person_found)),
                 **{f"joints_{k}": int(v.size) for k, v in samples.missed.items()},
-                "joints_near_border": len(border_missed),
-                **{f"people_seen_bin{b}": int(per_bin[b].size) for b in range(4)},
+                "joints_near_border": len(tally.border_missed),
+                **{f"people_seen_bin{b}": int(per_bin[b]) for b in range(4)},
                 "false_positives": round(fp_count * C * T)},
     )
     return model, samples
+
+
+@dataclass
+class _Tally:
+    """What :func:`fit_detector_model` counts over the (camera, frame, true person) triples."""
+
+    errors: dict[str, list[FloatArray]] = field(default_factory=dict)  # joint type → (x, y) errors / person height
+    missed: dict[str, list[bool]] = field(default_factory=lambda: {s: [] for s in STATES})
+    conf_by: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STATES})
+    border_missed: list[bool] = field(default_factory=list)
+    seen_frac: list[float] = field(default_factory=list)  # per person in view: the fraction of joints visible
+    person_found: list[bool] = field(default_factory=list)
+    swaps: dict[str, list[bool]] = field(default_factory=lambda: {"arm": [], "leg": []})
+
+    def add_matched(self, det: FloatArray, dconf: FloatArray, truth_px: FloatArray, scale: float,
+                    codes: NDArray[np.int8], border: FloatArray, skeleton: Skeleton, border_margin: float) -> None:
+        """One true person and the detection matched to it (arms and legs swapped back where the detector did)."""
+        inside = np.isin(codes, _STATE_CODES)
+        for key, parts in (("arm", _ARM), ("leg", _LEG)):
+            sw = _side_swapped(det, truth_px, skeleton, parts)
+            if sw is not None:
+                self.swaps[key].append(sw)
+            if sw:
+                idx = np.array([j for j, n in enumerate(skeleton.joints) if joint_type(n) in parts])
+                det[idx], dconf[idx] = det[skeleton.flip_permutation[idx]], dconf[skeleton.flip_permutation[idx]]
+        found = np.isfinite(det).all(-1) & (dconf > 0)
+        for j in np.nonzero(inside)[0]:
+            state = STATES[_STATE_CODES.index(Visibility(codes[j]))]
+            if border[j] < border_margin:
+                self.border_missed.append(not found[j])
+                continue
+            self.missed[state].append(not found[j])
+            if found[j]:
+                self.conf_by[state].append(float(dconf[j]))
+                self.errors.setdefault(joint_type(skeleton.joints[j]), []).append((det[j] - truth_px[j]) / scale)
+
+
+def _person_detection_rates(seen_frac: FloatArray, found: NDArray[np.bool_]
+                            ) -> tuple[FloatArray, list[float], list[int]]:
+    """The rate a person is detected at, in four bins of the fraction of their joints visible.
+
+    Returns the bins' centres, their rates and the people in each; a bin with fewer than 20 people borrows its
+    nearest filled neighbour's rate (1.0 when none is filled).
+    """
+    bins = np.array([0.125, 0.375, 0.625, 0.875])
+    which = np.minimum((seen_frac * 4).astype(int), 3)
+    per_bin = [found[which == b] for b in range(4)]
+    filled = [b for b in range(4) if per_bin[b].size >= 20]
+    rates = [float(per_bin[min(filled, key=lambda f: abs(f - b))].mean()) if filled else 1.0 for b in range(4)]
+    return bins, rates, [int(v.size) for v in per_bin]
 
 
 def _fit_error(e: FloatArray) -> JointError:
