@@ -133,6 +133,29 @@ def select_actor_detections(
     return kp, conf
 
 
+def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tuple[int, int], root: Path
+                                 ) -> tuple[Rig, str, dict[str, dict[str, float]]]:
+    """The Shelf cameras calibrated from the people in detection ``frames`` (half-open).
+
+    Intrinsics from ``reference``; returns the rig, its status's name and each camera's error against ``reference``.
+    """
+    from ..calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
+    from ..metrics import camera_pose_errors
+
+    # OpenPose's joint scores sit higher than BlazePose's visibilities: only joints above 0.8 make
+    # correspondences (measured: 0.5 → 0.8-1.7°, 2.3-8 cm, PCP 98.3; 0.8 → 0.3-1.1°, 2.0-4.4 cm, PCP 98.2)
+    a, b = frames
+    use = (dets.frames >= a) & (dets.frames < b)
+    if not use.any():
+        raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
+                                f"choose frames inside {dets.frames[0]}-{dets.frames[-1]}")
+    cal = calibrate_from_people(dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
+    err = camera_pose_errors(cal.rig, reference)
+    cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
+               for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+    return cal.rig, cal.status.name, cameras
+
+
 def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, frames: tuple[int, int] = (300, 450),
                    calibration: str | Path | None = None, options: ReconstructOptions | None = None,
                    fps: float = 25.0, calibration_frames: tuple[int, int] | None = None) -> dict[str, Any]:
@@ -188,23 +211,10 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     cameras: dict[str, dict[str, float]] = {}
     sim, status = None, ""
     if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
-        from ..calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
         from ..geometry.similarity import align_similarity
-        from ..metrics import camera_pose_errors
 
         reference = rig
-        # OpenPose's joint scores sit higher than BlazePose's visibilities: only joints above 0.8 make
-        # correspondences (measured: 0.5 → 0.8-1.7°, 2.3-8 cm, PCP 98.3; 0.8 → 0.3-1.1°, 2.0-4.4 cm, PCP 98.2)
-        a, b = calibration_frames or frames
-        use = (all_dets.frames >= a) & (all_dets.frames < b)
-        if not use.any():
-            raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
-                                    f"choose frames inside {all_dets.frames[0]}-{all_dets.frames[-1]}")
-        cal = calibrate_from_people(all_dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
-        rig, status = cal.rig, cal.status.name
-        err = camera_pose_errors(rig, reference)
-        cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
-                   for n, r, c in zip(rig.names, err.rotation_deg, err.center_m, strict=True)}
+        rig, status, cameras = _calibrate_from_shelf_people(all_dets, reference, calibration_frames or frames, root)
         sim = align_similarity(rig.centers_world, reference.centers_world)
     t0 = time.perf_counter()
     recon = reconstruct_detections(dets, rig, fps, options)
