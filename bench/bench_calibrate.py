@@ -45,9 +45,9 @@ from polypose.datasets.shelf import (
     read_shelf_candidates,
     read_shelf_ground_truth,
 )
+from polypose.detections import Detections2D
 from polypose.geometry import TriangulationOptions, triangulate_rig
 from polypose.geometry.bundle import bundle_adjust
-from polypose.io.detections import Detections2D
 from polypose.match.constrained import constrained_kmeans
 from polypose.metrics import camera_pose_errors, clustering_scores
 

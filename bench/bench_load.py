@@ -31,14 +31,14 @@ POLYPOSE = [sys.executable, "-m", "polypose.cli"]
 
 IN_MEMORY = """
 import sys
-from polypose.io.sim_session import read_sim_session
+from polypose.sim.session import read_sim_session
 from polypose.reconstruct import reconstruct_detections
 dets, rig, _, meta = read_sim_session(sys.argv[1])
 recon = reconstruct_detections(dets, rig, float(meta["fps"]))
 print(recon.points_3d.shape)
 """
 
-IMPORTS = "import polypose.cli, polypose.reconstruct, polypose.io.sim_session"
+IMPORTS = "import polypose.cli, polypose.reconstruct, polypose.sim.session"
 
 
 def _peak(cmd: list[str]) -> tuple[float, float]:

@@ -20,7 +20,7 @@ import numpy as np
 
 from polypose.datasets import find_data_dir
 from polypose.datasets.shelf import evaluate_shelf
-from polypose.io.detections import Detections2D
+from polypose.detections import Detections2D
 from polypose.reconstruct import reconstruct_detections
 from polypose.skeleton import COCO17
 from polypose.testing import dome_rig, observe_people, random_people

@@ -22,7 +22,6 @@ import numpy as np
 
 from polypose.datasets import find_data_dir
 from polypose.datasets.panoptic import read_panoptic_poses
-from polypose.io.sim_session import ground_truth_reconstruction
 from polypose.metrics import pcp
 from polypose.reconstruct import reconstruct_detections
 from polypose.sim import SceneOptions, named_rig, shipped_model, simulate
@@ -31,6 +30,7 @@ from polypose.sim.evaluate import evaluate_against_truth
 from polypose.sim.fit import fit_openpose_shelf, shelf_fit_data
 from polypose.sim.occlusion import Visibility, joint_visibility, stature
 from polypose.sim.scene import default_clip_paths, load_clips, make_scene
+from polypose.sim.session import ground_truth_reconstruction
 from polypose.skeleton import PANOPTIC19, SHELF14
 
 

@@ -22,7 +22,7 @@ from rich.table import Table
 from polypose import TriangulationOptions, triangulate_rig
 from polypose.datasets import find_data_dir
 from polypose.datasets.shelf import load_shelf, select_actor_detections
-from polypose.io.detections import candidates_to_detections
+from polypose.match.paf import candidates_to_detections
 from polypose.metrics import PCP_PARTS, mpjpe, pcp
 from polypose.skeleton import BODY25, SHELF14, convert_joints
 from polypose.viz.rig import plot_rig_top_down

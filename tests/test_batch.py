@@ -24,9 +24,9 @@ def _env() -> dict[str, str]:
 
 
 def _sim_session(root: Path, seed: int, data_dir: Path) -> Path:
-    from polypose.io.sim_session import write_sim_session
     from polypose.sim import SceneOptions, named_rig, simulate
     from polypose.sim.scene import default_clip_paths, load_clips
+    from polypose.sim.session import write_sim_session
 
     clips = load_clips(default_clip_paths(data_dir)[:3], 10.0)  # the simulated people move as ../shared/data's mocap
     sim = simulate(named_rig("ring4"), clips, SceneOptions(n_people=2, duration_s=2.0, fps=10.0, seed=seed))

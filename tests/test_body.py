@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from polypose.body.bvh import write_bvh
 from polypose.body.fit import BodyFit, fit_to_joints
 from polypose.body.model import JOINTS, BodyModel, Shape, forward_kinematics, rotation_aligning, wahba
-from polypose.io.bvh import write_bvh
 from polypose.io.export import ZUP_TO_YUP, export
 from polypose.io.mocap import read_bvh
 from polypose.reconstruction import JointStatus, Reconstruction

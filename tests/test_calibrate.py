@@ -9,7 +9,7 @@ import pytest
 
 from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people
 from polypose.calibrate.placement import intrinsics_only
-from polypose.io.detections import Detections2D
+from polypose.detections import Detections2D
 from polypose.match.appearance import N_BINS, PARTS
 from polypose.match.tracks import match_tracks
 from polypose.metrics import camera_pose_errors

@@ -145,7 +145,7 @@ def test_calibrations_out_are_read_back(tmp_path, rng):
 
 
 def test_rerun_recording(tmp_path, rng):
-    from polypose.io.rerun_view import write_rerun
+    from polypose.viz.rerun import write_rerun
 
     recon = _recon(rng)
     path = write_rerun(recon, tmp_path / "r.rrd")

@@ -25,7 +25,7 @@ def test_noise_free_projections_recover_ground_truth(shelf):
 
 def test_real_detections_of_unambiguous_people(shelf):
     from polypose.datasets.shelf import select_actor_detections
-    from polypose.io.detections import candidates_to_detections
+    from polypose.match.paf import candidates_to_detections
 
     rig, gt, cands = shelf
     dets = candidates_to_detections(cands, rig.names)
@@ -44,7 +44,7 @@ def test_real_detections_of_unambiguous_people(shelf):
 
 
 def test_grouping_keeps_legs_with_their_person(shelf):
-    from polypose.io.detections import group_people
+    from polypose.match.paf import group_people
 
     _, _, cands = shelf
     kp, _ = group_people(cands[0].joints[0], cands[0].paf[0])

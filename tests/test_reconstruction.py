@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
+from polypose.detections import Detections2D
 from polypose.geometry.temporal import bone_length_outliers, fill_gaps, lowpass
-from polypose.io.detections import Detections2D
 from polypose.io.reconstruction import read_reconstruction, write_reconstruction
 from polypose.reconstruct import ReconstructOptions, reconstruct_detections
 from polypose.reconstruction import JointStatus, Reconstruction

@@ -212,7 +212,7 @@ def _reconstruct(root: Path, kind: str, options: BatchOptions) -> Any:
     from .reconstruct import reconstruct, reconstruct_detections
 
     if kind == "simulated":
-        from .io.sim_session import read_sim_session
+        from .sim.session import read_sim_session
 
         dets, sim_rig, _, meta = read_sim_session(root)
         recon = reconstruct_detections(dets, sim_rig, float(meta["fps"]))  # type: ignore[arg-type]

@@ -24,9 +24,9 @@ from .conventions import FloatArray
 from .detect.blazepose import BlazePoseOptions
 from .detect.recover import Recovery, RecoveryOptions, detected_views, person_recall, recover_missing
 from .detect.run import SessionDetections
+from .detections import Detections2D
 from .errors import CalibrationError, MissingInputError, NobodyKeptError
 from .geometry.temporal import SmoothingOptions, bone_length_outliers, fill_gaps, lowpass, rigid_bones
-from .io.detections import Detections2D
 from .io.video import FrameRange, Session
 from .match.calibrated import AssociationOptions, FrameAssociation, associate_frame
 from .match.tracking import PersonTracker, TrackingOptions

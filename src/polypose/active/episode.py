@@ -22,7 +22,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..camera import Rig
 from ..conventions import FloatArray
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 from ..sim import SceneOptions, SimRig, make_scene
 from ..sim.detector import DetectorModel, simulate_detections
 from ..sim.motion import MotionClip

@@ -32,8 +32,8 @@ def run_on_sim_session(session: Path, policy: Path, budget: int = 10, seed: int 
 
     ``budget``: the most cameras per time-freeze; ``seed``: the initial camera and the simulated appearance.
     """
-    from ..io.sim_session import read_sim_session
     from ..reconstruction import JointStatus
+    from ..sim.session import read_sim_session
     from ..skeleton import convert_joints
     from .env import errors_mm, run_sequence
     from .episode import SKELETON, Truth, episode_from_detections

@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
+from ..detections import Detections2D
 from ..geometry import triangulate_rig
-from ..io.detections import Detections2D
 from .observations import observation_grid
 from .placement import ROBUST, pnp, pnp_ransac
 from .types import CalibrationStatus, SelfCalibrationOptions

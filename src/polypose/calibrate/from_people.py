@@ -45,10 +45,10 @@ from threadpoolctl import threadpool_limits
 
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
+from ..detections import Detections2D
 from ..geometry import triangulate_rig
 from ..geometry.bundle import BundleAdjustResult, bundle_adjust
 from ..geometry.epipolar import RelativePose, relative_pose
-from ..io.detections import Detections2D
 from ..match.tracking import track_2d
 from ..match.tracks import correspondences, match_tracks, match_tracks_geometric, relabel_consistently
 from .checks import calibration_status, other_pose_gain, rematch_tracks

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..conventions import FloatArray
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 
 CHAIN = (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"), ("shoulder", "eye"))  # each side's
 

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..camera import Rig
 from ..conventions import FloatArray
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 from ..skeleton import Skeleton
 
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..camera import Rig
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 from .from_people import calibrate_from_people
 from .types import CalibrationStatus, SelfCalibration, SelfCalibrationOptions
 

@@ -35,10 +35,10 @@ def sim(
 ) -> None:
     """Write a simulated session: mocap people in a rig, detections from a fitted detector model, ground truth."""
     from ..datasets import find_data_dir
-    from ..io.sim_session import write_sim_session
     from ..sim import SceneOptions, load_clip, named_rig, shipped_model, simulate
     from ..sim.detector import DetectorModel
     from ..sim.scene import default_clip_paths
+    from ..sim.session import write_sim_session
     from ..skeleton import get_skeleton
 
     skel = get_skeleton(skeleton)
@@ -107,9 +107,9 @@ def eval_sim(
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """The calibrated pipeline on a simulated session's detections, scored against its ground truth."""
-    from ..io.sim_session import read_sim_session
     from ..reconstruct import reconstruct_detections
     from ..sim.evaluate import evaluate_against_truth
+    from ..sim.session import read_sim_session
 
     dets, rig, truth, meta = read_sim_session(session)
     result = evaluate_against_truth(reconstruct_detections(dets, rig, float(meta["fps"])), truth)  # type: ignore[arg-type]

@@ -195,8 +195,8 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
     """``polypose reconstruct`` on a session written by ``polypose sim`` (detections, no videos)."""
     from ..io.calibration import read_calibration
     from ..io.reconstruction import write_reconstruction
-    from ..io.sim_session import sim_session_stream
     from ..reconstruct import reconstruct_detections
+    from ..sim.session import sim_session_stream
 
     dets, rig, meta = sim_session_stream(folder)  # read a chunk at a time: long sessions in bounded memory
     if calibration is not None:
@@ -328,8 +328,8 @@ def view(
     import os
 
     from ..io.reconstruction import read_reconstruction
-    from ..io.rerun_view import write_rerun
     from ..io.video import VideoSource, open_session
+    from ..viz.rerun import write_rerun
 
     recon = read_reconstruction(reconstruction)
     folder = session_dir or (Path(recon.provenance["session"]) if recon.provenance.get("session") else None)

@@ -10,9 +10,11 @@ import numpy as np
 
 from ..camera import Rig
 from ..conventions import FloatArray
+from ..detections import Detections2D
 from ..errors import FileFormatError, MissingInputError
 from ..io.calibration import read_shelf_calibration
-from ..io.detections import Detections2D, JointCandidates, candidates_to_detections, read_shelf_candidates
+from ..io.detections import JointCandidates, read_shelf_candidates
+from ..match.paf import candidates_to_detections
 
 if TYPE_CHECKING:
     from ..reconstruct import ReconstructOptions

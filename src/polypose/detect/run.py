@@ -20,8 +20,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..conventions import FloatArray
+from ..detections import Detections2D
 from ..io.detection_cache import CacheKey, merge_chunks
-from ..io.detections import Detections2D
 from ..io.video import FrameRange, FrameSource, Session, open_source
 from ..match.appearance import N_BINS, PARTS, describe_people
 from ..skeleton import BLAZEPOSE33, Skeleton

@@ -15,10 +15,7 @@ from .calibration import (
     write_toml_calibration,
 )
 from .detections import (
-    Detections2D,
     JointCandidates,
-    candidates_to_detections,
-    group_people,
     read_openpose_cameras,
     read_openpose_folder,
     read_shelf_candidates,
@@ -29,13 +26,10 @@ from .video import FrameRange, Session, open_session, open_source
 
 __all__ = [
     "FORMATS",
-    "Detections2D",
     "FrameRange",
     "JointCandidates",
     "Session",
-    "candidates_to_detections",
     "detect_calibration_format",
-    "group_people",
     "open_session",
     "open_source",
     "read_calibration",

@@ -1,4 +1,7 @@
-"""2D detections: the ``Detections2D`` value type, OpenPose JSON (read/write), the Shelf BODY25 text files.
+"""Reading and writing 2D detections: OpenPose JSON (read/write), the Shelf BODY25 text files (joint candidates).
+
+The value type they read into is :class:`polypose.detections.Detections2D`; the Shelf candidates are grouped into
+people by :func:`polypose.match.paf.candidates_to_detections`.
 
 OpenPose JSON: one file per frame, ``{"people": [{"pose_keypoints_2d": [x0, y0, c0, x1, ...],
 "person_id": [id]}]}``; a joint OpenPose did not find is (0, 0, 0). The layout (BODY25, COCO17,
@@ -17,84 +20,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..conventions import FloatArray, check_shape
+from ..detections import Detections2D, stack_people
 from ..errors import FileFormatError, MissingInputError
 from ..skeleton import BLAZEPOSE33, BODY25, BODY25_PAF_PAIRS, COCO17, Skeleton
 
 _BY_COUNT = {len(s): s for s in (BODY25, COCO17, BLAZEPOSE33)}
-
-
-@dataclass(frozen=True, eq=False)
-class Detections2D:
-    """Per camera, per frame, per person 2D keypoints, padded to the most people seen in one image.
-
-    Attributes
-    ----------
-    skeleton : Skeleton
-    camera_names : tuple of str
-        C names, matching the rig's.
-    frames : (T,) int
-        Frame numbers.
-    keypoints : (C, T, P, J, 2) px
-        NaN where missing or where slot p is padding.
-    confidence : (C, T, P, J)
-        In [0, 1]; 0 where missing.
-    track_id : (C, T, P) int
-        Per-camera track or person id, -1 when unknown or padding.
-    appearance : (C, T, P, parts, bins) or None
-        Optional appearance descriptors (``polypose.match.appearance``), NaN where not seen.
-    """
-
-    skeleton: Skeleton
-    camera_names: tuple[str, ...]
-    frames: NDArray[np.int64]
-    keypoints: FloatArray
-    confidence: FloatArray
-    track_id: NDArray[np.int64]
-    appearance: FloatArray | None = None
-
-    def __post_init__(self) -> None:
-        C, T = len(self.camera_names), len(self.frames)
-        kp = check_shape("keypoints", self.keypoints, (C, T, None, len(self.skeleton), 2))
-        check_shape("confidence", self.confidence, kp.shape[:-1])
-        if np.shape(self.track_id) != kp.shape[:3]:
-            raise ValueError(f"track_id: expected shape {kp.shape[:3]}, got {np.shape(self.track_id)}")
-        if self.appearance is not None and np.shape(self.appearance)[:3] != kp.shape[:3]:
-            raise ValueError(f"appearance: expected leading shape {kp.shape[:3]}, got {np.shape(self.appearance)}")
-
-    @property
-    def n_people(self) -> NDArray[np.int64]:
-        """(C, T) number of non-empty person slots."""
-        return np.asarray((self.confidence > 0).any(axis=-1).sum(axis=-1), dtype=np.int64)
-
-    def chunks(self, size: int) -> Iterator[Detections2D]:
-        """Consecutive views of at most ``size`` frames each (the interface ``OpenPoseStream`` shares)."""
-        for s in range(0, len(self.frames), max(size, 1)):
-            yield self.select_frames(slice(s, s + size))
-
-    def select_frames(self, which: slice | NDArray[np.bool_] | NDArray[np.int64]) -> Detections2D:
-        """The same detections on some frames only (a slice, a (T,) mask or frame positions)."""
-        return Detections2D(self.skeleton, self.camera_names, self.frames[which], self.keypoints[:, which],
-                            self.confidence[:, which], self.track_id[:, which],
-                            None if self.appearance is None else self.appearance[:, which])
-
-    def camera_index(self, name: str) -> int:
-        """Position of a camera by name."""
-        if name not in self.camera_names:
-            raise KeyError(f"no camera {name!r} in the detections; they have {list(self.camera_names)}")
-        return self.camera_names.index(name)
-
-
-def stack_people(per_image: Sequence[Sequence[tuple[FloatArray, FloatArray, int]]], n_joints: int
-                 ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
-    """Pad a list (over images) of lists of (keypoints (J, 2), confidence (J,), id) to arrays (N, P, ...)."""
-    P = max((len(people) for people in per_image), default=0)
-    kp = np.full((len(per_image), P, n_joints, 2), np.nan)
-    conf = np.zeros((len(per_image), P, n_joints))
-    ids = np.full((len(per_image), P), -1, dtype=np.int64)
-    for i, people in enumerate(per_image):
-        for p, (k, c, pid) in enumerate(people):
-            kp[i, p], conf[i, p], ids[i, p] = k, c, pid
-    return kp, conf, ids
 
 
 # --- OpenPose JSON --------------------------------------------------------------------------------------
@@ -307,88 +237,3 @@ def read_shelf_candidates(path: str | Path, image_size: tuple[int, int], first_f
     return JointCandidates(BODY25, frames, joints_all, paf_all)
 
 
-def group_people(joints: list[FloatArray], paf: list[FloatArray], min_paf: float = 0.2, min_joints: int = 5
-                 ) -> tuple[FloatArray, FloatArray]:
-    """Group one image's joint candidates into people with the part-affinity scores (OpenPose-style).
-
-    Limbs are taken in BODY25_PAF_PAIRS order; within a limb, candidate connections are accepted greedily
-    by decreasing score, each candidate used once; a connection extends the person that already holds one
-    of its ends, or starts a new person; when its ends belong to two fragments with no joint in common
-    the fragments are merged (limbs are not taken root-first), otherwise it is skipped.
-
-    Returns
-    -------
-    keypoints (P, 25, 2) px, confidence (P, 25): the candidate scores; people with fewer than
-    ``min_joints`` joints are dropped.
-    """
-    people: list[NDArray[np.int64]] = []  # per person: candidate index per joint, -1 = none
-    owner: dict[tuple[int, int], int] = {}
-    for (a, b), scores in zip(BODY25_PAF_PAIRS, paf, strict=True):
-        if scores.size == 0:
-            continue
-        ia, ib = np.nonzero(scores > min_paf)
-        order = np.argsort(-scores[ia, ib], kind="stable")
-        used_a: set[int] = set()
-        used_b: set[int] = set()
-        for ca, cb in zip(ia[order], ib[order], strict=True):
-            if ca in used_a or cb in used_b:
-                continue
-            pa, pb = owner.get((a, int(ca))), owner.get((b, int(cb)))
-            if pa is not None and pb is not None:
-                if pa != pb and not ((people[pa] >= 0) & (people[pb] >= 0)).any():
-                    _merge(people, owner, pa, pb)  # two fragments of one person joined by this limb
-                    used_a.add(int(ca))
-                    used_b.add(int(cb))
-                continue
-            if pa is not None:
-                person = pa
-            elif pb is not None:
-                person = pb
-            else:
-                people.append(np.full(25, -1, dtype=np.int64))
-                person = len(people) - 1
-            for joint, cand in ((a, int(ca)), (b, int(cb))):
-                if people[person][joint] == -1:
-                    people[person][joint] = cand
-                    owner[(joint, cand)] = person
-            used_a.add(int(ca))
-            used_b.add(int(cb))
-    kept = [p for p in people if (p >= 0).sum() >= min_joints]  # merged-away fragments are all -1
-    kp = np.full((len(kept), 25, 2), np.nan)
-    conf = np.zeros((len(kept), 25))
-    for p, idx in enumerate(kept):
-        for j in np.nonzero(idx >= 0)[0]:
-            kp[p, j] = joints[j][idx[j], :2]
-            conf[p, j] = joints[j][idx[j], 2]
-    return kp, conf
-
-
-def _merge(people: list[NDArray[np.int64]], owner: dict[tuple[int, int], int], keep: int, gone: int) -> None:
-    for joint in np.nonzero(people[gone] >= 0)[0]:
-        cand = int(people[gone][joint])
-        people[keep][joint] = cand
-        owner[(int(joint), cand)] = keep
-    people[gone][:] = -1
-
-
-def candidates_to_detections(cands: Sequence[JointCandidates], camera_names: Sequence[str],
-                             min_paf: float = 0.2, min_joints: int = 5) -> Detections2D:
-    """Group every camera's joint candidates into people (:func:`group_people`) → Detections2D."""
-    frames = cands[0].frames
-    per_cam = []
-    for jc in cands:
-        if not np.array_equal(jc.frames, frames):
-            raise ValueError("all cameras need the same frames")
-        per_image = []
-        for joints, paf in zip(jc.joints, jc.paf, strict=True):
-            kp, conf = group_people(joints, paf, min_paf, min_joints)
-            per_image.append([(kp[p], conf[p], -1) for p in range(len(kp))])
-        per_cam.append(stack_people(per_image, 25))
-    P = max(k.shape[1] for k, _, _ in per_cam)
-    C, T = len(cands), len(frames)
-    kp_all = np.full((C, T, P, 25, 2), np.nan)
-    conf_all = np.zeros((C, T, P, 25))
-    for c, (k, cf, _) in enumerate(per_cam):
-        kp_all[c, :, : k.shape[1]] = k
-        conf_all[c, :, : k.shape[1]] = cf
-    return Detections2D(BODY25, tuple(camera_names), frames, kp_all, conf_all, np.full((C, T, P), -1, dtype=np.int64))

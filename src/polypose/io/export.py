@@ -11,7 +11,7 @@ Axes: polypose's world is z up (metres). OpenSim is y up, so TRC and C3D are wri
   person), ``POINT:UNITS`` m, ``POINT:RATE`` = fps; residual = 1 - confidence (to 0.01: ``POINT:SCALE`` = -0.01), -1
   where missing (C3D's "invalid", which readers return as NaN).
 - **CSV**: ``frame,time_s,person,joint,x,y,z,confidence,status`` (world z up, m), one row per present joint.
-- **BVH** (``polypose.io.bvh``): the body fitted to each person (shared bone lengths, per-frame rotations).
+- **BVH** (``polypose.body.bvh``): the body fitted to each person (shared bone lengths, per-frame rotations).
 """
 
 from __future__ import annotations
@@ -164,10 +164,11 @@ def write_csv(recon: Reconstruction, path: str | Path, person: int | None = None
 def write_bvh_people(recon: Reconstruction, path: str | Path, person: int | None = None) -> list[Path]:
     """Fit the body to each exported person and write one BVH each.
 
-    The fit is ``polypose.body.fit.fit_to_joints``; several people go to ``<stem>_p<id>.bvh``.
+    The fit is ``polypose.body.fit.fit_to_joints``; several people go to ``<stem>_p<id>.bvh``. (The one place
+    ``io`` reaches into a package above it: a BVH is the fitted body's, so the format needs the fit.)
     """
+    from ..body.bvh import write_bvh
     from ..body.fit import fit_to_joints
-    from .bvh import write_bvh
 
     path = _writable(Path(path))
     slots = _people(recon, person, path)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 from .constrained import constrained_kmeans
 
 

@@ -2,7 +2,7 @@
 
 ``simulate(rig, clips, scene_options, model, skeleton)`` is the whole chain: ``make_scene`` → the people in
 the output joint set → ``simulate_detections`` (visibility + the detector model). ``polypose sim`` writes it as a
-session folder (``polypose.io.sim_session``).
+session folder (``polypose.sim.session``).
 """
 
 from __future__ import annotations

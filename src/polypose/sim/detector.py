@@ -32,9 +32,9 @@ from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..conventions import FloatArray
+from ..detections import Detections2D
 from ..errors import FileFormatError
 from ..io.atomic import atomic_write_bytes
-from ..io.detections import Detections2D
 from ..skeleton import Skeleton
 from .occlusion import Visibility, joint_visibility
 

@@ -22,7 +22,7 @@ from scipy.optimize import linear_sum_assignment
 
 from ..camera import Rig
 from ..conventions import FloatArray
-from ..io.detections import Detections2D
+from ..detections import Detections2D
 from ..skeleton import Skeleton
 from .detector import _ARM, _LEG, ERROR_LEVELS, STATES, DetectorModel, JointError, _image_height, joint_type
 from .occlusion import Visibility, joint_visibility, stature
@@ -260,7 +260,8 @@ def shelf_fit_data(data_dir: str | Path) -> FitData:
     """Shelf frames 300-449: OpenPose BODY25 detections (converted to SHELF14 by name) and the ground truth."""
     from ..datasets.shelf import IMAGE_SIZE, read_shelf_ground_truth
     from ..io.calibration import read_shelf_calibration
-    from ..io.detections import candidates_to_detections, read_shelf_candidates
+    from ..io.detections import read_shelf_candidates
+    from ..match.paf import candidates_to_detections
     from ..skeleton import BODY25, SHELF14, convert_joints
     from .rigs import shelf
 

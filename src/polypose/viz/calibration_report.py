@@ -16,9 +16,9 @@ import plotly.graph_objects as go
 
 from ..calibrate.from_people import SelfCalibration, SelfCalibrationOptions
 from ..camera import Rig
+from ..detections import Detections2D
 from ..geometry.similarity import Similarity, align_similarity
 from ..io.atomic import atomic_write_bytes
-from ..io.detections import Detections2D
 
 MAX_CHAIN_DEG = SelfCalibrationOptions().max_chain_deg  # the default the calibration used
 MAX_GAIN = SelfCalibrationOptions().max_other_pose_gain

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..body.fit import BodyFit
-from ..body.model import JOINTS, PARENTS
-from .atomic import atomic_write_bytes
-from .export import ZUP_TO_YUP
+from ..io.atomic import atomic_write_bytes
+from ..io.export import ZUP_TO_YUP
+from .fit import BodyFit
+from .model import JOINTS, PARENTS
 
 _A = ZUP_TO_YUP
 

@@ -23,13 +23,13 @@ from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..errors import FileFormatError, MissingInputError
+from ..io.atomic import atomic_write, atomic_write_bytes
+from ..io.calibration import read_calibration, write_panoptic_calibration, write_toml_calibration
+from ..io.detections import Detections2D, OpenPoseStream, write_openpose_folder
+from ..io.reconstruction import read_reconstruction, write_reconstruction
 from ..reconstruction import JointStatus, Reconstruction
-from ..sim import Simulation
 from ..skeleton import get_skeleton
-from .atomic import atomic_write, atomic_write_bytes
-from .calibration import read_calibration, write_panoptic_calibration, write_toml_calibration
-from .detections import Detections2D, OpenPoseStream, write_openpose_folder
-from .reconstruction import read_reconstruction, write_reconstruction
+from . import Simulation
 
 
 def ground_truth_reconstruction(sim: Simulation) -> Reconstruction:

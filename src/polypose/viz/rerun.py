@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import MissingInputError
 from ..reconstruction import Reconstruction
-from ..viz.overlay import track_colour
+from .overlay import track_colour
 
 
 def _rerun() -> Any:
