@@ -16,6 +16,11 @@ from polypose.metrics import camera_pose_errors
 from polypose.skeleton import COCO17
 from polypose.testing import random_people, random_rig
 
+TARGET_DEMO_ROTATION_DEG, TARGET_DEMO_CENTER_M = 1.0, 0.03
+"""Issue 26's target for the demo's cameras calibrated from its two people, against Qualisys."""
+REGRESSION_BOUND_DEMO_ROTATION_DEG, REGRESSION_BOUND_DEMO_CENTER_M = 3.5, 0.15
+"""What the demo's calibration is held to today (measured 1.1-2.9° and 5-11 cm): a guard against regressions,
+looser than the target above, which is not met yet (issue 26)."""
 REGRESSION_BOUND_GUESSED_LENS_DEG = 3.5
 """Rotation error of the demo's cameras calibrated from the people with a guessed lens (65°): measured 1.4-2.9°;
 a guard against regressions, not a target (with the real intrinsics the cameras come out within 1°)."""
@@ -206,8 +211,8 @@ def test_pose2sim_demo_calibrated_from_its_people(pose2sim_multi, blazepose_mode
     assert agree / total >= 0.98
     err = camera_pose_errors(cal.rig, ref)
     print("rotation deg", err.rotation_deg.round(2), "centre m", err.center_m.round(3))
-    # The issue's target is 1° and 3 cm; measured 1.1-2.9° and 5-11 cm (see the note): this bounds regressions.
-    assert err.rotation_deg.max() < 3.5 and err.center_m.max() < 0.15
+    assert err.rotation_deg.max() < REGRESSION_BOUND_DEMO_ROTATION_DEG  # target TARGET_DEMO_ROTATION_DEG, not met
+    assert err.center_m.max() < REGRESSION_BOUND_DEMO_CENTER_M  # target TARGET_DEMO_CENTER_M, not met
 
 
 def test_a_calibration_that_does_not_fit_says_so(pose2sim_demo, blazepose_models):

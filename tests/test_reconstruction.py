@@ -255,6 +255,22 @@ def test_shelf_calibrated_from_all_its_detection_frames(data_dir):
     assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.7-3.1 cm
 
 
+# Calibrations of Shelf from 50-75 frames, cases that once came out wrong (exchanged actors, a rig 16-129° off):
+# (rotation °, centre m, PCP %) bounds set a margin above what they measure today — guards against the old failures
+# coming back, looser than the target for a calibration from the people (1° and 3 cm, issue 26; the 150 frames
+# meet 1° and 5 cm above).
+REGRESSION_BOUND_SHELF_300_375 = (2.0, 0.08, 97.0)  # measured 0.24-1.33°, 0.6-5.3 cm, PCP 97.67
+REGRESSION_BOUND_SHELF_375_450 = (3.0, 0.10, 95.0)  # measured 0.58-2.21°, 1.3-7.6 cm, PCP 96.11-96.18 (was 5.93)
+REGRESSION_BOUND_SHELF_400_450 = (3.0, 0.15, 90.0)  # measured 0.89-2.21°, 1.9-9.9 cm, PCP 93.75
+
+
+def _within(result: dict, bound: tuple[float, float, float]) -> None:
+    rotation, centre, pcp = bound
+    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < rotation
+    assert max(c["center_error_m"] for c in result["cameras"].values()) < centre
+    assert result["pcp"]["average"] >= pcp
+
+
 def test_shelf_calibrated_from_its_first_75_frames(data_dir):
     """Frames 300-374 alone: the matching without images gives camera 0's two actors exchanged; before the
     re-matching (``rematch_tracks``) that rig came out 129° off at 1.1 px and said OK."""
@@ -262,9 +278,7 @@ def test_shelf_calibrated_from_its_first_75_frames(data_dir):
 
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(300, 375))
     print(json.dumps(result))
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 2.0  # measured 0.24-1.33
-    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.08  # measured 0.6-5.3 cm
-    assert result["pcp"]["average"] >= 97.0  # measured 97.67 (150 frames: 98.17)
+    _within(result, REGRESSION_BOUND_SHELF_300_375)
 
 
 def test_shelf_calibrated_from_frames_375_to_449(data_dir):
@@ -275,9 +289,7 @@ def test_shelf_calibrated_from_frames_375_to_449(data_dir):
 
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(375, 450))
     print(json.dumps(result))
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.58-2.21
-    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.10  # measured 1.3-7.6 cm
-    assert result["pcp"]["average"] >= 95.0  # measured 96.11-96.18 (was 5.93)
+    _within(result, REGRESSION_BOUND_SHELF_375_450)
 
 
 def test_shelf_calibrated_from_frames_400_to_449(data_dir):
@@ -288,9 +300,7 @@ def test_shelf_calibrated_from_frames_400_to_449(data_dir):
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(400, 450))
     print(json.dumps(result))
     assert result["calibration_status"] == "OK"
-    assert max(c["rotation_error_deg"] for c in result["cameras"].values()) < 3.0  # measured 0.89-2.21
-    assert max(c["center_error_m"] for c in result["cameras"].values()) < 0.15  # measured 1.9-9.9 cm
-    assert result["pcp"]["average"] >= 90.0  # measured 93.75 (before: the rig 20-49° off)
+    _within(result, REGRESSION_BOUND_SHELF_400_450)
 
 
 @pytest.mark.parametrize("turned_deg", [10.0, 30.0, 120.0])
