@@ -138,7 +138,7 @@ def test_returns_and_loss():
     assert lp[1].grad < 0 < lp[0].grad  # the better step's probability is pushed up
 
 
-def test_training_never_reads_ground_truth_and_resumes(tmp_path, rng):
+def test_training_refuses_ground_truth_objects_and_resumes(tmp_path, rng):
     from polypose.skeleton import COCO17, convert_joints
     from polypose.testing import random_people
 
@@ -193,7 +193,15 @@ def test_active_cli_train_then_eval(tmp_path, data_dir):
     r = runner.invoke(app, ["active", "run", str(sim), "--policy", str(tmp_path / "agent" / "policy.pt")])
     assert r.exit_code == 0, r.output
     views = json.loads((sim / "active" / "views.json").read_text())
-    assert len(views["cameras"]) == 4 and all(2 <= len(v) <= 10 for v in views["cameras"])
+    from polypose.sim.session import read_sim_session
+
+    names = read_sim_session(sim)[1].names
+    assert len(views["cameras"]) == 4 == len(views["completed"])  # one view per time-freeze (2 s at 2 fps)
+    for t, cams in enumerate(views["cameras"]):
+        assert set(cams) <= set(names) and len(set(cams)) == len(cams)  # the rig's cameras, each once
+        assert len(cams) >= 2 or not views["completed"][t]  # a completed view saw everyone twice
+    for prev, nxt in zip(views["cameras"], views["cameras"][1:], strict=False):
+        assert nxt[0] == prev[-1]  # the agent starts where it stopped
 
 
 def test_active_demo_cli(tmp_path, data_dir):
@@ -214,3 +222,41 @@ def test_active_demo_cli(tmp_path, data_dir):
         assert cells[1] == "multi" and re.fullmatch(r"[\d.]+ ± [\d.]+ \([\d.]+\)", cells[2]), rows[m]
         fixed = [float(c) for c in cells[3:]]
         assert len(fixed) == 9 and fixed[-1] < fixed[0]  # more cameras, smaller error
+
+
+def test_reinforce_learns_to_look_where_the_people_are(tmp_path):
+    """A toy where the better cameras are known: on a ring of 24 cameras (15° apart) the person is seen only from
+    the start camera and from an arc 60-120° to one side of it; a view is complete once a second camera sees them.
+    The untrained policy steps to its neighbours (4 steps to reach the arc); 180°, where a saturated output points,
+    sees nobody. REINFORCE with the annotation-free reward alone must raise the sampled return over training (it
+    falls with the loss's sign flipped: checked) and ship a policy (the best on validation) that jumps into the arc.
+    """
+    from dataclasses import replace
+
+    from polypose.active.train import load_policy, validate
+
+    torch.set_num_threads(1)
+    C = 24
+    seeing = [0, 4, 5, 6, 7, 8]
+    seen = np.zeros((C, 1, J), bool)
+    seen[seeing] = True
+    toy = replace(_hand_episode(seen, C), first_camera=0)
+
+    def picks(net):
+        cams = run_sequence(toy, PolicySelector(net), budget=10).cameras[0]
+        return cams, float(np.mean([c in seeing for c in cams[1:]]))
+
+    torch.manual_seed(0)
+    untrained = PolicyNet()
+    before, (before_cams, before_on) = validate(untrained, [toy], 10)["val_return"], picks(untrained)
+    opts = TrainOptions(updates=60, batch_sequences=5, learning_rate=1e-3, validate_every=10, checkpoint_every=60)
+    _, state = train(lambda r, i: toy, [toy], tmp_path / "toy", opts)
+    best = load_policy(tmp_path / "toy" / "policy.pt")  # what training ships: the best on validation
+    after, (after_cams, after_on) = validate(best, [toy], 10)["val_return"], picks(best)
+    sampled = [r["return"] for r in state.curve]
+    first, last = float(np.mean(sampled[:20])), float(np.mean(sampled[-20:]))
+    print(f"\nsampled return, first / last 20 updates: {first:.2f} / {last:.2f}; validation return {before:.2f} -> "
+          f"{after:.2f}; cameras {before_cams} -> {after_cams}")
+    assert before_on <= 0.25 and before <= 0.5  # the neighbours first (0.4: three steps of -0.2, then +1)
+    assert last >= first + 0.3  # the objective REINFORCE climbs: the expected return of the sampled policy
+    assert after >= 0.8 and after_on >= 0.5  # the shipped policy's first jump lands in the arc
