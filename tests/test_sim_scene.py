@@ -222,3 +222,17 @@ def test_shipped_blazepose_model_is_what_the_fit_gives(pose2sim_multi, blazepose
     assert _close(asdict(fitted), asdict(shipped_model("blazepose_pose2sim")), rel=1e-2)
     q = fitted.confidence_quantiles  # BlazePose reports every joint; the visibility score carries occlusion
     assert q["self_occluded"][5] < q["occluded"][5] < q["visible"][5]
+
+
+def test_the_visibility_kernels_projection_is_the_cameras(rng):
+    """sim.occlusion projects with its own numba copy of the pinhole + distortion model: it must give the pixels
+    Camera.project gives (distortion included), wherever the joint is in front of the camera."""
+    from polypose.testing import random_rig
+
+    rig = random_rig(rng, n_cameras=4, distortion=True)
+    assert all(cam.has_distortion for cam in rig)
+    people = random_people(rng, 3, half_extent_m=1.0, min_separation_m=0.5)
+    _, px = joint_visibility(rig, people, COCO17)
+    for c, cam in enumerate(rig):
+        front = cam.world_to_cam(people)[..., 2] > 0
+        np.testing.assert_allclose(px[c][front], cam.project(people)[front], rtol=0, atol=1e-6)

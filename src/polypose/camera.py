@@ -309,6 +309,17 @@ class Rig:
         return np.stack([c.undistort_points(p) for c, p in zip(self.cameras, px, strict=True)])
 
 
+
+def weak_perspective(xy: ArrayLike, t: ArrayLike, s: ArrayLike, image_width: float) -> FloatArray:
+    """IPose's weak-perspective projection ``((xy + t) s + 1) w / 2`` (Eq. 1-2), broadcast over any leading axes.
+
+    The one definition: :class:`WeakPerspectiveCamera` uses it for one camera, the propagation (``edit.propagate``)
+    for a camera per frame and sample.
+    """
+    xy_, t_, s_ = (np.asarray(a, dtype=np.float64) for a in (xy, t, s))
+    return ((xy_ + t_) * s_ + 1.0) * (image_width / 2.0)
+
+
 @dataclass(frozen=True)
 class WeakPerspectiveCamera:
     """iPose's weak-perspective camera: ``x = ((X + t_x) s_x + 1) w / 2`` and likewise for y.
@@ -333,9 +344,8 @@ class WeakPerspectiveCamera:
     def project(self, X: ArrayLike) -> FloatArray:
         """Project model points (..., 3) (z ignored) to pixels (..., 2)."""
         X = check_shape("X", X, ("...", 3))
-        t = np.asarray(self.t, dtype=np.float64)
-        s = np.asarray(self.s, dtype=np.float64)
-        return ((X[..., :2] + t) * s + 1.0) * (self.image_width / 2.0)
+        return weak_perspective(X[..., :2], np.asarray(self.t, dtype=np.float64), np.asarray(self.s, dtype=np.float64),
+                                self.image_width)
 
     def unproject_xy(self, px: ArrayLike) -> FloatArray:
         """Model (X, Y) (..., 2) that project to the pixels (..., 2)."""

@@ -47,6 +47,7 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial.transform import Rotation
 
 from ..body.model import forward_kinematics
+from ..camera import weak_perspective
 from ..conventions import FloatArray
 from ..options import check_options
 from .pose import HANDLES
@@ -389,7 +390,7 @@ class _Problem:
         if self.weak is not None:
             w = self.weak[:, None] + X[..., 72:]  # (τ, B, 4)
             t, s = w[..., None, :2], w[..., None, 2:]
-            return ((P[..., :2] + t) * s + 1.0) * (self.track.image_size[0] / 2.0), P[..., 2] - pelvis[..., 2]
+            return weak_perspective(P[..., :2], t, s, self.track.image_size[0]), P[..., 2] - pelvis[..., 2]
         view = self.track.view(0, self.camera)
         return view.project(P), view.depth(P) - view.depth(pelvis)
 
