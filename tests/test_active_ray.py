@@ -35,11 +35,23 @@ def test_training_on_ray_actors_equals_the_local_run(ray_cluster, data_dir, tmp_
 
 
 def test_active_train_cli_with_workers(data_dir, tmp_path):
+    """`polypose active train --workers 2 --no-ray` trains the policy the library trains with a local collector of
+    per-episode random streams (the same weights, bit for bit), and writes its checkpoint and curve."""
     from typer.testing import CliRunner
 
+    from polypose.active.train import load_policy
     from polypose.cli import app
 
-    r = CliRunner().invoke(app, ["active", "train", "--out", str(tmp_path), "--updates", "2", "--workers", "2",
+    r = CliRunner().invoke(app, ["active", "train", "--out", str(tmp_path / "cli"), "--updates", "2", "--workers", "2",
                                  "--no-ray", "--data", str(data_dir)])
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "policy.pt").is_file() and (tmp_path / "checkpoint.pt").is_file()
+    assert (tmp_path / "cli" / "checkpoint.pt").is_file() and (tmp_path / "cli" / "curve.png").is_file()
+    torch.set_num_threads(1)  # as the command does
+    scenes = SceneSource.load(data_dir)
+    val = [scenes.evaluation("val", kind, i)[0] for kind in ("multi", "single") for i in range(4)]  # the command's
+    factory = functools.partial(training_source, str(data_dir), "panoptic")
+    net, state = train(scenes.training, val, tmp_path / "lib", TrainOptions(updates=2), collector=LocalCollector(factory))
+    cli = load_policy(tmp_path / "cli" / "policy.pt")  # validated once, at the last update: the final weights
+    for (k, a), (_, b) in zip(net.state_dict().items(), cli.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    assert state.update == 2

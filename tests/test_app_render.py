@@ -74,7 +74,7 @@ def test_guard_needs_the_token_and_limits_bodies():
 def test_the_editors_frame_reader_gives_the_videos_frames(pose2sim_demo):
     """The reader kept open between requests (forward steps, jumps back and far ahead) returns exactly the frames
     a fresh decode of each frame number does."""
-    from polypose.app.sessions import FrameReader
+    from polypose.app.frames import FrameReader
     from polypose.io.video import open_source
 
     source = open_source(pose2sim_demo / "videos" / "cam02.mp4")

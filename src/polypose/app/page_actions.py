@@ -15,6 +15,7 @@ from nicegui import run, ui
 
 from ..body.model import JOINTS, Shape
 from ..edit.pose import drag_joint
+from .export import edited_reconstruction
 from .page_draw import PageDrawing
 from .page_state import MAX_ZOOM, box_camera, propagation_notice, reloaded, restore_view_state
 from .render import (
@@ -24,7 +25,6 @@ from .render import (
     ortho_coordinate,
     ortho_uv,
 )
-from .sessions import edited_reconstruction
 
 
 class PageActions(PageDrawing):

@@ -34,10 +34,12 @@ from ..body.surface import sample_surface
 from ..edit.pose import HANDLES, Pose
 from ..edit.session import EditSession
 from ..errors import PolyposeError
+from .export import ExportWorker
+from .frames import SessionMedia
 from .render import (
     ViewWindow,
 )
-from .sessions import EditLock, EditWorkspace, ExportWorker, SessionMedia
+from .sessions import EditLock, EditWorkspace
 
 MAX_BODY_BYTES = 1 << 20
 DISPLAY_HEIGHT_PX = 720  # the frame, the timeline and the panel fit a 1000 px tall window
