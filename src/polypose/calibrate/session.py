@@ -88,15 +88,16 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
 def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> dict[str, Any]:
     """The figures of ``cal`` as JSON-ready values.
 
-    ``status``; ``median_reprojection_px`` per placed camera (when the bundle adjustment ran); ``focal_px`` per
+    ``status``; ``median_reprojection_px`` per placed camera, by name (when the bundle adjustment ran); ``focal_px`` per
     camera; ``cameras``: per camera its ``rotation_error_deg`` and ``center_error_m`` from ``reference`` after one
     similarity (empty without a reference or with fewer than 3 cameras placed).
     """
     from ..metrics import camera_pose_errors
 
     doc: dict[str, Any] = {"status": cal.status.name, "cameras": {}}
-    if cal.bundle is not None:
-        doc["median_reprojection_px"] = [round(float(v), 2) for v in cal.bundle.median_error_px]
+    if cal.bundle is not None:  # its rig holds the placed cameras
+        doc["median_reprojection_px"] = {n: round(float(v), 2)
+                                         for n, v in zip(cal.bundle.rig.names, cal.bundle.median_error_px, strict=True)}
     doc["focal_px"] = {c.name: round(float(c.K[0, 0]), 1) for c in cal.rig}
     if reference is not None and cal.placed.sum() >= 3:
         err = camera_pose_errors(cal.rig, reference.subset(cal.rig.names))

@@ -10,7 +10,10 @@ One module per group of commands; each registers its commands on :data:`.common.
 
 from __future__ import annotations
 
+import inspect
 import sys
+
+import typer
 
 from ..errors import PolyposeError
 from .common import app
@@ -27,6 +30,23 @@ from . import demo  # noqa: F401
 # isort: on
 
 __all__ = ["app", "main"]
+
+
+def _unwrap_help(group: typer.Typer) -> None:
+    """Each command's help as paragraphs of one line each, for rich to wrap to the terminal.
+
+    The docstrings' own line breaks (at 120 columns) would break sentences in the middle on a narrower terminal.
+    """
+    for info in group.registered_commands:
+        doc = info.help or (info.callback.__doc__ if info.callback is not None else None)
+        if doc:
+            info.help = "\n\n".join(" ".join(p.split("\n")) for p in inspect.cleandoc(doc).split("\n\n"))
+    for sub in group.registered_groups:
+        if sub.typer_instance is not None:
+            _unwrap_help(sub.typer_instance)
+
+
+_unwrap_help(app)
 
 
 def main() -> None:

@@ -62,7 +62,8 @@ def calibrate(
     report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"),
                                       ref.subset(cal.rig.names) if ref is not None else None,
                                       title=f"calibration of {session.root.name} from its people")
-    doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref)}
+    doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref),
+                           "intrinsics": "guessed" if guessed else str(intrinsics or session.calibration)}
     if warnings:
         doc["warnings"] = warnings
     print_warnings([*warnings, *calibration_warnings(cal)])  # on stderr: with --json, stdout holds the JSON only

@@ -40,8 +40,8 @@ def demo(
     html_path = write_report(recon, out / "report.html", session, title="polypose demo: Pose2Sim Demo_MultiPerson",
                              kinematics=people)
     console.print(recon.summary())
-    console.print(f"reconstruction: {path}\nreport: {html_path}\nexports (OpenSim, y up): "
-                  + ", ".join(str(p) for p in exports))
+    console.print(f"reconstruction: {path}\nreport: {html_path}\nexports (TRC and C3D for OpenSim, y up; BVH, the "
+                  "fitted body): " + ", ".join(str(p) for p in exports))
     for k in people:
         s = k.summary()
         console.print(f"joint angles of person {k.person}: {k.mot} (IK marker RMS {100 * s['marker_rms_m_median']:.1f} "
@@ -64,5 +64,6 @@ def _demo_self_calibration(session: Session, out: Path, workers: int) -> None:
     print_warnings(calibration_warnings(cal))
     rows = ", ".join(f"{n} {e['rotation_error_deg']:.1f}° {e['center_error_m'] * 100:.0f} cm"
                      for n, e in calibration_summary(cal, ref)["cameras"].items())
-    console.print(f"calibrated from the people ({cal.status.name}) → {out / 'calibration_from_people.toml'}; "
-                  f"against Qualisys after one similarity: {rows or 'fewer than 3 cameras placed'}")
+    console.print(f"calibrated from the people ({cal.status.name}) → {out / 'calibration_from_people.toml'} (report "
+                  f"{out / 'calibration_from_people_report.html'}); against Qualisys after one similarity: "
+                  f"{rows or 'fewer than 3 cameras placed'}")
