@@ -2,4 +2,5 @@
 
 from . import main
 
-main()
+if __name__ == "__main__":  # not on a plain import (a walk over the package imports every module)
+    main()
