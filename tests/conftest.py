@@ -54,15 +54,24 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(1234)
 
 
-def _demo(name: str) -> Path:
-    """The demo, or a skip when it cannot be downloaded here; a wrong checksum or a reader error fails."""
-    from polypose.datasets.pose2sim_demo import demo_dir
+def _fetched(what: str, fetch):
+    """``fetch()`` (a download from PyPI on first use), or a skip when the registry cannot be reached here.
+
+    Only ``MissingInputError`` (not available) skips; a wrong sha256 or a reader error fails the tests using it
+    (and with POLYPOSE_NO_SKIPS, as in CI, the skip fails too).
+    """
     from polypose.errors import MissingInputError
 
     try:
-        return demo_dir(name)
+        return fetch()
     except MissingInputError as exc:
-        pytest.skip(f"Pose2Sim demo unavailable: {exc}")
+        pytest.skip(f"{what} unavailable: {exc}")
+
+
+def _demo(name: str) -> Path:
+    from polypose.datasets.pose2sim_demo import demo_dir
+
+    return _fetched("Pose2Sim demo", lambda: demo_dir(name))
 
 
 @pytest.fixture(scope="session")
@@ -88,25 +97,17 @@ def link_session(demo: Path, root: Path, cameras=("cam01", "cam02", "cam03", "ca
 @pytest.fixture(scope="session")
 def opensim_setup() -> Path:
     """Pose2Sim's OpenSim model and setup files, extracted from the pose2sim wheel on PyPI on first use."""
-    from polypose.errors import MissingInputError
     from polypose.kinematics.setup import setup_dir
 
-    try:
-        return setup_dir()
-    except MissingInputError as exc:  # not fetchable here; a wheel with a wrong sha256 fails the tests instead
-        pytest.skip(f"pose2sim wheel unavailable: {exc}")
+    return _fetched("pose2sim wheel", setup_dir)
 
 
 @pytest.fixture(scope="session")
 def blazepose_models():
     """The two BlazePose models, fetched from the mediapipe wheel on PyPI on first use."""
     from polypose.detect.blazepose import BlazePoseModels
-    from polypose.errors import MissingInputError
 
-    try:
-        return BlazePoseModels()
-    except MissingInputError as exc:  # not fetchable here; a model with a wrong sha256 fails the tests instead
-        pytest.skip(f"BlazePose models unavailable: {exc}")
+    return _fetched("BlazePose models", BlazePoseModels)
 
 
 @pytest.fixture(scope="session")

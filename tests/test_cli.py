@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 
@@ -12,8 +13,10 @@ from polypose.skeleton import BODY25
 from polypose.testing import observe, random_rig
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "polypose.cli", *args], capture_output=True, text=True, check=False)
+def run(*args, **env):
+    """``polypose ARGS`` in a subprocess, with ``env`` added to the environment."""
+    return subprocess.run([sys.executable, "-m", "polypose.cli", *args], capture_output=True, text=True, check=False,
+                          env={**os.environ, **env}, timeout=600)
 
 
 def test_help_and_version():
@@ -79,19 +82,12 @@ def test_sim_bad_input_is_one_line_exit_2(tmp_path):
     assert out.returncode == 2 and "1-8" in out.stderr
 
 
-def _run_env(*args, **env):
-    import os
-
-    return subprocess.run([sys.executable, "-m", "polypose.cli", *args], capture_output=True, text=True, check=False,
-                          env={**os.environ, **env}, timeout=600)
-
-
 def test_models_lists_each_model_and_its_state(blazepose_models, tmp_path):
     """`polypose models`: every model with `ok` in the real cache; `missing` and `corrupt` (a file whose sha256 is
     not the pinned one) where the cache lacks them, with the command that fetches them."""
     from polypose.detect.models import MODELS
 
-    out = _run_env("models")
+    out = run("models")
     assert out.returncode == 0, out.stderr
     for m in MODELS.values():
         assert m.name in out.stdout
@@ -99,7 +95,7 @@ def test_models_lists_each_model_and_its_state(blazepose_models, tmp_path):
     assert "polypose models --fetch" not in out.stdout
     first = next(iter(MODELS.values()))
     (tmp_path / first.name).write_bytes(b"not a model")
-    out = _run_env("models", POLYPOSE_MODEL_DIR=str(tmp_path))
+    out = run("models", POLYPOSE_MODEL_DIR=str(tmp_path))
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("missing") == len(MODELS) - 1 and "corrupt" in out.stdout
     assert "polypose models --fetch" in out.stdout
@@ -112,7 +108,7 @@ def test_data_fetch_verifies_the_demo_against_its_manifest(pose2sim_demo, pose2s
 
     from polypose.fetch import cache_dir
 
-    out = _run_env("data", "fetch", "pose2sim-demo")
+    out = run("data", "fetch", "pose2sim-demo")
     assert out.returncode == 0, out.stderr
     assert out.stdout.count("(verified)") == 2 and str(pose2sim_demo) in out.stdout.replace("\n", "")
     copy = tmp_path / "cache"
@@ -123,10 +119,10 @@ def test_data_fetch_verifies_the_demo_against_its_manifest(pose2sim_demo, pose2s
     shutil.copy(cache_dir() / "wheels" / WHEEL_NAME, copy / "wheels")  # extracted again from it, not downloaded
     with open(copy / "pose2sim_demo" / "Demo_MultiPerson" / "Config.toml", "a") as f:
         f.write("\n# changed\n")
-    out = _run_env("data", "fetch", "pose2sim-demo", POLYPOSE_CACHE=str(copy))
+    out = run("data", "fetch", "pose2sim-demo", POLYPOSE_CACHE=str(copy))
     assert out.returncode == 0, out.stderr
     assert "Demo_SinglePerson" in out.stdout and out.stdout.count("(verified)") == 1
     assert "extracted again: 1 file(s) differed from the manifest: Config.toml; verified" in out.stdout
     assert "# changed" not in (copy / "pose2sim_demo" / "Demo_MultiPerson" / "Config.toml").read_text()
-    out = _run_env("data", "fetch", "no-such-data")
+    out = run("data", "fetch", "no-such-data")
     assert out.returncode == 2 and "unknown dataset 'no-such-data'" in out.stderr and "pose2sim-demo" in out.stderr

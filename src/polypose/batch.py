@@ -195,15 +195,11 @@ def _run_step(step: str, root: Path, kind: str, options: BatchOptions, recon: An
 def _calibrate(root: Path, options: BatchOptions) -> None:
     from .calibrate.session import calibrate_session
     from .detect import BlazePoseOptions
-    from .io.calibration import read_calibration, write_toml_calibration
+    from .io.calibration import write_toml_calibration
     from .io.video import FrameRange, open_session
 
     session = open_session([root])
-    if session.calibration is None:
-        raise PolyposeError(f"{root}: calibration from the people needs the cameras' intrinsics; put a "
-                            "calibration file (its extrinsics are ignored) in the session")
-    cal, _ = calibrate_session(session, read_calibration(session.calibration),
-                               detect_options=BlazePoseOptions(detect_interval=options.detect_interval),
+    cal, _ = calibrate_session(session, detect_options=BlazePoseOptions(detect_interval=options.detect_interval),
                                frames=FrameRange.parse(options.frames))
     write_toml_calibration(cal.rig, root / "calibration_from_people.toml")
 

@@ -25,16 +25,26 @@ if TYPE_CHECKING:
 __all__ = ["calibrate_session", "calibration_summary", "calibration_warnings", "starting_intrinsics"]
 
 
-def calibrate_session(session: Session, intrinsics: Rig, options: SelfCalibrationOptions | None = None,
+def calibrate_session(session: Session, intrinsics: Rig | None = None, options: SelfCalibrationOptions | None = None,
                       detect_options: BlazePoseOptions | None = None, frames: FrameRange | None = None,
                       workers: int = 1, progress: Callable[[str, int, int], None] | None = None
                       ) -> tuple[SelfCalibration, Detections2D]:
     """Detect everyone in ``session`` (the detections cache is used) and calibrate ``intrinsics``' cameras from them.
 
-    ``intrinsics``: the cameras' intrinsics (their poses are ignored). Returns the calibration and the detections
+    ``intrinsics``: the cameras' intrinsics (their poses are ignored); default: the session's calibration file,
+    one clear error without one (checked before anything is detected). Returns the calibration and the detections
     it used (for its report).
     """
     from ..detect import detect_session
+    from ..errors import MissingInputError
+    from ..io.calibration import read_calibration
+
+    if intrinsics is None:
+        if session.calibration is None:
+            raise MissingInputError("calibration from the people needs the cameras' intrinsics", session.root,
+                                    "put a calibration file (its extrinsics are ignored) in the session, or run "
+                                    "polypose calibrate, which guesses them")
+        intrinsics = read_calibration(session.calibration)
 
     dets = detect_session(session, frames, detect_options, workers=workers, progress=progress).to_detections2d()
     return calibrate_from_people(dets, intrinsics, options), dets

@@ -213,15 +213,10 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
 def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig:
     from ..calibrate.session import calibrate_session, calibration_warnings
     from ..detect import BlazePoseOptions
-    from ..io.calibration import read_calibration
 
-    if session.calibration is None:
-        raise MissingInputError("--calibration auto needs the cameras' intrinsics", session.root,
-                                "put a calibration file (its extrinsics are ignored) in the session")
-    with camera_progress(session.camera_names, quiet=False) as progress:
-        cal, _ = calibrate_session(session, read_calibration(session.calibration),
-                                   detect_options=BlazePoseOptions(detect_interval=detect_interval), workers=workers,
-                                   progress=progress)
+    with camera_progress(session.camera_names, quiet=False) as progress:  # intrinsics: the session's file
+        cal, _ = calibrate_session(session, detect_options=BlazePoseOptions(detect_interval=detect_interval),
+                                   workers=workers, progress=progress)
     console.print(f"calibrated from the people: {cal.status.name}, "
                   f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
     print_warnings(calibration_warnings(cal))

@@ -142,7 +142,7 @@ def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tup
     Intrinsics from ``reference``; returns the rig, its status's name and each camera's error against ``reference``.
     """
     from ..calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
-    from ..metrics import camera_pose_errors
+    from ..calibrate.session import calibration_summary
 
     # OpenPose's joint scores sit higher than BlazePose's visibilities: only joints above 0.8 make
     # correspondences (measured: 0.5 → 0.8-1.7°, 2.3-8 cm, PCP 98.3; 0.8 → 0.3-1.1°, 2.0-4.4 cm, PCP 98.2)
@@ -152,10 +152,7 @@ def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tup
         raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
                                 f"choose frames inside {dets.frames[0]}-{dets.frames[-1]}")
     cal = calibrate_from_people(dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
-    err = camera_pose_errors(cal.rig, reference)
-    cameras = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
-               for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
-    return cal.rig, cal.status.name, cameras
+    return cal.rig, cal.status.name, calibration_summary(cal, reference)["cameras"]
 
 
 def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, frames: tuple[int, int] = (300, 450),

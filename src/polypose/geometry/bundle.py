@@ -248,8 +248,9 @@ class _Problem:
                 sparsity[2 * n_obs + len(B) + 3 * np.arange(len(S)) + k, n_cam + 3 * S[:, end] + k] = 1
         return sparsity
 
-    def result(self, x: FloatArray, initial: float, cost: float, nfev: int, success: bool, message: str
-               ) -> BundleAdjustResult:
+    def result(self, x: FloatArray, reprojection: FloatArray, initial: float, cost: float, nfev: int, success: bool,
+               message: str) -> BundleAdjustResult:
+        """The adjusted rig and points; ``reprojection``: :meth:`reprojection` of ``x`` (the per-camera medians)."""
         params, X = self.unpack(x)
         cams = []
         for c, (r, t, s) in enumerate(params):
@@ -261,7 +262,7 @@ class _Problem:
                                 t_cam_from_world=np.asarray(t, float)))
         out_pts = np.full_like(self.X0, np.nan)
         out_pts[self.pts] = X
-        err = np.linalg.norm(self.reprojection(x).reshape(-1, 2), axis=-1)
+        err = np.linalg.norm(reprojection.reshape(-1, 2), axis=-1)
         med = np.array([np.median(err[self.cam_idx == c]) if (self.cam_idx == c).any() else np.nan
                         for c in range(self.C)])
         return BundleAdjustResult(Rig(tuple(cams)), out_pts, initial, cost, nfev, med, success, message)
@@ -321,8 +322,9 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         x0 = res.x
         if opts.loss != "linear":
             weight = np.sqrt(_robust_weight(np.linalg.norm(pb.reprojection(x0).reshape(-1, 2), axis=-1), opts))
-    cost = 0.5 * float(np.sum(_robust(pb.reprojection(res.x), opts)))
-    return pb.result(res.x, float(0.5 * np.sum(_robust(r0, opts))), cost, int(nfev), bool(res.success),
+    final = pb.reprojection(res.x)
+    cost = 0.5 * float(np.sum(_robust(final, opts)))
+    return pb.result(res.x, final, float(0.5 * np.sum(_robust(r0, opts))), cost, int(nfev), bool(res.success),
                      str(res.message))
 
 

@@ -133,7 +133,7 @@ def fit_detector_model(rig: Rig, people: FloatArray, detections: FloatArray, con
             m = match[c, t, p]
             border = np.minimum(px[c, t, p], sizes[c] - 1 - px[c, t, p]).min(-1) / scale[c, t, p]
             tally.add_matched(detections[c, t, m].copy(), confidence[c, t, m].copy(), px[c, t, p],
-                              float(scale[c, t, p]), codes, border, skeleton, border_margin)
+                              float(scale[c, t, p]), codes, inside, border, skeleton, border_margin)
     fp_count, fp_fraction, fp_conf = _false_positive_stats(detections, confidence, match_all)
     samples = ErrorSamples({k: np.array(v) for k, v in tally.errors.items()},
                            {k: np.array(v, bool) for k, v in tally.missed.items()},
@@ -176,9 +176,12 @@ class _Tally:
     swaps: dict[str, list[bool]] = field(default_factory=lambda: {"arm": [], "leg": []})
 
     def add_matched(self, det: FloatArray, dconf: FloatArray, truth_px: FloatArray, scale: float,
-                    codes: NDArray[np.int8], border: FloatArray, skeleton: Skeleton, border_margin: float) -> None:
-        """One true person and the detection matched to it (arms and legs swapped back where the detector did)."""
-        inside = np.isin(codes, _STATE_CODES)
+                    codes: NDArray[np.int8], inside: NDArray[np.bool_], border: FloatArray, skeleton: Skeleton,
+                    border_margin: float) -> None:
+        """One true person and the detection matched to it (arms and legs swapped back where the detector did).
+
+        ``codes``: the joints' visibility; ``inside``: the joints in the image, in a measured state.
+        """
         for key, parts in (("arm", _ARM), ("leg", _LEG)):
             sw = _side_swapped(det, truth_px, skeleton, parts)
             if sw is not None:
