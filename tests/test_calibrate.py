@@ -24,6 +24,10 @@ looser than the target above, which is not met yet (issue 26)."""
 REGRESSION_BOUND_GUESSED_LENS_DEG = 3.5
 """Rotation error of the demo's cameras calibrated from the people with a guessed lens (65°): measured 1.4-2.9°;
 a guard against regressions, not a target (with the real intrinsics the cameras come out within 1°)."""
+TARGET_BARE_VIDEOS_MM, REGRESSION_BOUND_BARE_VIDEOS_MM = 30.0, 50.0
+"""Demo_MultiPerson's bare videos (no calibration file) against the Qualisys rig's reconstruction, median joint
+distance after one similarity: issue 25's target, and the guard (measured 44.2 mm; with the lenses from the
+checkerboard 35.9 mm; with the Qualisys file's lenses 36.9 mm: the people's extrinsics, not the lenses, hold it)."""
 
 
 def _scene(rng, n_cameras=4, n_people=2, T=40, noise_px=1.0, speed_m_s=0.4):
@@ -232,7 +236,7 @@ def test_a_calibration_that_does_not_fit_says_so(pose2sim_demo, blazepose_models
     assert whole.status == CalibrationStatus.OK and np.nanmax(whole.bundle.median_error_px) < 10.0
 
 
-def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tmp_path):
+def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, pose2sim_demo, blazepose_models, tmp_path):
     import json
     import subprocess
     import sys
@@ -275,6 +279,37 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, blazepose_models, tm
                           capture_output=True, text=True, check=False)
     assert auto.returncode == 0, auto.stderr
     assert "2 people over 100 frames" in auto.stdout
+    # bare videos: no calibration file at all — the lenses guessed and refined, the same people as the true rig's
+    true = subprocess.run(cli + ["reconstruct", str(tmp_path), "--no-report", "--out", str(tmp_path / "true")],
+                          capture_output=True, text=True, check=False)
+    assert true.returncode == 0, true.stderr
+    (tmp_path / "calibration.toml").rename(tmp_path / "qualisys.toml")
+    bare = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--no-report", "--out",
+                                 str(tmp_path / "bare")], capture_output=True, text=True, check=False)
+    assert bare.returncode == 0, bare.stderr
+    assert "lenses guessed" in bare.stdout
+    assert "2 people over 100 frames (frames per person #0: 100, #1: 100)" in bare.stdout
+    from polypose.io.reconstruction import read_reconstruction
+    from polypose.metrics import reconstruction_agreement
+
+    agree = reconstruction_agreement(read_reconstruction(tmp_path / "true" / "reconstruction.json"),
+                                     read_reconstruction(tmp_path / "bare" / "reconstruction.json"))
+    assert agree.people_a == agree.people_b == 2 and agree.identity_agreement == 1.0
+    assert agree.people_per_frame_b == 2.0
+    assert agree.median_joint_mm < REGRESSION_BOUND_BARE_VIDEOS_MM, agree  # TARGET_BARE_VIDEOS_MM not yet met
+    # the lenses from the single-person demo's checkerboard images (the same cameras), the poses from the people
+    lensed = subprocess.run(cli + ["reconstruct", str(tmp_path), "--calibration", "auto", "--board",
+                                   "checkerboard:4x7:60mm", "--board-images",
+                                   str(pose2sim_demo / "calibration" / "intrinsics"), "--no-report", "--out",
+                                   str(tmp_path / "board")], capture_output=True, text=True, check=False)
+    assert lensed.returncode == 0, lensed.stderr
+    lenses = read_calibration(tmp_path / "intrinsics_from_board.toml")
+    assert all(abs(lenses[c.name].K[0, 0] / c.K[0, 0] - 1) < 0.01 for c in qualisys)
+    assert "2 people over 100 frames" in lensed.stdout
+    with_board = reconstruction_agreement(read_reconstruction(tmp_path / "true" / "reconstruction.json"),
+                                          read_reconstruction(tmp_path / "board" / "reconstruction.json"))
+    assert with_board.identity_agreement == 1.0 and with_board.people_b == 2
+    assert with_board.median_joint_mm < REGRESSION_BOUND_BARE_VIDEOS_MM, with_board
 
 
 def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models, tmp_path):

@@ -87,3 +87,37 @@ def test_clustering_scores(rng):
     t2[100:150] = -1
     part = clustering_scores(pred, t2)
     assert part.n == 250 and part.coverage == 250 / 350 and part.ari == 1.0
+
+
+def _recon(points, ids, rig=None):
+    from polypose.reconstruction import Reconstruction
+    from polypose.skeleton import COCO17
+
+    T, P, J = points.shape[:3]
+    return Reconstruction(COCO17, np.arange(10, 10 + T), 30.0, np.asarray(ids), points, np.ones((T, P, J)),
+                          np.ones((T, P, J), np.int8), np.zeros((T, P, J)), np.ones((T, P, J), np.int32), rig)
+
+
+def test_reconstruction_agreement_undoes_a_similarity_and_finds_the_identities(rng):
+    from polypose.metrics import reconstruction_agreement
+    from polypose.testing import random_people
+
+    T = 40
+    people = random_people(rng, 3)  # (3, 17, 3), walking apart along x
+    walk = people[None] + np.linspace(0, 1, T)[:, None, None, None] * np.array([1.0, 0.3, 0.0])
+    a = _recon(walk, [0, 1, 2])
+    R = Rotation.from_euler("xyz", [10, -30, 80], degrees=True).as_matrix()
+    other = 1.3 * walk[:, [2, 0, 1]] @ R.T + np.array([5.0, -2.0, 1.0])  # another world, slots in another order
+    noisy = other + rng.normal(0, 0.01, other.shape)  # 10 mm per axis: a median of ~1.5 * 10 / 1.3 mm in a's units
+    agree = reconstruction_agreement(a, _recon(noisy, [7, 8, 9]))
+    assert agree.matched == {0: 8, 1: 9, 2: 7}
+    assert agree.identity_agreement == 1.0 and agree.people_a == agree.people_b == 3
+    assert abs(agree.scale - 1 / 1.3) < 0.01 and 8.0 < agree.median_joint_mm < 16.0, agree
+    # b's slots 0 and 1 swap halfway: two of a's three people lie nearest the other b person in half the frames
+    swapped = noisy.copy()
+    swapped[T // 2:, [0, 1]] = noisy[T // 2:, [1, 0]]
+    split = reconstruction_agreement(a, _recon(swapped, [7, 8, 9]))
+    assert abs(split.identity_agreement - 2 / 3) < 0.05, split
+    gone = noisy.copy()  # b misses a person in the first quarter of the frames
+    gone[: T // 4, 0] = np.nan
+    assert reconstruction_agreement(a, _recon(gone, [7, 8, 9])).people_per_frame_b == 3 - 0.25

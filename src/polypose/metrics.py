@@ -8,6 +8,7 @@ Inputs in metres / pixels; NaN marks missing joints and is left out of every mea
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -17,6 +18,9 @@ from .conventions import FloatArray, check_shape
 from .geometry.epipolar import rotation_angle_deg
 from .geometry.similarity import align_similarity
 from .skeleton import Skeleton
+
+if TYPE_CHECKING:
+    from .reconstruction import Reconstruction
 
 
 def joint_errors(pred: ArrayLike, gt: ArrayLike) -> FloatArray:
@@ -253,3 +257,112 @@ def nearest_people(pred: ArrayLike, gt: ArrayLike, person_ids: ArrayLike, actors
                 matched[t], nearest[t, a] = ids[k], P[t, k]
         switches += identity_switches(matched)
     return nearest, switches
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How closely two reconstructions of the same frames agree (:func:`reconstruction_agreement`).
+
+    Attributes
+    ----------
+    median_joint_mm : float
+        Median distance of the matched people's joints after one similarity (``b`` onto ``a``), mm.
+    identity_agreement : float
+        Fraction of the (frame, person of ``a``) pairs, where both have the person, in which ``a``'s person is
+        nearest to the ``b`` person matched to it over the whole sequence: 1.0 = the same identities throughout.
+    people_per_frame_a, people_per_frame_b : float
+        Mean number of people present per common frame.
+    people_a, people_b : int
+        People (slots with any joint) in each.
+    matched : dict
+        ``a``'s person id → ``b``'s.
+    scale : float
+        Scale of the aligning similarity.
+    """
+
+    median_joint_mm: float
+    identity_agreement: float
+    people_per_frame_a: float
+    people_per_frame_b: float
+    people_a: int
+    people_b: int
+    matched: dict[int, int]
+    scale: float
+
+
+def reconstruction_agreement(a: Reconstruction, b: Reconstruction) -> Agreement:
+    """Compare ``b`` (e.g. from a self-calibrated rig) with ``a`` (e.g. from the true rig) over their common frames.
+
+    The worlds may differ by a similarity: a first one from the two rigs' camera centres (both rigs with >= 3
+    cameras of the same names), else from the best pairing of the people; the people are then paired by the
+    Hungarian method on their mean joint distance, and one similarity is refit on all the paired joints.
+    """
+    from itertools import permutations
+
+    from scipy.optimize import linear_sum_assignment
+
+    frames, ia, ib = np.intersect1d(a.frames, b.frames, return_indices=True)
+    if len(frames) == 0:
+        raise ValueError("the reconstructions share no frame")
+    if a.skeleton.joints != b.skeleton.joints:
+        raise ValueError(f"skeletons differ: {a.skeleton.name} vs {b.skeleton.name}")
+    A, B = a.points_3d[ia], b.points_3d[ib]  # (T, P, J, 3)
+    present_a = np.asarray(np.isfinite(A).all(-1).any(-1))  # (T, P)
+    present_b = np.asarray(np.isfinite(B).all(-1).any(-1))
+    slots_a, slots_b = np.flatnonzero(present_a.any(0)), np.flatnonzero(present_b.any(0))
+
+    def paired(sim: Any) -> tuple[list[tuple[int, int]], float]:
+        Bs = sim.apply(B)
+        cost = np.full((len(slots_a), len(slots_b)), 1e9)
+        for i, p in enumerate(slots_a):
+            for j, q in enumerate(slots_b):
+                d = np.linalg.norm(A[:, p] - Bs[:, q], axis=-1)
+                if np.isfinite(d).any():
+                    cost[i, j] = float(np.nanmean(d))
+        rows, cols = linear_sum_assignment(cost)
+        pairs = [(int(slots_a[r]), int(slots_b[c])) for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e9]
+        return pairs, float(sum(cost[r, c] for r, c in zip(rows, cols, strict=True)))
+
+    def fit(pairs: list[tuple[int, int]]) -> Any:
+        src = np.concatenate([B[:, q].reshape(-1, 3) for _, q in pairs]) if pairs else np.zeros((0, 3))
+        dst = np.concatenate([A[:, p].reshape(-1, 3) for p, _ in pairs]) if pairs else np.zeros((0, 3))
+        return align_similarity(src, dst)
+
+    common = [n for n in (a.rig.names if a.rig is not None else []) if b.rig is not None and n in b.rig.names]
+    if len(common) >= 3:
+        assert a.rig is not None and b.rig is not None
+        sim = align_similarity(b.rig.subset(common).centers_world, a.rig.subset(common).centers_world)
+        pairs, _ = paired(sim)
+    else:  # no rigs to align: try every pairing of the people
+        if min(len(slots_a), len(slots_b)) > 6:
+            raise ValueError("more than 6 people and no common cameras: cannot align the reconstructions")
+        best: tuple[float, list[tuple[int, int]]] | None = None
+        n = min(len(slots_a), len(slots_b))
+        for perm in permutations(slots_b.tolist(), n):
+            trial = fit(list(zip(slots_a[:n].tolist(), perm, strict=True)))
+            if np.isfinite(trial.scale):
+                got, cost = paired(trial)
+                if best is None or cost < best[0]:
+                    best = (cost, got)
+        pairs = best[1] if best is not None else []
+    sim = fit(pairs)
+    for _ in range(2):  # refit on the pairs the better similarity gives
+        pairs = paired(sim)[0]
+        sim = fit(pairs)
+    Bs = sim.apply(B)
+    dist = np.concatenate([np.linalg.norm(A[:, p] - Bs[:, q], axis=-1).ravel() for p, q in pairs]) if pairs else \
+        np.zeros(0)
+    agree = total = 0
+    for p, q in pairs:
+        for t in np.flatnonzero(present_a[:, p] & present_b[:, q]):
+            e = np.linalg.norm(Bs[t] - A[t, p][None], axis=-1)  # (Pb, J)
+            n = np.isfinite(e).sum(-1)
+            d = np.where(n > 0, np.nansum(e, -1) / np.maximum(n, 1), np.inf)
+            total += 1
+            agree += int(np.argmin(d) == q)
+    return Agreement(
+        median_joint_mm=float(np.nanmedian(dist) * 1000) if np.isfinite(dist).any() else float("nan"),
+        identity_agreement=agree / total if total else float("nan"),
+        people_per_frame_a=float(present_a.sum(1).mean()), people_per_frame_b=float(present_b.sum(1).mean()),
+        people_a=len(slots_a), people_b=len(slots_b),
+        matched={int(a.person_ids[p]): int(b.person_ids[q]) for p, q in pairs}, scale=float(sim.scale))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -12,6 +13,9 @@ from .camera import Camera, Rig, look_at
 from .conventions import FloatArray
 from .geometry.epipolar import rotation_angles_deg
 from .sim.rigs import synthetic_dome as dome_rig  # noqa: F401 (one dome for tests, benches and the simulator)
+
+if TYPE_CHECKING:
+    from .calibrate.board import Board
 
 
 def random_rig(
@@ -232,3 +236,33 @@ def observe_people(rng: np.random.Generator, rig: Rig, people: FloatArray, noise
             conf[c, slot] = np.where(ok, rng.uniform(0.6, 1.0, J), 0.0)[perm]
             truth[c, slot], swapped[c, slot] = k, sw
     return kp, conf, truth, swapped
+
+
+def render_board(board: Board, camera: Camera, R_cam_from_board: ArrayLike, t_cam_from_board_m: ArrayLike,
+                 px_per_square: int = 100) -> NDArray[np.uint8]:
+    """The grey image ``camera`` (with its distortion) takes of ``board`` at the given pose, for lens-calibration tests.
+
+    Every pixel's ray (the lens undone) is cut with the board's plane and the board image sampled there; outside the
+    board (and its one-square white margin) the image is mid grey.
+    """
+    import cv2
+
+    w, h = camera.image_size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pixels = np.stack([u.ravel(), v.ravel()], 1)[:, None]  # the lens undone to 1e-10 (5 iterations leave ~0.1 px)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    rays = cv2.undistortPoints(pixels, camera.K, camera.dist, None, None, None, criteria).reshape(-1, 2)
+    d = np.concatenate([rays, np.ones((len(rays), 1))], 1) @ np.asarray(R_cam_from_board)  # (N, 3) in board axes
+    o = -np.asarray(R_cam_from_board).T @ np.asarray(t_cam_from_board_m)  # the camera centre, board axes
+    s = -o[2] / d[:, 2]  # where the ray meets z = 0
+    X = o[None, :2] + s[:, None] * d[:, :2]  # (N, 2) m on the board
+    scale = px_per_square / board.square_m
+    # the board image's origin: the first corner sits one square of margin plus one square in (checkerboards) or
+    # at the margin (ChArUco, whose corners_m count from the board's edge)
+    offset = px_per_square * (2 if board.kind == "checkerboard" else 1)
+    mx = (X[:, 0] * scale + offset - 0.5).reshape(h, w).astype(np.float32)
+    my = (X[:, 1] * scale + offset - 0.5).reshape(h, w).astype(np.float32)
+    behind = (s <= 0).reshape(h, w)
+    img = cv2.remap(board.image(px_per_square), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=128)
+    return np.asarray(np.where(behind, 128, img), np.uint8)

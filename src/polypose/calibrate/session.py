@@ -7,7 +7,7 @@ and the batch's ``calibrate`` step share.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,8 +21,10 @@ from .types import CalibrationStatus, SelfCalibration, SelfCalibrationOptions
 if TYPE_CHECKING:
     from ..detect.blazepose import BlazePoseOptions
     from ..io.video import FrameRange, Session
+    from .board import Board, LensCalibration, LensOptions
 
-__all__ = ["calibrate_session", "calibration_summary", "calibration_warnings", "starting_intrinsics"]
+__all__ = ["board_intrinsics", "calibrate_session", "calibration_summary", "calibration_warnings", "lens_summary",
+           "starting_intrinsics"]
 
 
 def calibrate_session(session: Session, intrinsics: Rig | None = None, options: SelfCalibrationOptions | None = None,
@@ -31,20 +33,17 @@ def calibrate_session(session: Session, intrinsics: Rig | None = None, options: 
                       ) -> tuple[SelfCalibration, Detections2D]:
     """Detect everyone in ``session`` (the detections cache is used) and calibrate ``intrinsics``' cameras from them.
 
-    ``intrinsics``: the cameras' intrinsics (their poses are ignored); default: the session's calibration file,
-    one clear error without one (checked before anything is detected). Returns the calibration and the detections
-    it used (for its report).
+    ``intrinsics``: the cameras' intrinsics (their poses are ignored); default: :func:`starting_intrinsics` — the
+    session's calibration file, else guessed, and then (with ``options`` left ``None``) the focal lengths are
+    refined by the bundle adjustment. Returns the calibration and the detections it used (for its report).
     """
     from ..detect import detect_session
-    from ..errors import MissingInputError
-    from ..io.calibration import read_calibration
+    from ..geometry.bundle import BundleAdjustOptions
 
     if intrinsics is None:
-        if session.calibration is None:
-            raise MissingInputError("calibration from the people needs the cameras' intrinsics", session.root,
-                                    "put a calibration file (its extrinsics are ignored) in the session, or run "
-                                    "polypose calibrate, which guesses them")
-        intrinsics = read_calibration(session.calibration)
+        intrinsics, guessed = starting_intrinsics(session)
+        if guessed and options is None:
+            options = SelfCalibrationOptions(bundle=BundleAdjustOptions(refine_focal=True))
 
     dets = detect_session(session, frames, detect_options, workers=workers, progress=progress).to_detections2d()
     return calibrate_from_people(dets, intrinsics, options), dets
@@ -114,3 +113,55 @@ def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> d
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                           for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
     return doc
+
+
+def board_intrinsics(folder: Path, cameras: Sequence[str], board: Board, options: LensOptions | None = None,
+                     progress: Callable[[str, int, int], None] | None = None) -> tuple[Rig, dict[str, LensCalibration]]:
+    """Every camera's lens calibrated from its board images or video in ``folder`` (:func:`~..io.boards.board_media`).
+
+    Returns the intrinsics (poses: the identity) and each camera's :class:`~.board.LensCalibration`; one clear error
+    naming the camera and the folder when a camera's board is found in fewer than 3 images.
+    """
+    from ..errors import CalibrationError
+    from ..io.boards import board_frame_count, board_frames, board_media
+    from .board import calibrate_lens, find_board
+
+    media = board_media(folder, cameras)
+    lenses = {}
+    for cam in cameras:
+        views, unseen, size = [], {}, None
+        total = board_frame_count(media[cam])
+        for source, gray in board_frames(media[cam]):
+            size = (gray.shape[1], gray.shape[0])
+            view = find_board(gray, board, source)
+            if view is None:
+                unseen[source] = "board not found (not whole in the image, blurred, or another board)"
+            else:
+                views.append(view)
+            if progress is not None:
+                progress(cam, len(views) + len(unseen), total)
+        assert size is not None  # board_media found at least one file
+        lens = calibrate_lens(cam, views, board, size, options, unseen)
+        if not lens.ok:
+            raise CalibrationError(lens.message, folder, f"check that the board is {_describe(board)} and add "
+                                   "images of it, whole, at several places and tilts")
+        lenses[cam] = lens
+    return Rig(tuple(lens.camera for lens in lenses.values() if lens.camera is not None)), lenses
+
+
+def _describe(board: Board) -> str:
+    if board.kind == "checkerboard":
+        return f"a checkerboard of {board.columns}x{board.rows} inner corners"
+    return f"a ChArUco board of {board.columns}x{board.rows} squares ({board.dictionary})"
+
+
+def lens_summary(lens: LensCalibration) -> dict[str, Any]:
+    """A lens calibration's figures as JSON-ready values."""
+    assert lens.camera is not None
+    K = lens.camera.K
+    return {"focal_px": [round(float(K[0, 0]), 1), round(float(K[1, 1]), 1)],
+            "principal_point_px": [round(float(K[0, 2]), 1), round(float(K[1, 2]), 1)],
+            "distortion": [round(float(v), 5) for v in lens.camera.dist[:4]],
+            "median_error_px": round(lens.median_error_px, 3), "coverage": round(lens.coverage, 3),
+            "views_found": lens.views_found, "views_used": lens.views_used,
+            "view_error_px": {k: round(v, 3) for k, v in lens.view_error_px.items()}, "rejected": lens.rejected}

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 
 from ..io.calibration import read_calibration
-
-if TYPE_CHECKING:
-    pass
-from .common import app, camera_progress, console, print_warnings
+from .common import app, camera_progress, console, err_console, print_warnings
 
 
 @app.command()
@@ -30,6 +27,12 @@ def calibrate(
                                                       help="refine each camera's focal length in the bundle "
                                                            "adjustment (default: only when the intrinsics are "
                                                            "not given)")] = None,
+    board: Annotated[str | None, typer.Option(help="calibrate the lenses from a board first: checkerboard:4x7:60mm "
+                                                   "(inner corners, square) or charuco:5x7:40mm:30mm[:DICT_4X4_50] "
+                                                   "(squares, square, marker)")] = None,
+    board_images: Annotated[Path | None, typer.Option(help="the board's images or videos, per camera (a folder "
+                                                           "int_<camera>_img/, or <camera>_*.jpg, <camera>.mp4) "
+                                                           "[default: <session>/calibration/intrinsics]")] = None,
     person_height: Annotated[float, typer.Option(help="stature prior for the metric scale, m")] = 1.70,
     people: Annotated[int | None, typer.Option(min=1, help="how many people to match across views (default: the "
                                                            "most any camera tracks at once)")] = None,
@@ -47,23 +50,31 @@ def calibrate(
     from ..viz.calibration_report import write_calibration_report
 
     session = open_session([session_dir])
-    if intrinsics is not None and (focal_px is not None or fov_deg is not None):
-        raise typer.BadParameter("give either --intrinsics or --focal-px/--fov-deg, not both")
-    rig, guessed = starting_intrinsics(session, intrinsics, focal_px, fov_deg)
+    if sum(x is not None for x in (intrinsics, focal_px or fov_deg, board)) > 1:
+        raise typer.BadParameter("give one of --intrinsics, --focal-px/--fov-deg and --board")
+    path = out or session.root / "calibration_from_people.toml"
+    lenses: dict[str, Any] = {}
+    if board is not None:
+        rig, lenses = lenses_from_board(session, board, board_images, path.with_name("intrinsics_from_board.toml"))
+        guessed, source = False, "board"
+    else:
+        rig, guessed = starting_intrinsics(session, intrinsics, focal_px, fov_deg)
+        source = "guessed" if guessed else str(intrinsics or session.calibration)
     warnings = session.size_mismatches(rig) if not guessed else []
     refine = guessed if refine_focal is None else refine_focal
     options = SelfCalibrationOptions(person_height_m=person_height, n_people=people,
                                      bundle=BundleAdjustOptions(refine_focal=refine))
     with camera_progress(session.camera_names, quiet=False) as progress:
         cal, dets = calibrate_session(session, rig, options, workers=workers, progress=progress)
-    path = out or session.root / "calibration_from_people.toml"
     write_toml_calibration(cal.rig, path)
     ref = read_calibration(session.calibration) if session.calibration is not None else None
     report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"),
                                       ref.subset(cal.rig.names) if ref is not None else None,
                                       title=f"calibration of {session.root.name} from its people")
     doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref),
-                           "intrinsics": "guessed" if guessed else str(intrinsics or session.calibration)}
+                           "intrinsics": source}
+    if lenses:
+        doc["board"] = lenses
     if warnings:
         doc["warnings"] = warnings
     print_warnings([*warnings, *calibration_warnings(cal)])  # on stderr: with --json, stdout holds the JSON only
@@ -80,3 +91,28 @@ def calibrate(
     for name, e in doc["cameras"].items():
         console.print(f"  {name}: {e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
                       f"{session.calibration.name if session.calibration else ''} (after one similarity)")
+
+
+def lenses_from_board(session: Any, spec: str, folder: Path | None, out: Path) -> tuple[Any, dict[str, Any]]:
+    """The cameras' lenses from the board (written to ``out``, a table printed) and their figures for the JSON."""
+    from ..calibrate.board import Board
+    from ..calibrate.session import board_intrinsics, lens_summary
+    from ..io.boards import default_board_folder
+    from ..io.calibration import write_toml_calibration
+
+    try:
+        board = Board.parse(spec)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    folder = folder or default_board_folder(session.root)
+    with camera_progress(session.camera_names, quiet=False) as progress:
+        rig, lenses = board_intrinsics(folder, session.camera_names, board, progress=progress)
+    write_toml_calibration(rig, out)
+    docs = {cam: lens_summary(lens) for cam, lens in lenses.items()}
+    err_console.print(f"lenses from the board in {folder} → {out}")
+    for cam, d in docs.items():
+        err_console.print(f"  {cam}: f {d['focal_px'][0]:.1f} px, centre ({d['principal_point_px'][0]:.1f}, "
+                          f"{d['principal_point_px'][1]:.1f}), k1 {d['distortion'][0]:+.3f}; {d['views_used']} of "
+                          f"{d['views_found']} views with the board used, median {d['median_error_px']:.2f} px, "
+                          f"{d['coverage'] * 100:.0f}% of the image covered; {len(d['rejected'])} images left out")
+    return rig, docs

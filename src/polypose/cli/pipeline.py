@@ -137,7 +137,8 @@ def _export_openpose(result: SessionDetections, folder: Path) -> None:
 def reconstruct(
     session_dir: Annotated[Path, typer.Argument(help="session folder (videos/, calibration.*)")],
     calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's); 'auto': "
-                                                          "calibrate from the people, intrinsics from the session's")
+                                                          "calibrate from the people (intrinsics from the session's "
+                                                          "file, else guessed and refined)")
                            ] = None,
     out: Annotated[Path | None, typer.Option(help="output folder (default: <session>/reconstruction)")] = None,
     frames: Annotated[str | None, typer.Option(help="frame range start:stop:step")] = None,
@@ -151,6 +152,10 @@ def reconstruct(
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
     recover: Annotated[bool, typer.Option(help="look for people in the views that missed them, where other "
                                                "views triangulated them (cross-view recovery)")] = True,
+    board: Annotated[str | None, typer.Option(help="with --calibration auto: the lenses from this board first (see "
+                                                   "polypose calibrate --board)")] = None,
+    board_images: Annotated[Path | None, typer.Option(help="the board's images or videos [default: "
+                                                           "<session>/calibration/intrinsics]")] = None,
     stills: Annotated[bool | None, typer.Option("--stills/--no-stills", help="the images are stills, not a video: "
                                                 "each frame on its own, no tracking (default: guessed from the "
                                                 "image names)")] = None,
@@ -167,8 +172,10 @@ def reconstruct(
         return
     session = open_session([session_dir])
     rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
+    if board is not None and str(calibration) != "auto":
+        raise typer.BadParameter("--board calibrates the lenses for --calibration auto; add --calibration auto")
     if calibration is not None and str(calibration) == "auto":
-        rig = _self_calibrate(session, workers, detect_interval)
+        rig = _self_calibrate(session, workers, detect_interval, board, board_images)
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     detector = detector_options(session, stills, detect_interval, tiles, max_people)
     if session.stills if stills is None else stills:
@@ -210,12 +217,22 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
     console.print(recon.summary() + f" → {path} (score it: polypose eval sim {folder})")
 
 
-def _self_calibrate(session: Session, workers: int, detect_interval: int) -> Rig:
+def _self_calibrate(session: Session, workers: int, detect_interval: int, board: str | None,
+                    board_images: Path | None) -> Rig:
     from ..calibrate.session import calibrate_session, calibration_warnings
+    from ..calibrate.types import DEFAULT_FOV_DEG
     from ..detect import BlazePoseOptions
+    from .calibrate import lenses_from_board
 
-    with camera_progress(session.camera_names, quiet=False) as progress:  # intrinsics: the session's file
-        cal, _ = calibrate_session(session, detect_options=BlazePoseOptions(detect_interval=detect_interval),
+    lenses = None
+    if board is not None:
+        out = session.root / "intrinsics_from_board.toml"
+        lenses, _ = lenses_from_board(session, board, board_images, out)
+    elif session.calibration is None:
+        console.print("no calibration file in the session: lenses guessed (principal points at the image centres, "
+                      f"no distortion, a {DEFAULT_FOV_DEG:.0f}° field of view), focal lengths refined from the people")
+    with camera_progress(session.camera_names, quiet=False) as progress:
+        cal, _ = calibrate_session(session, lenses, detect_options=BlazePoseOptions(detect_interval=detect_interval),
                                    workers=workers, progress=progress)
     console.print(f"calibrated from the people: {cal.status.name}, "
                   f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
