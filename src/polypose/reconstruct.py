@@ -310,21 +310,28 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
         raise MissingInputError(f"one camera ({session.camera_names[0]}) cannot triangulate", session.root,
                                 "add the other cameras' videos or image folders, or correct a single video with "
                                 "polypose edit VIDEO")
+    from .sync import apply_session_sync, session_sync
+
+    sync = session_sync(session.root)
     counts = {s.name: s.n_frames for s in session.sources}
-    if session.images and len(set(counts.values())) > 1:
+    if session.images and len(set(counts.values())) > 1 and sync is None:
         raise MissingInputError(f"the cameras' image folders hold different numbers of images {counts}",
                                 session.root, "give every camera one image per frame (images are paired by order)")
-    if (frames or FrameRange()).stop is None and max(counts.values()) - min(counts.values()) > 2:  # (1-2: containers)
-        shortest = min(counts.values())
+    if sync is None and (frames or FrameRange()).stop is None and max(counts.values()) - min(counts.values()) > 2:
+        shortest = min(counts.values())  # (1-2 frames: containers over-report)
         raise MissingInputError(f"the cameras have different frame counts {counts}: the videos are not cut to the "
-                                "same span", session.root, f"synchronise and trim them, or pass --frames 0:{shortest}")
+                                "same span", session.root, "synchronise them (polypose sync SESSION), or pass "
+                                f"--frames 0:{shortest}")
     stills = session.stills if stills is None else stills
     detect_options = detect_options or (STILLS_DETECTOR if stills else BlazePoseOptions())
-    result = detect_session(session, frames, detect_options, workers=workers, progress=progress, stills=stills)
+    result = detect_session(session, None if sync is not None else frames, detect_options, workers=workers,
+                            progress=progress, stills=stills)
+    result, sync = apply_session_sync(session, result, frames)  # on the reference camera's frames, when synced
     if not result.anyone():
         raise MissingInputError(f"nobody was detected in any frame of the {len(session.sources)} cameras",
                                 session.root, "check that the videos show people (and the --frames range)")
-    fps = session.sources[0].fps / ((frames or FrameRange()).step)
+    reference = session.sources[session.camera_names.index(sync.reference)] if sync is not None else session.sources[0]
+    fps = reference.fps / ((frames or FrameRange()).step)
 
     def associate(dets: DetectionChunks) -> Reconstruction:  # a chunk of frames at a time
         if stills:
@@ -333,12 +340,19 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 
     recon = associate(result)
     recovery_opts = (options or ReconstructOptions()).recovery
+    notes = []
+    if recovery_opts is not None and sync is not None:  # it reads each camera's image by the frame number
+        recovery_opts = None
+        notes.append("cross-view recovery is off in a synchronised session (it does not map frames across cameras "
+                      "yet)")
     if recovery_opts is not None:
         recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress,
                                (options or ReconstructOptions()).association.merge_distance_m)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": detect_options.key()})
-    warnings = session.size_mismatches(rig) + session.numbering_mismatches() + _crowded(result, detect_options)
+    if sync is not None:
+        recon.provenance["sync"] = sync.to_json()
+    warnings = session.size_mismatches(rig) + session.numbering_mismatches() + _crowded(result, detect_options) + notes
     if warnings:
         recon.provenance["warnings"] = warnings
     return recon

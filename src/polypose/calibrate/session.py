@@ -45,7 +45,11 @@ def calibrate_session(session: Session, intrinsics: Rig | None = None, options: 
         if guessed and options is None:
             options = SelfCalibrationOptions(bundle=BundleAdjustOptions(refine_focal=True))
 
-    dets = detect_session(session, frames, detect_options, workers=workers, progress=progress).to_detections2d()
+    from ..sync import apply_session_sync, session_sync
+
+    synced = session_sync(session.root) is not None
+    found = detect_session(session, None if synced else frames, detect_options, workers=workers, progress=progress)
+    dets = apply_session_sync(session, found, frames)[0].to_detections2d()  # the reference's frames, when synced
     return calibrate_from_people(dets, intrinsics, options), dets
 
 

@@ -4,7 +4,8 @@ Errors caused by the input (``PolyposeError``) print one line naming the file an
 
 One module per group of commands; each registers its commands on :data:`.common.app` when imported, in the order
 ``polypose --help`` lists them: :mod:`.inputs` (version, info, models, data, convert-calibration),
-:mod:`.pipeline` (triangulate, detect, reconstruct, report, export, kinematics, view, batch), :mod:`.calibrate`,
+:mod:`.pipeline` (triangulate, detect, reconstruct, report, export, kinematics, view, batch), :mod:`.sync`,
+:mod:`.calibrate`,
 :mod:`.edit`, :mod:`.evaluate` (sim, eval), :mod:`.active`, :mod:`.demo`.
 """
 
@@ -22,6 +23,7 @@ from .common import app
 # isort: off
 from . import inputs  # noqa: F401
 from . import pipeline  # noqa: F401
+from . import sync  # noqa: F401
 from . import calibrate  # noqa: F401
 from . import edit  # noqa: F401
 from . import evaluate  # noqa: F401

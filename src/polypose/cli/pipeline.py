@@ -159,6 +159,8 @@ def reconstruct(
     stills: Annotated[bool | None, typer.Option("--stills/--no-stills", help="the images are stills, not a video: "
                                                 "each frame on its own, no tracking (default: guessed from the "
                                                 "image names)")] = None,
+    sync: Annotated[bool, typer.Option("--sync/--no-sync", help="with --calibration auto and no sync.toml: "
+                                       "synchronise the videos first (polypose sync)")] = True,
 ) -> None:
     """Detect (cached) → associate → triangulate → track → smooth; writes reconstruction.json/.npz (+ report)."""
     from ..io.calibration import read_calibration
@@ -175,6 +177,8 @@ def reconstruct(
     if board is not None and str(calibration) != "auto":
         raise typer.BadParameter("--board calibrates the lenses for --calibration auto; add --calibration auto")
     if calibration is not None and str(calibration) == "auto":
+        if sync and not session.images and len(session.sources) > 1:
+            _sync_first(session, workers)
         rig = _self_calibrate(session, workers, detect_interval, board, board_images)
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     detector = detector_options(session, stills, detect_interval, tiles, max_people)
@@ -186,7 +190,7 @@ def reconstruct(
                     frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
     if "recovery" in recon.provenance:
         err_console.print(recovery_summary(recon.provenance["recovery"]))
-    else:
+    elif "sync" not in recon.provenance:  # (a synchronised session says why in its warnings)
         err_console.print("cross-view recovery: off (--no-recover)")
     print_warnings(recon.provenance.get("warnings", []))
     out = out or session.root / "reconstruction"
@@ -215,6 +219,30 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
     recon.provenance.update({"session": str(folder), "simulated": True})
     path = write_reconstruction(recon, (out or folder / "reconstruction") / "reconstruction.json")
     console.print(recon.summary() + f" → {path} (score it: polypose eval sim {folder})")
+
+
+def _sync_first(session: Session, workers: int) -> None:
+    """``polypose sync`` before a calibration from the people, unless the session has its ``sync.toml``.
+
+    Offsets all under half a frame are taken for cameras already in sync: nothing is written (a synchronised
+    session is reconstructed without cross-view recovery, and the estimate is not finer than that).
+    """
+    from ..io.sync import SYNC_FILE, write_sync
+    from ..sync import session_sync, sync_session
+    from ..viz.sync_report import write_sync_report
+
+    if session_sync(session.root) is not None:
+        return
+    with camera_progress(session.camera_names, quiet=False) as progress:
+        found = sync_session(session, workers=workers, progress=progress)
+    offsets = ", ".join(f"{c.name} {c.offset_frames:+.2f}" for c in found.cameras if c.name != found.reference)
+    if all(abs(c.offset_frames) < 0.5 for c in found.cameras):
+        console.print(f"the videos are in sync (offsets {offsets} frames against {found.reference}, all under half "
+                      "a frame): used as they are (--no-sync skips this check)")
+        return
+    path = write_sync(found, session.root / SYNC_FILE)
+    write_sync_report(found, session.root / "sync_report.html", f"synchronisation of {session.root.name}")
+    console.print(f"synchronised from the people: {offsets} frames against {found.reference} → {path}")
 
 
 def _self_calibrate(session: Session, workers: int, detect_interval: int, board: str | None,

@@ -1,0 +1,564 @@
+"""Cameras synchronised from the people they see: each camera's time offset against a reference camera.
+
+The cue is the two-view geometry of the people's joints. At the right offset, a joint seen by two cameras at the
+same moment is one 3D point, so all the pairs of a person's joints over the clip obey one fundamental matrix (a
+moving person spreads them through the volume); at a wrong offset the person has moved between the two images
+and no single matrix explains the pairs. So for every camera pair and candidate offset:
+
+a fundamental matrix is fitted to each pairing of the two cameras' people (normalised 8-point, iteratively
+reweighted: the detector's outliers lose their weight) and the people are paired by the Hungarian method on the
+fit's residual. With a calibration (``rig``), the cameras' own epipolar geometry can score the coarse search
+instead: a crowd that barely moves (Shelf) fits a free matrix at many offsets, the rig's it cannot (Shelf: from
+53 and 80 frames off to within 3); but the rig also holds the calibration's and the detector's errors, and on the
+Pose2Sim demo it put the offsets up to 1.9 frames off where the fitted geometry gets within 0.6 — so it is not
+the default, and the fine search always fits its own.
+
+The cost is the mean Sampson distance (px, capped) of the joints. Each camera's offset then minimises the sum of
+its costs against every other camera (coordinate descent over a coarse grid of lags, then a fine grid and a
+least-squares parabola around the best step, the detections interpolated between frames for fractional offsets).
+
+Measured on the Pose2Sim demo (100 frames, two people walking), before the joint solve: 5 of the 6 camera pairs
+within 1 frame of the true lag from the fitted geometry alone; the joints' 2D speeds cross-correlated (the cue
+Pose2Sim synchronises with, meant for a clear vertical movement) put 2 of 3 cameras tens of frames off on these
+clips, so they are not used.
+
+Convention: ``offset_s`` of camera c is how much later (seconds) a moment appears in c's video than in the
+reference's: the reference's frame t (time t / fps_ref) shows what c's frame (t / fps_ref + offset_s) * fps_c shows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera import Camera, Rig
+from .conventions import FloatArray
+from .detect.run import CameraDetections, SessionDetections
+from .options import check_options
+
+if TYPE_CHECKING:
+    from .io.video import FrameRange, Session
+
+__all__ = [
+    "CameraOffset",
+    "Sync",
+    "SyncOptions",
+    "apply_session_sync",
+    "estimate_sync",
+    "fit_fundamental",
+    "link_tracks",
+    "pair_cost",
+    "retime_camera",
+    "sample_at",
+    "session_sync",
+    "synchronised",
+]
+
+
+@dataclass(frozen=True)
+class SyncOptions:
+    """Settings of :func:`estimate_sync`.
+
+    Attributes
+    ----------
+    max_offset_s : float
+        Offsets searched: within ± this.
+    min_confidence : float
+        Joints below it are not used.
+    coarse_step_s : float
+        Step of the first search over ± ``max_offset_s``.
+    fine_step_frames : float
+        Step (reference frames) of the second search, around the first's minimum.
+    fit_frames : float
+        The offset is the vertex of a parabola fitted to the fine costs within ± this many reference frames of
+        their minimum.
+    cap_px : float
+        A joint's Sampson distance counts at most this much (a misdetected joint does not decide).
+    min_pairs : int
+        Joint pairs a pairing of two people needs to be scored.
+    min_overlap : float
+        An offset counts only where the two cameras' clips overlap over this fraction of the shorter one: over a
+        short overlap a few frames' joints fit a matrix by chance.
+    irls_scale_px : float
+        Residual scale of the reweighted fundamental-matrix fit.
+    """
+
+    max_offset_s: float = 5.0
+    min_confidence: float = 0.5
+    coarse_step_s: float = 0.05
+    fine_step_frames: float = 0.25
+    fit_frames: float = 1.5
+    cap_px: float = 15.0
+    min_pairs: int = 150
+    irls_scale_px: float = 3.0
+    min_overlap: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_options(self, positive=("max_offset_s", "coarse_step_s", "fine_step_frames", "fit_frames", "cap_px",
+                                      "irls_scale_px"), fractions=("min_confidence", "min_overlap"),
+                      at_least={"min_pairs": 8})
+
+
+@dataclass(frozen=True)
+class CameraOffset:
+    """One camera's offset against the reference.
+
+    Attributes
+    ----------
+    name : str
+    fps : float
+    offset_s : float
+        See the module's convention.
+    cost_px : float
+        The camera's mean capped Sampson distance against the reference's people at the offset (0 for the
+        reference); a few px is a good fit.
+    ambiguity : float
+        That cost over the lowest cost more than 0.5 s away (near 1: another offset explains the people as well).
+    method : str
+        "reference" or "fitted geometry".
+    """
+
+    name: str
+    fps: float
+    offset_s: float
+    cost_px: float = 0.0
+    ambiguity: float = float("nan")
+    method: str = "reference"
+
+    @property
+    def offset_frames(self) -> float:
+        """The offset in this camera's frames."""
+        return self.offset_s * self.fps
+
+
+@dataclass(frozen=True)
+class Sync:
+    """Every camera's offset, and the evidence.
+
+    Attributes
+    ----------
+    reference : str
+    cameras : tuple of CameraOffset
+        In session order (the reference's offset is 0).
+    curves : dict
+        Per camera, ``(lags_s (L,), cost_px (L,))`` against the reference on the coarse grid (for a figure).
+    """
+
+    reference: str
+    cameras: tuple[CameraOffset, ...]
+    curves: dict[str, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> CameraOffset:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise KeyError(f"no camera {name!r} in the sync (it has {[c.name for c in self.cameras]})")
+
+    def to_json(self) -> dict[str, object]:
+        """``{"reference", "offsets_frames": {camera: float}, "offsets_s": {camera: float}}``."""
+        return {"reference": self.reference,
+                "offsets_frames": {c.name: round(c.offset_frames, 3) for c in self.cameras},
+                "offsets_s": {c.name: round(c.offset_s, 5) for c in self.cameras}}
+
+    def common_frames(self, n_frames: dict[str, int]) -> NDArray[np.int64]:
+        """The reference's frames that every camera shows (given each camera's frame count)."""
+        ref = self[self.reference]
+        lo, hi = 0.0, np.inf
+        for cam in self.cameras:  # camera frame (t / fps_ref + offset) * fps must lie in [0, n - 1]
+            lo = max(lo, -cam.offset_s * ref.fps)
+            hi = min(hi, ((n_frames[cam.name] - 1) / cam.fps - cam.offset_s) * ref.fps)
+        start = int(np.ceil(lo - 1e-6))
+        stop = int(np.floor(hi + 1e-6))
+        return np.arange(start, stop + 1, dtype=np.int64) if stop >= start else np.zeros(0, np.int64)
+
+
+def link_tracks(keypoints: FloatArray, confidence: FloatArray, min_confidence: float) -> NDArray[np.int64]:
+    """(T, P) track ids for detections that have none: each person linked to the nearest one of the frame before.
+
+    ``keypoints`` (T, P, J, 2) px, ``confidence`` (T, P, J). A person farther than its own height from every
+    person of the frame before starts a new track.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    T, P = keypoints.shape[:2]
+    ok = confidence >= min_confidence
+    pts = np.where(ok[..., None], keypoints, np.nan)
+    with np.errstate(invalid="ignore"), _quiet():
+        centre = np.nanmedian(pts, axis=2)  # (T, P, 2)
+        height = np.nanmax(pts[..., 1], axis=2) - np.nanmin(pts[..., 1], axis=2)
+    ids = np.full((T, P), -1, np.int64)
+    next_id = 0
+    for t in range(T):
+        here = np.flatnonzero(np.isfinite(centre[t]).all(-1))
+        prev = np.flatnonzero(ids[t - 1] >= 0) if t else np.zeros(0, np.intp)
+        if len(here) and len(prev):
+            d = np.linalg.norm(centre[t, here][:, None] - centre[t - 1, prev][None], axis=-1)
+            rows, cols = linear_sum_assignment(d)
+            for r, c in zip(rows, cols, strict=True):
+                if d[r, c] < max(height[t, here[r]], 1.0):
+                    ids[t, here[r]] = ids[t - 1, prev[c]]
+        for p in here:
+            if ids[t, p] < 0:
+                ids[t, p], next_id = next_id, next_id + 1
+    return ids
+
+
+class _quiet:
+    """Silence numpy's all-NaN slice warnings (absent people are expected)."""
+
+    def __enter__(self) -> None:
+        import warnings
+
+        self._ctx = warnings.catch_warnings()
+        self._ctx.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *exc: Any) -> None:
+        self._ctx.__exit__(*exc)
+
+
+def sample_at(keypoints: FloatArray, confidence: FloatArray, track_id: NDArray[np.int64], u: float
+              ) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """One camera's people at the fractional frame ``u``: (P, J, 2) px, (P, J) confidence, (P,) track ids.
+
+    The slots of the nearer frame; a person seen in both neighbouring frames (the same track) has its joints
+    interpolated linearly between them (the lower confidence kept). Outside the frames: nobody.
+    """
+    T, P = track_id.shape
+    lo = int(np.floor(u + 1e-9))
+    if lo < 0 or lo > T - 1 or (lo == T - 1 and u - lo > 1e-6):
+        return np.full(keypoints.shape[1:], np.nan), np.zeros(confidence.shape[1:]), np.full(P, -1, np.int64)
+    w = max(u - lo, 0.0)
+    if w < 1e-6:
+        return keypoints[lo].copy(), confidence[lo].copy(), track_id[lo].copy()
+    near = lo if w < 0.5 else lo + 1
+    kp, conf = keypoints[near].copy(), confidence[near].copy()
+    for p in np.flatnonzero(track_id[near] >= 0):
+        a = np.flatnonzero(track_id[lo] == track_id[near, p])
+        b = np.flatnonzero(track_id[lo + 1] == track_id[near, p])
+        if len(a) and len(b):
+            kp[p] = (1 - w) * keypoints[lo, a[0]] + w * keypoints[lo + 1, b[0]]
+            conf[p] = np.minimum(confidence[lo, a[0]], confidence[lo + 1, b[0]])
+    return kp, conf, track_id[near].copy()
+
+
+@dataclass(frozen=True)
+class _Camera:
+    """One camera's detections as :func:`estimate_sync` reads them."""
+
+    keypoints: FloatArray  # (T, P, J, 2) px
+    confidence: FloatArray  # (T, P, J)
+    track_id: NDArray[np.int64]  # (T, P)
+    fps: float
+    camera: Camera | None = None  # calibrated: its own epipolar geometry can score the coarse search
+
+
+def _sampson_px(F: FloatArray, x: FloatArray) -> FloatArray:
+    """(N,) Sampson distances of the pairs ``x`` (N, 4) = (x_a, y_a, x_b, y_b) to ``F`` (x_bᵀ F x_a = 0)."""
+    ha = np.concatenate([x[:, :2], np.ones((len(x), 1))], 1)
+    hb = np.concatenate([x[:, 2:], np.ones((len(x), 1))], 1)
+    Fa, Ftb = ha @ F.T, hb @ F
+    num = np.abs(np.einsum("ni,ni->n", hb, Fa))
+    return num / np.sqrt(np.maximum(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Ftb[:, 0] ** 2 + Ftb[:, 1] ** 2, 1e-18))
+
+
+def _normaliser(p: FloatArray) -> FloatArray:
+    """Hartley's similarity: centroid to the origin, mean distance sqrt(2)."""
+    c = p.mean(0)
+    s = np.sqrt(2) / max(float(np.mean(np.linalg.norm(p - c, axis=1))), 1e-12)
+    return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
+
+
+def fit_fundamental(pairs: FloatArray, scale_px: float = 3.0, iterations: int = 6) -> tuple[FloatArray, FloatArray]:
+    """The fundamental matrix (3, 3) of joint pairs (N, 4) px, and their Sampson distances (N,) px.
+
+    The normalised 8-point solution, reweighted ``iterations`` times with Cauchy weights of scale ``scale_px``
+    (deterministic, unlike a random-sampling fit: costs at neighbouring offsets stay comparable), rank 2 enforced.
+    """
+    Ta, Tb = _normaliser(pairs[:, :2]), _normaliser(pairs[:, 2:])
+    a = np.concatenate([pairs[:, :2], np.ones((len(pairs), 1))], 1) @ Ta.T
+    b = np.concatenate([pairs[:, 2:], np.ones((len(pairs), 1))], 1) @ Tb.T
+    A = np.einsum("ni,nj->nij", b, a).reshape(len(pairs), 9)
+    w = np.ones(len(pairs))
+    for _ in range(iterations):
+        _, _, vt = np.linalg.svd(A * w[:, None], full_matrices=False)
+        u, sv, v = np.linalg.svd(vt[-1].reshape(3, 3))
+        F = Tb.T @ (u @ np.diag([sv[0], sv[1], 0.0]) @ v) @ Ta
+        d = _sampson_px(F, pairs)
+        w = 1.0 / np.sqrt(1.0 + (d / scale_px) ** 2)
+    return F, d
+
+
+def _rig_fundamental(cam_a: Camera, cam_b: Camera) -> FloatArray:
+    """F of two calibrated cameras on undistorted pixels (x_bᵀ F x_a = 0)."""
+    R = cam_b.R_cam_from_world @ cam_a.R_cam_from_world.T
+    t = cam_b.t_cam_from_world - R @ cam_a.t_cam_from_world
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.asarray(np.linalg.inv(cam_b.K).T @ tx @ R @ np.linalg.inv(cam_a.K))
+
+
+def _correspondences(a: _Camera, b: _Camera, offset_s: float, min_conf: float) -> dict[tuple[int, int], FloatArray]:
+    """Joint pairs (N, 4) px per (track of a, track of b), over a's frames, b sampled ``offset_s`` later."""
+    out: dict[tuple[int, int], list[FloatArray]] = {}
+    Tb = b.keypoints.shape[0]
+    for t in range(a.keypoints.shape[0]):
+        u = (t / a.fps + offset_s) * b.fps
+        if u < 0 or u > Tb - 1:
+            continue
+        kp, conf, near = sample_at(b.keypoints, b.confidence, b.track_id, u)
+        for p in np.flatnonzero(a.track_id[t] >= 0):
+            for q in np.flatnonzero(near >= 0):
+                ok = (a.confidence[t, p] >= min_conf) & (conf[q] >= min_conf)
+                if ok.sum() >= 5:
+                    out.setdefault((int(a.track_id[t, p]), int(near[q])), []).append(
+                        np.concatenate([a.keypoints[t, p][ok], kp[q][ok]], 1))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def pair_cost(a: _Camera, b: _Camera, offset_s: float, options: SyncOptions, calibrated: bool = False) -> float:
+    """How badly a's and b's people agree on one geometry when b runs ``offset_s`` behind a: mean capped px.
+
+    Every pairing of a track of a with a track of b (``min_pairs`` joint pairs or more) is scored by the
+    fundamental matrix fitted to it — or, ``calibrated``, by the two calibrated cameras' own (on undistorted
+    pixels) — and the tracks paired one to one by the Hungarian method on the scores. NaN when no pairing has
+    enough joints (the cameras share nobody at that offset).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    da, db = (a.keypoints.shape[0] - 1) / a.fps, (b.keypoints.shape[0] - 1) / b.fps
+    overlap = min(da, db - offset_s) - max(0.0, -offset_s)  # a's time span that b also shows
+    if overlap < options.min_overlap * min(da, db):
+        return float("nan")
+    F = _rig_fundamental(a.camera, b.camera) if calibrated and a.camera and b.camera else None
+    scores = {}
+    for key, x in _correspondences(a, b, offset_s, options.min_confidence).items():
+        if len(x) < options.min_pairs:
+            continue
+        if F is not None and a.camera is not None and b.camera is not None:
+            d = _sampson_px(F, np.concatenate([a.camera.undistort_points(x[:, :2]),
+                                               b.camera.undistort_points(x[:, 2:])], 1))
+        else:
+            d = fit_fundamental(x, options.irls_scale_px)[1]
+        scores[key] = float(np.mean(np.minimum(d, options.cap_px)))
+    if not scores:
+        return float("nan")
+    rows, cols = sorted({k[0] for k in scores}), sorted({k[1] for k in scores})
+    M = np.full((len(rows), len(cols)), 1e6)
+    for (p, q), v in scores.items():
+        M[rows.index(p), cols.index(q)] = v
+    r, c = linear_sum_assignment(M)
+    kept = M[r, c][M[r, c] < 1e6]
+    return float(kept.mean())
+
+
+def _total(cams: list[_Camera], i: int, offsets: FloatArray, trial: float, options: SyncOptions,
+           cache: dict[tuple[int, int, float, bool], float], calibrated: bool = False) -> float:
+    """Camera i's mean cost against every other camera, with camera i at ``trial`` s.
+
+    A pair that cannot be scored there (too short an overlap, nobody in common) costs ``cap_px``.
+    """
+    total, n = 0.0, 0
+    for k in range(len(cams)):
+        if k == i:
+            continue
+        a, b = (k, i) if k < i else (i, k)
+        lag = round((trial - offsets[k]) if k < i else (offsets[k] - trial), 6)
+        key = (a, b, lag, calibrated)
+        if key not in cache:
+            cache[key] = pair_cost(cams[a], cams[b], lag, options, calibrated)
+        total, n = total + (cache[key] if np.isfinite(cache[key]) else options.cap_px), n + 1
+    return total / n if n else float("nan")
+
+
+def _parabola_vertex(grid: FloatArray, costs: FloatArray, half_width: float) -> float:
+    """The vertex of the least-squares parabola through the costs within ``half_width`` of the lowest one.
+
+    A fit over many steps rather than through three: interpolated detections are a little smoother than measured
+    ones, so costs at fractional offsets dip by a fraction of a pixel, a ripple a three-point vertex follows.
+    """
+    i = int(np.nanargmin(costs))
+    near = (np.abs(grid - grid[i]) <= half_width + 1e-12) & np.isfinite(costs)
+    x = grid[near] - grid[i]
+    if near.sum() < 4:
+        return float(grid[i])
+    a, b, _ = np.linalg.lstsq(np.stack([x**2, x, np.ones_like(x)], 1), costs[near], rcond=None)[0]
+    if not a > 0:
+        return float(grid[i])
+    return float(grid[i] + np.clip(-b / (2 * a), -half_width, half_width))
+
+
+def estimate_sync(names: list[str], keypoints: list[FloatArray], confidence: list[FloatArray],
+                  track_ids: list[NDArray[np.int64] | None], fps: list[float], reference: str | None = None,
+                  options: SyncOptions | None = None, progress: Callable[[str, int, int], None] | None = None,
+                  rig: Rig | None = None) -> Sync:
+    """Every camera's offset against ``reference`` (default: the first camera).
+
+    Per camera ``keypoints`` (T_c, P, J, 2) px, ``confidence`` (T_c, P, J), ``track_ids`` (T_c, P) or None (then
+    :func:`link_tracks`), ``fps``. With ``rig`` (holding every camera by name), the coarse search is scored by the
+    cameras' own epipolar geometry, which a slow-moving crowd cannot fake the way it can fit a free matrix; the
+    fine search always fits its own (the rig's errors would pull a sub-frame offset).
+    """
+    opts = options or SyncOptions()
+    if reference is not None and reference not in names:
+        raise ValueError(f"reference camera {reference!r} is not one of {names}")
+    r = names.index(reference or names[0])
+    cams = [_Camera(kp, cf, tid if tid is not None else link_tracks(kp, cf, opts.min_confidence), f,
+                    rig[name] if rig is not None else None)
+            for name, kp, cf, tid, f in zip(names, keypoints, confidence, track_ids, fps, strict=True)]
+    calibrated = rig is not None
+    C = len(cams)
+    coarse = np.arange(-opts.max_offset_s, opts.max_offset_s + 1e-9, opts.coarse_step_s)
+    offsets = np.zeros(C)
+    cache: dict[tuple[int, int, float, bool], float] = {}
+    curves: dict[str, tuple[FloatArray, FloatArray]] = {}
+    order = [i for i in range(C) if i != r]
+    for n, i in enumerate(order):  # each camera against the reference alone, to start
+        costs = np.array([_pair_at(cams, r, i, float(o), opts, cache, calibrated) for o in coarse])
+        curves[names[i]] = (coarse.copy(), costs)
+        offsets[i] = coarse[int(np.nanargmin(costs))] if np.isfinite(costs).any() else 0.0
+        if progress is not None:
+            progress("sync", n + 1, 2 * len(order))
+    for _ in range(3):  # then against every camera: coordinate descent on the coarse grid
+        moved = False
+        for i in order:
+            costs = np.array([_total(cams, i, offsets, float(o), opts, cache, calibrated) for o in coarse])
+            if np.isfinite(costs).any() and coarse[int(np.nanargmin(costs))] != offsets[i]:
+                offsets[i], moved = coarse[int(np.nanargmin(costs))], True
+        if not moved:
+            break
+    out = []
+    for n, i in enumerate(order):  # a fine grid around the coarse minimum
+        f = cams[r].fps
+        reach = opts.coarse_step_s + opts.fit_frames / f
+        fine = offsets[i] + np.arange(-reach, reach + 1e-9, opts.fine_step_frames / f)
+        costs = np.array([_total(cams, i, offsets, float(o), opts, cache) for o in fine])
+        if np.isfinite(costs).any():
+            offsets[i] = _parabola_vertex(fine, costs, opts.fit_frames / f)
+        if progress is not None:
+            progress("sync", len(order) + n + 1, 2 * len(order))
+    for i in range(C):
+        if i == r:
+            out.append(CameraOffset(names[i], fps[i], 0.0))
+            continue
+        lags, costs = curves[names[i]]
+        cost = _pair_at(cams, r, i, float(offsets[i]), opts, cache, calibrated)
+        far = np.abs(lags - offsets[i]) > 0.5
+        other = float(np.nanmin(costs[far])) if np.isfinite(costs[far]).any() else float("nan")
+        out.append(CameraOffset(names[i], fps[i], float(offsets[i]), cost, cost / other if other > 0 else float("nan"),
+                                "calibration, then fitted geometry" if calibrated else "fitted geometry"))
+    return Sync(names[r], tuple(out), curves)
+
+
+def _pair_at(cams: list[_Camera], r: int, i: int, offset: float, options: SyncOptions,
+             cache: dict[tuple[int, int, float, bool], float], calibrated: bool = False) -> float:
+    """The cost of camera i at ``offset`` s against camera r (at 0), cached like :func:`_total`'s."""
+    a, b = (r, i) if r < i else (i, r)
+    lag = round(offset if r < i else -offset, 6)
+    if (a, b, lag, calibrated) not in cache:
+        cache[(a, b, lag, calibrated)] = pair_cost(cams[a], cams[b], lag, options, calibrated)
+    return cache[(a, b, lag, calibrated)]
+
+
+def retime_camera(cam: CameraDetections, u: FloatArray, frames: NDArray[np.int64]) -> CameraDetections:
+    """``cam``'s detections at its fractional frame numbers ``u`` (N,), numbered ``frames`` (N,) (the reference's).
+
+    Keypoints and visibility by :func:`sample_at`; the rest (presence, tracks, the model's 3D, crops, appearance)
+    from the nearer frame.
+    """
+    from dataclasses import replace
+
+    T, P = cam.track_id.shape
+    index = np.interp(u, cam.frames, np.arange(T), left=-1.0, right=T + 1.0) if T else np.full(len(u), -1.0)
+    kp = np.full((len(u), P) + cam.keypoints.shape[2:], np.nan)
+    vis = np.zeros((len(u), P) + cam.visibility.shape[2:])
+    ids = np.full((len(u), P), -1, np.int64)
+    near = np.clip(np.floor(index + 0.5).astype(int), 0, max(T - 1, 0))
+    for n, x in enumerate(index):
+        kp[n], vis[n], ids[n] = sample_at(cam.keypoints, cam.visibility, cam.track_id, float(x))
+    gone = ids < 0
+
+    def pick(a: NDArray[np.generic] | None, fill: float) -> Any:
+        if a is None:
+            return None
+        out = a[near].copy()
+        out[gone] = fill
+        return out
+    return replace(cam, frames=np.asarray(frames, np.int64), keypoints=kp, visibility=vis, track_id=ids,
+                   presence=pick(cam.presence, 0.0), world_m=pick(cam.world_m, np.nan), roi=pick(cam.roi, np.nan),
+                   masks=pick(cam.masks, 0), appearance=pick(cam.appearance, np.nan),
+                   recovered=pick(cam.recovered, False), timings_s=dict(cam.timings_s))
+
+
+def synchronised(detections: SessionDetections, sync: Sync, fps: dict[str, float], n_frames: dict[str, int]
+                 ) -> SessionDetections:
+    """Every camera's detections on the reference's time base, over the frames every camera shows.
+
+    ``fps`` and ``n_frames`` per camera (the videos'). The reference keeps its frames and numbers; another camera's
+    frame for the reference's frame t is (t / fps_ref + offset_s) * fps, interpolated between its frames.
+    """
+    from .errors import MissingInputError
+
+    missing = [c.name for c in detections.cameras if c.name not in {o.name for o in sync.cameras}]
+    if missing:
+        raise MissingInputError(f"cameras {missing} have no offset in the sync", None,
+                                "run polypose sync on the session again")
+    frames = sync.common_frames(n_frames)
+    ref = fps[sync.reference]
+    return SessionDetections(tuple(
+        retime_camera(cam, (frames / ref + sync[cam.name].offset_s) * fps[cam.name], frames)
+        for cam in detections.cameras))
+
+
+def session_sync(root: Path) -> Sync | None:
+    """The session's ``sync.toml`` (written by ``polypose sync``), or None."""
+    from .io.sync import SYNC_FILE, read_sync
+
+    path = root / SYNC_FILE
+    return read_sync(path) if path.is_file() else None
+
+
+def apply_session_sync(session: Session, detections: SessionDetections, frames: FrameRange | None = None
+                       ) -> tuple[SessionDetections, Sync | None]:
+    """``detections`` on the reference camera's time base when the session has a ``sync.toml``, and the sync.
+
+    ``frames`` (the reference's numbers) is applied after the retiming; without a sync the detections come back
+    as they are.
+    """
+    sync = session_sync(session.root)
+    if sync is None:
+        return detections, None
+    fps = {s.name: s.fps for s in session.sources}
+    n = {s.name: s.n_frames for s in session.sources}
+    out = synchronised(detections, sync, fps, n)
+    if frames is not None:
+        wanted = set(frames.indices(max(n.values())).tolist())
+        out = SessionDetections(tuple(retime_camera(c, *_kept(c, wanted)) for c in out.cameras))
+    return out, sync
+
+
+def _kept(cam: CameraDetections, wanted: set[int]) -> tuple[FloatArray, NDArray[np.int64]]:
+    keep = np.array([int(f) in wanted for f in cam.frames], bool)
+    return cam.frames[keep].astype(float), cam.frames[keep]
+
+
+def sync_session(session: Session, reference: str | None = None, options: SyncOptions | None = None,
+                 workers: int = 1, progress: Callable[[str, int, int], None] | None = None,
+                 rig: Rig | None = None) -> Sync:
+    """Detect everyone in ``session`` (the detections cache is used) and estimate every camera's offset.
+
+    ``rig``: score the coarse search with these cameras' geometry (see :func:`estimate_sync`).
+    """
+    from .detect import detect_session
+    from .errors import MissingInputError
+
+    if len(session.sources) < 2:
+        raise MissingInputError("one camera has nothing to synchronise with", session.root, "add the other videos")
+    found = detect_session(session, workers=workers, progress=progress)
+    return estimate_sync([c.name for c in found.cameras], [c.keypoints for c in found.cameras],
+                         [c.visibility for c in found.cameras], [c.track_id for c in found.cameras],
+                         [s.fps for s in session.sources], reference, options, progress, rig)

@@ -1,0 +1,45 @@
+"""The page of ``polypose sync``: each camera's cost against the reference over the offsets tried, and the table."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+import plotly.graph_objects as go
+
+from ..io.atomic import atomic_write_bytes
+from ..sync import Sync
+
+
+def figure_curves(sync: Sync) -> go.Figure:
+    """Per camera: the people's disagreement with one two-view geometry (px) against the offset tried (s)."""
+    fig = go.Figure()
+    for name, (lags, cost) in sync.curves.items():
+        fig.add_trace(go.Scatter(x=lags, y=cost, mode="lines", name=name))
+        best = sync[name]
+        fig.add_trace(go.Scatter(x=[best.offset_s], y=[best.cost_px], mode="markers", marker={"size": 10},
+                                 name=f"{name}: {best.offset_frames:+.2f} frames", showlegend=True))
+    fig.update_layout(title=f"cost against {sync.reference} over the offsets tried (lower is better)",
+                      xaxis_title="offset, s (a moment appears this much later than in the reference)",
+                      yaxis_title="mean Sampson distance, px (capped)", margin={"t": 80})
+    return fig
+
+
+def write_sync_report(sync: Sync, path: Path, title: str) -> Path:
+    """A self-contained HTML page (plotly inlined)."""
+    rows = "".join(
+        f"<tr><td>{html.escape(c.name)}</td><td>{c.fps:g}</td><td>{c.offset_frames:+.2f}</td>"
+        f"<td>{c.offset_s * 1000:+.1f}</td><td>{c.cost_px:.2f}</td>"
+        f"<td>{'' if not np.isfinite(c.ambiguity) else f'{c.ambiguity:.2f}'}</td><td>{html.escape(c.method)}</td></tr>"
+        for c in sync.cameras)
+    body = (f"<h1>{html.escape(title)}</h1><p>Offset: how much later a moment appears in the camera than in "
+            f"{html.escape(sync.reference)}. Ambiguity: the cost at the offset over the lowest cost more than 0.5 s "
+            "away (near 1: weak evidence; film a few seconds of people moving through the whole view).</p>"
+            "<table border=1 cellpadding=4><tr><th>camera</th><th>fps</th><th>offset, frames</th><th>offset, ms</th>"
+            f"<th>cost, px</th><th>ambiguity</th><th>method</th></tr>{rows}</table>"
+            + figure_curves(sync).to_html(full_html=False, include_plotlyjs="inline"))
+    page = f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title></head>" \
+           f"<body style='font-family:sans-serif'>{body}</body></html>"
+    atomic_write_bytes(path, page.encode())
+    return path

@@ -1,0 +1,135 @@
+"""Synchronisation from the people: synthetic cameras with known offsets, the demo's videos trimmed and re-encoded."""
+
+import numpy as np
+import pytest
+
+from polypose.sync import CameraOffset, Sync, estimate_sync, sample_at
+
+TRIM = {"cam01": 12, "cam02": 19, "cam03": 9, "cam04": 0}
+"""Frames cut from the start of each demo video: a moment then appears 12 - trim frames later than in cam01."""
+
+
+def _people_at(base, tau):
+    """(P, 17, 3) the people at time ``tau`` s: walking circles of 1 m, limbs swinging at ~1 Hz."""
+    out = []
+    for p, body in enumerate(base):
+        phase = 0.9 * tau + p * 2.1
+        step = np.array([np.cos(phase) - np.cos(p * 2.1), np.sin(phase) - np.sin(p * 2.1), 0.0])
+        swing = 0.15 * np.sin(2 * np.pi * (1.1 + 0.2 * p) * tau)
+        limbs = body.copy()
+        limbs[[9, 10, 15, 16], 0] += [swing, -swing, -swing, swing]  # wrists and ankles
+        limbs[[15, 16], 2] += 0.05 * np.abs(np.array([swing, -swing]))
+        out.append(limbs + step)
+    return np.array(out)
+
+
+def _observed(rng, rig, base, fps, offset_s, n_frames, noise_px=0.5):
+    """One camera per rig camera: (T, P, 17, 2) px, (T, P, 17) confidence, frame k showing moment k/fps - offset."""
+    kps, confs = [], []
+    for cam, f, off in zip(rig, fps, offset_s, strict=True):
+        k = np.stack([cam.project(_people_at(base, i / f - off)) for i in range(n_frames)])
+        kps.append(k + rng.normal(0, noise_px, k.shape))
+        confs.append(np.ones(k.shape[:3]))
+    return kps, confs
+
+
+def test_known_offsets_and_frame_rates_are_recovered_to_a_fraction_of_a_frame(rng):
+    from polypose.testing import random_people, random_rig
+
+    rig = random_rig(rng, n_cameras=4)
+    base = random_people(rng, 2)
+    fps = [60.0, 60.0, 30.0, 60.0]
+    truth = [0.0, -0.1175, 0.05, 0.2]  # s: -7.05, +1.5 (at 30 fps) and +12 frames
+    kps, confs = _observed(rng, rig, base, fps, truth, 150)
+    ids = [np.tile([0, 1], (150, 1))] * 4
+    sync = estimate_sync(list(rig.names), kps, confs, ids, fps)
+    for cam, f, t in zip(sync.cameras, fps, truth, strict=True):
+        assert abs(cam.offset_s - t) * f < 0.25, (cam, t * f)
+    assert sync.reference == rig.names[0] and sync.cameras[0].method == "reference"
+    # without track ids (OpenPose files): the people are linked frame to frame, the same offsets come out
+    linked = estimate_sync(list(rig.names), kps, confs, [None] * 4, fps)
+    assert all(abs(a.offset_s - b.offset_s) < 1e-9 for a, b in zip(linked.cameras, sync.cameras, strict=True))
+
+
+def test_sample_at_interpolates_a_track_between_frames_and_is_empty_outside():
+    kp = np.zeros((3, 2, 1, 2))
+    kp[:, 0, 0] = [[0, 0], [10, 20], [20, 40]]
+    kp[:, 1, 0] = [[5, 5], [5, 5], [np.nan, np.nan]]
+    conf = np.ones((3, 2, 1))
+    ids = np.array([[4, 7], [7, 4], [4, -1]])  # person 4 moves slots between frames
+    x, _, t = sample_at(kp, conf, ids, 0.25)  # frame 0's slots; 4 goes (0, 0) → (5, 5), 7 (5, 5) → (10, 20)
+    assert t.tolist() == [4, 7] and np.allclose(x[:, 0], [[1.25, 1.25], [6.25, 8.75]])
+    x, _, t = sample_at(kp, conf, ids, 1.5)  # halfway: the later frame's slots; 4 goes (5, 5) → (20, 40)
+    assert t.tolist() == [4, -1] and np.allclose(x[0, 0], [12.5, 22.5])
+    assert sample_at(kp, conf, ids, 2.5)[2].tolist() == [-1, -1]
+    assert sample_at(kp, conf, ids, -0.1)[2].tolist() == [-1, -1]
+
+
+def test_the_common_span_and_the_sync_file(tmp_path):
+    from polypose.errors import FileFormatError
+    from polypose.io.sync import read_sync, write_sync
+
+    sync = Sync("a", (CameraOffset("a", 60.0, 0.0), CameraOffset("b", 60.0, -0.1, 3.2, 0.5, "fitted geometry"),
+                      CameraOffset("c", 30.0, 0.2, 2.0, float("nan"), "fitted geometry")))
+    # b shows a's frame t at its frame t - 6: a's frames from 6 on; c shows it at (t / 60 + 0.2) * 30 <= 49: t <= 86
+    assert sync.common_frames({"a": 100, "b": 100, "c": 50}).tolist() == list(range(6, 87))
+    back = read_sync(write_sync(sync, tmp_path / "sync.toml"))
+    assert back.reference == "a" and [c.name for c in back.cameras] == ["a", "b", "c"]
+    assert back["b"].offset_frames == pytest.approx(-6.0) and np.isnan(back["c"].ambiguity)
+    assert sync.to_json()["offsets_frames"] == {"a": 0.0, "b": -6.0, "c": 6.0}
+    (tmp_path / "bad.toml").write_text("reference = 'x'\n")
+    with pytest.raises(FileFormatError, match="bad.toml.*not a sync file"):
+        read_sync(tmp_path / "bad.toml")
+
+
+def _trimmed_session(demo, root, fps30=()):
+    """The demo's videos with TRIM frames cut from their starts, re-encoded by OpenCV (cameras in ``fps30`` at
+    30 fps: every other frame)."""
+    import shutil
+
+    import cv2
+
+    (root / "videos").mkdir(parents=True)
+    for cam, cut in TRIM.items():
+        cap = cv2.VideoCapture(str(demo / "videos" / f"{cam}.mp4"))
+        frames = []
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            frames.append(frame)
+        frames = frames[cut::2] if cam in fps30 else frames[cut:]
+        h, w = frames[0].shape[:2]
+        out = cv2.VideoWriter(str(root / "videos" / f"{cam}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                              30.0 if cam in fps30 else 60.0, (w, h))
+        for frame in frames:
+            out.write(frame)
+        out.release()
+    shutil.copy(demo / "calibration.toml", root / "calibration.toml")
+    return root
+
+
+def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_multi, blazepose_models, tmp_path):
+    """-7, +3 and +12 frames (cam03 also at 30 fps): every offset within 1 frame (measured: 0.11 / 0.60 / 0.30
+    frames; at 30 fps 0.37 / 0.12 (of its own frames) / 0.33); the reconstruction from the synchronised videos
+    keeps the two people over the span every camera shows."""
+    import json
+    import subprocess
+    import sys
+
+    cli = [sys.executable, "-m", "polypose.cli"]
+    for fps30 in ((), ("cam03",)):
+        root = _trimmed_session(pose2sim_multi, tmp_path / f"fps30_{'_'.join(fps30)}", fps30)
+        out = subprocess.run(cli + ["sync", str(root), "--workers", "2", "--json"], capture_output=True, text=True,
+                             check=False)
+        assert out.returncode == 0, out.stderr
+        doc = json.loads(out.stdout)
+        assert doc["reference"] == "cam01" and (root / "sync.toml").is_file() and (root / "sync_report.html").is_file()
+        for cam, cut in TRIM.items():
+            truth = (TRIM["cam01"] - cut) * (0.5 if cam in fps30 else 1.0)
+            assert abs(doc["offsets_frames"][cam] - truth) < 1.0, (cam, doc["offsets_frames"], truth)
+    rec = subprocess.run(cli + ["reconstruct", str(tmp_path / "fps30_"), "--no-report"], capture_output=True,
+                         text=True, check=False)
+    assert rec.returncode == 0, rec.stderr
+    assert "2 people over 80 frames (frames per person #0: 80, #1: 80)" in rec.stdout, rec.stdout
+    assert "cross-view recovery is off in a synchronised session" in rec.stderr
