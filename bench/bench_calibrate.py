@@ -51,6 +51,7 @@ from polypose.geometry.bundle import bundle_adjust
 from polypose.match.constrained import constrained_kmeans
 from polypose.metrics import camera_pose_errors, clustering_scores
 
+SYNC_BOARD_MARKER = "<!-- bench_sync_board.py -->"
 STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "check", "rematch")
 
 
@@ -387,7 +388,10 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if args.out:
-        args.out.write_text(text)
+        kept = ""  # bench_sync_board.py's section, from its marker on, survives this rewrite
+        if args.out.is_file() and SYNC_BOARD_MARKER in args.out.read_text():
+            kept = "\n" + SYNC_BOARD_MARKER + args.out.read_text().split(SYNC_BOARD_MARKER, 1)[1]
+        args.out.write_text(text + kept)
 
 
 if __name__ == "__main__":

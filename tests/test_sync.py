@@ -82,33 +82,6 @@ def test_the_common_span_and_the_sync_file(tmp_path):
         read_sync(tmp_path / "bad.toml")
 
 
-def _trimmed_session(demo, root, fps30=()):
-    """The demo's videos with TRIM frames cut from their starts, re-encoded by OpenCV (cameras in ``fps30`` at
-    30 fps: every other frame)."""
-    import shutil
-
-    import cv2
-
-    (root / "videos").mkdir(parents=True)
-    for cam, cut in TRIM.items():
-        cap = cv2.VideoCapture(str(demo / "videos" / f"{cam}.mp4"))
-        frames = []
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            frames.append(frame)
-        frames = frames[cut::2] if cam in fps30 else frames[cut:]
-        h, w = frames[0].shape[:2]
-        out = cv2.VideoWriter(str(root / "videos" / f"{cam}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                              30.0 if cam in fps30 else 60.0, (w, h))
-        for frame in frames:
-            out.write(frame)
-        out.release()
-    shutil.copy(demo / "calibration.toml", root / "calibration.toml")
-    return root
-
-
 def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_multi, blazepose_models, tmp_path):
     """-7, +3 and +12 frames (cam03 also at 30 fps): every offset within 1 frame (measured: 0.11 / 0.60 / 0.30
     frames; at 30 fps 0.37 / 0.12 (of its own frames) / 0.33); the reconstruction from the synchronised videos
@@ -117,9 +90,11 @@ def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_mu
     import subprocess
     import sys
 
+    from polypose.testing import trimmed_session
+
     cli = [sys.executable, "-m", "polypose.cli"]
     for fps30 in ((), ("cam03",)):
-        root = _trimmed_session(pose2sim_multi, tmp_path / f"fps30_{'_'.join(fps30)}", fps30)
+        root = trimmed_session(pose2sim_multi, tmp_path / f"fps30_{'_'.join(fps30)}", TRIM, fps30)
         out = subprocess.run(cli + ["sync", str(root), "--workers", "2", "--json"], capture_output=True, text=True,
                              check=False)
         assert out.returncode == 0, out.stderr

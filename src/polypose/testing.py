@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -266,3 +267,37 @@ def render_board(board: Board, camera: Camera, R_cam_from_board: ArrayLike, t_ca
     img = cv2.remap(board.image(px_per_square), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                     borderValue=128)
     return np.asarray(np.where(behind, 128, img), np.uint8)
+
+
+def trimmed_session(session: Path, root: Path, trim: dict[str, int], half_rate: tuple[str, ...] = ()) -> Path:
+    """A copy of ``session`` at ``root`` whose videos start ``trim[camera]`` frames later, re-encoded by OpenCV.
+
+    For synchronisation tests: a moment then appears ``trim[reference] - trim[camera]`` frames later in a camera
+    than in the reference. Cameras in ``half_rate`` keep every other frame, at half the frame rate. The session's
+    ``calibration.toml`` is copied when it has one.
+    """
+    import shutil
+
+    import cv2
+
+    (root / "videos").mkdir(parents=True)
+    for cam, cut in trim.items():
+        cap = cv2.VideoCapture(str(session / "videos" / f"{cam}.mp4"))
+        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+        frames = []
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            frames.append(frame)
+        cap.release()
+        frames = frames[cut::2] if cam in half_rate else frames[cut:]
+        h, w = frames[0].shape[:2]
+        out = cv2.VideoWriter(str(root / "videos" / f"{cam}.mp4"), cv2.VideoWriter.fourcc(*"mp4v"),
+                              fps / 2 if cam in half_rate else fps, (w, h))
+        for frame in frames:
+            out.write(frame)
+        out.release()
+    if (session / "calibration.toml").is_file():
+        shutil.copy(session / "calibration.toml", root / "calibration.toml")
+    return root
