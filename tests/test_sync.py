@@ -108,3 +108,15 @@ def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_mu
     assert rec.returncode == 0, rec.stderr
     assert "2 people over 80 frames (frames per person #0: 80, #1: 80)" in rec.stdout, rec.stdout
     assert "cross-view recovery is off in a synchronised session" in rec.stderr
+
+
+def test_the_report_shows_each_camera_its_own_frame_of_a_synchronised_moment(tmp_path):
+    from types import SimpleNamespace
+
+    from polypose.viz.report import _camera_frame
+
+    recon = SimpleNamespace(provenance={"sync": {"reference": "a", "offsets_s": {"a": 0.0, "b": -0.1, "c": 0.2}}})
+    session = SimpleNamespace(sources=[SimpleNamespace(name="a", fps=60.0), SimpleNamespace(name="b", fps=60.0),
+                                       SimpleNamespace(name="c", fps=30.0)])
+    assert [_camera_frame(recon, session, cam, 30) for cam in "abc"] == [30, 24, 21]  # c: (0.5 + 0.2) * 30
+    assert _camera_frame(SimpleNamespace(provenance={}), session, "b", 30) == 30  # not synchronised

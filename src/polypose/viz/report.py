@@ -131,6 +131,16 @@ def summary_rows(recon: Reconstruction) -> list[dict[str, str]]:
     return rows
 
 
+def _camera_frame(recon: Reconstruction, session: Session, camera: str, frame: int) -> int:
+    """The camera's own frame showing the reconstruction's ``frame`` (the reference's, in a synchronised session)."""
+    sync = recon.provenance.get("sync")
+    if not sync or camera not in sync.get("offsets_s", {}):
+        return frame
+    fps = {s.name: s.fps for s in session.sources}
+    ref = fps.get(sync["reference"], fps[camera])
+    return max(0, round((frame / ref + float(sync["offsets_s"][camera])) * fps[camera]))
+
+
 def reprojection_images(recon: Reconstruction, session: Session, per_camera: int = 3, max_side: int = 480
                         ) -> dict[str, list[tuple[int, bytes]]]:
     """Per camera, ``per_camera`` evenly spaced frames with the 3D people projected onto them, as PNG bytes."""
@@ -143,7 +153,7 @@ def reprojection_images(recon: Reconstruction, session: Session, per_camera: int
         if src.name not in recon.rig.names:
             continue
         cam = recon.rig[src.name]
-        frames = [int(recon.frames[t]) for t in picks]
+        frames = [_camera_frame(recon, session, src.name, int(recon.frames[t])) for t in picks]
         pngs = []
         for (idx, rgb), t in zip(src.frames(frames), picks, strict=False):
             kp = cam.project(recon.points_3d[t])  # (P, J, 2)
