@@ -103,11 +103,12 @@ def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_mu
         for cam, cut in TRIM.items():
             truth = (TRIM["cam01"] - cut) * (0.5 if cam in fps30 else 1.0)
             assert abs(doc["offsets_frames"][cam] - truth) < 1.0, (cam, doc["offsets_frames"], truth)
-    rec = subprocess.run(cli + ["reconstruct", str(tmp_path / "fps30_"), "--no-report"], capture_output=True,
-                         text=True, check=False)
+    rec = subprocess.run(cli + ["reconstruct", str(tmp_path / "fps30_"), "--out", str(tmp_path / "rec")],
+                         capture_output=True, text=True, check=False)
     assert rec.returncode == 0, rec.stderr
     assert "2 people over 80 frames (frames per person #0: 80, #1: 80)" in rec.stdout, rec.stdout
-    assert "cross-view recovery is off in a synchronised session" in rec.stderr
+    assert (tmp_path / "rec" / "report.html").is_file()
+    assert "cross-view recovery (" in rec.stderr  # the videos decoded by the reference's frames
 
 
 def test_the_report_shows_each_camera_its_own_frame_of_a_synchronised_moment(tmp_path):

@@ -340,13 +340,17 @@ def reconstruct(session: Session, options: ReconstructOptions | None = None,
 
     recon = associate(result)
     recovery_opts = (options or ReconstructOptions()).recovery
-    notes = []
-    if recovery_opts is not None and sync is not None:  # it reads each camera's image by the frame number
-        recovery_opts = None
-        notes.append("cross-view recovery is off in a synchronised session (it does not map frames across cameras "
-                      "yet)")
-    if recovery_opts is not None:
-        recon = _with_recovery(session, result, recon, associate, recovery_opts, detect_options, progress,
+    notes: list[str] = []
+    images: Session | None = session  # what recovery decodes; synchronised: the videos by the reference's frames
+    if sync is not None:
+        from .sync import retimed_session
+
+        images = retimed_session(session, sync)
+        if images is None and recovery_opts is not None:
+            recovery_opts = None
+            notes.append("cross-view recovery is off in a synchronised session of image folders")
+    if recovery_opts is not None and images is not None:
+        recon = _with_recovery(images, result, recon, associate, recovery_opts, detect_options, progress,
                                (options or ReconstructOptions()).association.merge_distance_m)
     recon.provenance.update({"session": str(session.root), "calibration": str(session.calibration),
                              "detector": detect_options.key()})

@@ -28,7 +28,7 @@ reference's: the reference's frame t (time t / fps_ref) shows what c's frame (t 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from .camera import Camera, Rig
 from .conventions import FloatArray
 from .detect.run import CameraDetections, SessionDetections
+from .io.video import VideoSource
 from .options import check_options
 
 if TYPE_CHECKING:
@@ -562,3 +563,44 @@ def sync_session(session: Session, reference: str | None = None, options: SyncOp
     return estimate_sync([c.name for c in found.cameras], [c.keypoints for c in found.cameras],
                          [c.visibility for c in found.cameras], [c.track_id for c in found.cameras],
                          [s.fps for s in session.sources], reference, options, progress, rig)
+
+
+def retimed_session(session: Session, sync: Sync) -> Session | None:
+    """``session`` whose videos are read by the reference's frame numbers (each frame: the camera's nearest one).
+
+    What code that decodes images by frame number (cross-view recovery) needs in a synchronised session; the
+    nearest frame is up to half a frame from the moment. None when a camera is an image folder.
+    """
+    from .io.video import Session as _Session
+
+    if not all(isinstance(s, VideoSource) for s in session.sources):
+        return None
+    ref = session.sources[session.camera_names.index(sync.reference)].fps
+    return _Session(session.root, tuple(_RetimedVideo(s.path, ref, sync[s.name].offset_s) for s in session.sources),
+                    session.calibration)
+
+
+class _RetimedVideo(VideoSource):
+    """A video read by another camera's frame numbers.
+
+    Its frame t is the video's own frame nearest (t / fps_ref + offset_s) * fps.
+    """
+
+    def __init__(self, path: Path, reference_fps: float, offset_s: float) -> None:
+        super().__init__(path)
+        self.reference_fps, self.offset_s = reference_fps, offset_s
+
+    def own_frame(self, t: int) -> int:
+        """The video's own frame showing the reference's frame ``t`` (clamped to the video)."""
+        own = np.floor((t / self.reference_fps + self.offset_s) * self.fps + 0.5)
+        return int(np.clip(own, 0, self.n_frames - 1))
+
+    def frames(self, indices: Sequence[int] | NDArray[np.int64]) -> Iterator[tuple[int, NDArray[np.uint8]]]:
+        """Yield (the reference's frame number, RGB image) for increasing ``indices``, one decode at a time."""
+        wanted = [int(t) for t in indices]
+        by_own: dict[int, list[int]] = {}
+        for t in wanted:
+            by_own.setdefault(self.own_frame(t), []).append(t)
+        for own, rgb in super().frames(sorted(by_own)):
+            for t in by_own[own]:
+                yield t, rgb

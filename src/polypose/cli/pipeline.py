@@ -190,7 +190,7 @@ def reconstruct(
                     frames=FrameRange.parse(frames), workers=workers, progress=progress, stills=stills)
     if "recovery" in recon.provenance:
         err_console.print(recovery_summary(recon.provenance["recovery"]))
-    elif "sync" not in recon.provenance:  # (a synchronised session says why in its warnings)
+    elif not recover:
         err_console.print("cross-view recovery: off (--no-recover)")
     print_warnings(recon.provenance.get("warnings", []))
     out = out or session.root / "reconstruction"
@@ -224,8 +224,8 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
 def _sync_first(session: Session, workers: int) -> None:
     """``polypose sync`` before a calibration from the people, unless the session has its ``sync.toml``.
 
-    Offsets all under half a frame are taken for cameras already in sync: nothing is written (a synchronised
-    session is reconstructed without cross-view recovery, and the estimate is not finer than that).
+    Offsets all under half a frame are taken for cameras already in sync: nothing is written (the estimate is not
+    finer than that, and a synchronised session's detections are interpolated between frames).
     """
     from ..io.sync import SYNC_FILE, write_sync
     from ..sync import session_sync, sync_session
