@@ -87,6 +87,7 @@ def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_mu
     frames; at 30 fps 0.37 / 0.12 (of its own frames) / 0.33); the reconstruction from the synchronised videos
     keeps the two people over the span every camera shows."""
     import json
+    import re
     import subprocess
     import sys
 
@@ -108,6 +109,12 @@ def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_mu
     assert rec.returncode == 0, rec.stderr
     assert "2 people over 80 frames (frames per person #0: 80, #1: 80)" in rec.stdout, rec.stdout
     assert (tmp_path / "rec" / "report.html").is_file()
+    # bare trimmed videos (no calibration file): synchronised, lenses guessed, the same two people throughout
+    (tmp_path / "fps30_" / "calibration.toml").unlink()
+    bare = subprocess.run(cli + ["reconstruct", str(tmp_path / "fps30_"), "--calibration", "auto", "--no-report",
+                                 "--out", str(tmp_path / "bare")], capture_output=True, text=True, check=False)
+    assert bare.returncode == 0, bare.stderr
+    assert re.search(r"2 people over 80 frames \(frames per person #\d+: 80, #\d+: 80\)", bare.stdout), bare.stdout
     assert "cross-view recovery (" in rec.stderr  # the videos decoded by the reference's frames
 
 
@@ -121,3 +128,21 @@ def test_the_report_shows_each_camera_its_own_frame_of_a_synchronised_moment(tmp
                                        SimpleNamespace(name="c", fps=30.0)])
     assert [_camera_frame(recon, session, cam, 30) for cam in "abc"] == [30, 24, 21]  # c: (0.5 + 0.2) * 30
     assert _camera_frame(SimpleNamespace(provenance={}), session, "b", 30) == 30  # not synchronised
+
+
+def test_a_track_doubling_another_continues_it_where_it_alone_was_seen():
+    from polypose.reconstruct import _continue_track
+    from polypose.reconstruction import Reconstruction
+    from polypose.skeleton import COCO17
+
+    T, J = 10, 17
+    X = np.full((T, 2, J, 3), np.nan)
+    X[:6, 0] = 1.0  # person 0 in frames 0-5, person 1 (the same, doubled) in frames 4-9
+    X[4:, 1] = 1.05
+    status = np.where(np.isfinite(X).all(-1), 1, 0).astype(np.int8)
+    recon = Reconstruction(COCO17, np.arange(T), 60.0, np.array([0, 1]), X, status.astype(float), status,
+                           np.zeros((T, 2, J)), status.astype(np.int32))
+    present = status.any(-1)
+    _continue_track(recon, 0, 1, present)
+    assert present[:, 0].all() and np.allclose(recon.points_3d[6:, 0], 1.05) and np.allclose(recon.points_3d[:6, 0], 1)
+    assert (recon.status[:, 0] == 1).all()

@@ -407,8 +407,9 @@ def _without_recovery_ghosts(recon: Reconstruction, detections: SessionDetection
     person-frame whose skeleton lies within ``merge_distance_m`` (mean joint distance) of another's, which happens
     when a view's recovered landmarks and its own detection of one person are associated as two; the one fewer of
     the detector's views see (then fewer joints) goes — per frame for stills, the whole track for videos when it
-    doubles the other in half of their common frames. Person-frames removed are MISSING; people left with none,
-    or (videos) never seen by two of the detector's views, are dropped.
+    doubles the other in half of their common frames (its frames without the other then continue the other).
+    Person-frames removed are MISSING; people left with none, or (videos) never seen by two of the detector's
+    views, are dropped.
     """
     views = detected_views(detections, recon, recovery)  # (T, P)
     present = (recon.status != JointStatus.MISSING).any(-1)
@@ -426,12 +427,28 @@ def _without_recovery_ghosts(recon: Reconstruction, detections: SessionDetection
             for t in np.nonzero(close)[0]:
                 gone[t, min((a, b), key=lambda k: (views[t, k], joints[t, k]))] = True
         elif close.sum() >= 0.5 * max(int(both.sum()), 1) and close.any():  # one track doubling another
-            gone[:, min((a, b), key=lambda k: (views[both, k].sum(), joints[both, k].sum()))] = True
+            weaker = min((a, b), key=lambda k: (views[both, k].sum(), joints[both, k].sum()))
+            _continue_track(recon, int(a + b - weaker), int(weaker), present)  # its frames alone: the same person
+            gone[:, weaker] = True
     if gone.any():
         recon.points_3d[gone], recon.status[gone], recon.confidence[gone] = np.nan, JointStatus.MISSING, 0.0
         recon.reproj_error_px[gone], recon.n_views[gone] = np.nan, 0
     keep = (recon.status != JointStatus.MISSING).any(axis=(0, 2)) & (views >= 2).any(axis=0)
     return recon if keep.all() else recon.select_people(recon.person_ids[keep].tolist())
+
+
+def _continue_track(recon: Reconstruction, keep: int, other: int, present: NDArray[np.bool_]) -> None:
+    """Person slot ``other``'s frames where ``keep`` is absent moved into ``keep`` (in place): one person.
+
+    A track that doubles another over their common frames is the same person; where only it was seen (before the
+    other started, after it ended) it carries that person on, instead of being dropped with its double (seen: the
+    demo self-calibrated, a 65-frame track dropped for doubling a 28-frame one in their 4 common frames).
+    """
+    move = present[:, other] & ~present[:, keep]
+    for name in ("points_3d", "confidence", "status", "reproj_error_px", "n_views"):
+        arr = getattr(recon, name)
+        arr[move, keep] = arr[move, other]
+    present[move, keep] = True
 
 
 def _crowded(detections: SessionDetections, options: BlazePoseOptions) -> list[str]:
