@@ -116,10 +116,11 @@ class CameraOffset:
     offset_s : float
         See the module's convention.
     cost_px : float
-        The camera's mean capped Sampson distance against the reference's people at the offset (0 for the
+        The camera's mean capped Sampson distance against every other camera's people at the offset (0 for the
         reference); a few px is a good fit.
     ambiguity : float
-        That cost over the lowest cost more than 0.5 s away (near 1: another offset explains the people as well).
+        On the coarse grid, the lowest cost within 0.5 s of the offset over the lowest farther away (near 1:
+        another offset explains the people as well).
     method : str
         "reference" or "fitted geometry".
     """
@@ -147,7 +148,8 @@ class Sync:
     cameras : tuple of CameraOffset
         In session order (the reference's offset is 0).
     curves : dict
-        Per camera, ``(lags_s (L,), cost_px (L,))`` against the reference on the coarse grid (for a figure).
+        Per camera, ``(lags_s (L,), cost_px (L,))``: its mean cost against every other camera (those at their
+        coarse offsets) over the coarse grid (for a figure).
     """
 
     reference: str
@@ -433,6 +435,7 @@ def estimate_sync(names: list[str], keypoints: list[FloatArray], confidence: lis
         if not moved:
             break
     out = []
+    on_grid = offsets.copy()
     for n, i in enumerate(order):  # a fine grid around the coarse minimum
         f = cams[r].fps
         reach = opts.coarse_step_s + opts.fit_frames / f
@@ -442,15 +445,19 @@ def estimate_sync(names: list[str], keypoints: list[FloatArray], confidence: lis
             offsets[i] = _parabola_vertex(fine, costs, opts.fit_frames / f)
         if progress is not None:
             progress("sync", len(order) + n + 1, 2 * len(order))
+    for i in order:  # the evidence: each camera's cost against all the others (at their coarse offsets)
+        curves[names[i]] = (coarse.copy(), np.array([_total(cams, i, on_grid, float(o), opts, cache, calibrated)
+                                                     for o in coarse]))
     for i in range(C):
         if i == r:
             out.append(CameraOffset(names[i], fps[i], 0.0))
             continue
         lags, costs = curves[names[i]]
-        cost = _pair_at(cams, r, i, float(offsets[i]), opts, cache, calibrated)
+        cost = _total(cams, i, offsets, float(offsets[i]), opts, cache)
         far = np.abs(lags - offsets[i]) > 0.5
+        near = float(np.nanmin(costs[~far])) if np.isfinite(costs[~far]).any() else float("nan")
         other = float(np.nanmin(costs[far])) if np.isfinite(costs[far]).any() else float("nan")
-        out.append(CameraOffset(names[i], fps[i], float(offsets[i]), cost, cost / other if other > 0 else float("nan"),
+        out.append(CameraOffset(names[i], fps[i], float(offsets[i]), cost, near / other if other > 0 else float("nan"),
                                 "calibration, then fitted geometry" if calibrated else "fitted geometry"))
     return Sync(names[r], tuple(out), curves)
 

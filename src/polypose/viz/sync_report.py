@@ -20,7 +20,10 @@ def figure_curves(sync: Sync) -> go.Figure:
         best = sync[name]
         fig.add_trace(go.Scatter(x=[best.offset_s], y=[best.cost_px], mode="markers", marker={"size": 10},
                                  name=f"{name}: {best.offset_frames:+.2f} frames", showlegend=True))
-    fig.update_layout(title=f"cost against {sync.reference} over the offsets tried (lower is better)",
+    finite = [lag for lags, cost in sync.curves.values() for lag, c in zip(lags, cost, strict=True) if np.isfinite(c)]
+    if finite:
+        fig.update_xaxes(range=[min(finite), max(finite)])
+    fig.update_layout(title="each camera's cost against the others over the offsets tried (lower is better)",
                       xaxis_title="offset, s (a moment appears this much later than in the reference)",
                       yaxis_title="mean Sampson distance, px (capped)", margin={"t": 80})
     return fig
