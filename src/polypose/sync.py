@@ -537,11 +537,26 @@ def apply_session_sync(session: Session, detections: SessionDetections, frames: 
     ``frames`` (the reference's numbers) is applied after the retiming; without a sync the detections come back
     as they are.
     """
+    from .errors import FileFormatError
+    from .io.sync import SYNC_FILE
+
     sync = session_sync(session.root)
     if sync is None:
         return detections, None
     fps = {s.name: s.fps for s in session.sources}
     n = {s.name: s.n_frames for s in session.sources}
+    path = session.root / SYNC_FILE
+    missing = [c for c in session.camera_names if c not in {o.name for o in sync.cameras}]
+    if missing:
+        raise FileFormatError(f"cameras {missing} have no offset in it", path, "run polypose sync on the session again")
+    wrong = [f"{c.name} {c.fps:g} (the video: {fps[c.name]:g})" for c in sync.cameras
+             if c.name in fps and abs(c.fps / fps[c.name] - 1) > 0.01]
+    if wrong:
+        raise FileFormatError(f"its frame rates are not the videos': {', '.join(wrong)}", path,
+                              "run polypose sync on the session again")
+    if len(sync.common_frames(n)) == 0:
+        raise FileFormatError("with its offsets no moment is shown by every camera", path,
+                              "run polypose sync on the session again (or trim the videos to a common span)")
     out = synchronised(detections, sync, fps, n)
     if frames is not None:
         wanted = set(frames.indices(max(n.values())).tolist())

@@ -111,8 +111,10 @@ def lenses_from_board(session: Any, spec: str, folder: Path | None, out: Path) -
     docs = {cam: lens_summary(lens) for cam, lens in lenses.items()}
     err_console.print(f"lenses from the board in {folder} → {out}")
     for cam, d in docs.items():
+        left = "; ".join(f"{name}: {why}" for name, why in d["rejected"].items())
         err_console.print(f"  {cam}: f {d['focal_px'][0]:.1f} px, centre ({d['principal_point_px'][0]:.1f}, "
-                          f"{d['principal_point_px'][1]:.1f}), k1 {d['distortion'][0]:+.3f}; {d['views_used']} of "
-                          f"{d['views_found']} views with the board used, median {d['median_error_px']:.2f} px, "
-                          f"{d['coverage'] * 100:.0f}% of the image covered; {len(d['rejected'])} images left out")
+                          f"{d['principal_point_px'][1]:.1f}), k1 {d['distortion'][0]:+.3f}; the board found in "
+                          f"{d['views_found']} image(s), {d['views_used']} used, median {d['median_error_px']:.2f} "
+                          f"px, {d['coverage'] * 100:.0f}% of the image covered" + (f"; left out: {left}" if left
+                                                                                 else ""))
     return rig, docs

@@ -273,7 +273,8 @@ def find_calibration(root: Path) -> Path | None:
 def open_session(inputs: Sequence[str | Path]) -> Session:
     """A session from one session folder, or from several videos / image folders (one per camera).
 
-    With loose videos, the session root is their common folder (its parent when that folder is ``videos``).
+    With loose videos (or a folder holding them), the session root is their common folder (its parent when that
+    folder is ``videos``).
     """
     paths = [Path(p) for p in inputs]
     if not paths:
@@ -288,6 +289,10 @@ def open_session(inputs: Sequence[str | Path]) -> Session:
             raise MissingInputError("the session has no videos or image folders", root,
                                     "put one video per camera in videos/ or one image folder per camera in images/")
         return Session(root, tuple(open_source(p) for p in members), find_calibration(root))
+    if len(paths) == 1 and paths[0].is_dir():  # a folder of videos (a session's videos/, or videos alone)
+        loose = sorted(p for p in paths[0].glob("*") if p.suffix.lower() in VIDEO_SUFFIXES)
+        if loose:
+            paths = loose
     for p in paths:
         if not p.exists():
             raise MissingInputError("no such video, image folder or session", p, "check the path")

@@ -14,12 +14,16 @@ from ..sync import Sync
 
 def figure_curves(sync: Sync) -> go.Figure:
     """Per camera: the people's disagreement with one two-view geometry (px) against the offset tried (s)."""
+    from plotly.colors import qualitative
+
     fig = go.Figure()
-    for name, (lags, cost) in sync.curves.items():
-        fig.add_trace(go.Scatter(x=lags, y=cost, mode="lines", name=name))
+    for k, (name, (lags, cost)) in enumerate(sync.curves.items()):
+        colour = qualitative.Plotly[k % len(qualitative.Plotly)]
+        fig.add_trace(go.Scatter(x=lags, y=cost, mode="lines", name=name, line={"color": colour}))
         best = sync[name]
-        fig.add_trace(go.Scatter(x=[best.offset_s], y=[best.cost_px], mode="markers", marker={"size": 10},
-                                 name=f"{name}: {best.offset_frames:+.2f} frames", showlegend=True))
+        fig.add_trace(go.Scatter(x=[best.offset_s], y=[np.interp(best.offset_s, lags, cost)], mode="markers",
+                                 marker={"size": 11, "color": colour, "symbol": "x"},
+                                 name=f"{name}: {best.offset_frames:+.2f} frames"))
     finite = [lag for lags, cost in sync.curves.values() for lag, c in zip(lags, cost, strict=True) if np.isfinite(c)]
     if finite:
         fig.update_xaxes(range=[min(finite), max(finite)])
