@@ -290,6 +290,11 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, pose2sim_demo, blaze
     assert "lenses guessed" in bare.stdout
     assert "2 people over 100 frames (frames per person #0: 100, #1: 100)" in bare.stdout
     from polypose.io.reconstruction import read_reconstruction
+
+    made = read_calibration(tmp_path / "bare" / "calibration_from_people.toml")  # the rig it made, kept
+    assert made.names == qualisys.names
+    assert read_reconstruction(tmp_path / "bare" / "reconstruction.json").provenance["calibration"] == str(
+        tmp_path / "bare" / "calibration_from_people.toml")
     from polypose.metrics import reconstruction_agreement
 
     agree = reconstruction_agreement(read_reconstruction(tmp_path / "true" / "reconstruction.json"),

@@ -176,10 +176,18 @@ def reconstruct(
     rig = read_calibration(calibration) if calibration is not None and str(calibration) != "auto" else None
     if board is not None and str(calibration) != "auto":
         raise typer.BadParameter("--board calibrates the lenses for --calibration auto; add --calibration auto")
+    out = out or session.root / "reconstruction"
+    calibrated = None  # where --calibration auto writes the rig it made
     if calibration is not None and str(calibration) == "auto":
         if sync and not session.images and len(session.sources) > 1:
             _sync_first(session, workers)
         rig = _self_calibrate(session, workers, detect_interval, board, board_images)
+        from ..io.calibration import write_toml_calibration
+
+        calibrated = out / "calibration_from_people.toml"
+        calibrated.parent.mkdir(parents=True, exist_ok=True)
+        write_toml_calibration(rig, calibrated)
+        console.print(f"  the cameras → {calibrated}")
     options = ReconstructOptions() if recover else ReconstructOptions(recovery=None)
     detector = detector_options(session, stills, detect_interval, tiles, max_people)
     if session.stills if stills is None else stills:
@@ -193,7 +201,8 @@ def reconstruct(
     elif not recover:
         err_console.print("cross-view recovery: off (--no-recover)")
     print_warnings(recon.provenance.get("warnings", []))
-    out = out or session.root / "reconstruction"
+    if calibrated is not None:
+        recon.provenance["calibration"] = str(calibrated)
     path = write_reconstruction(recon, out / "reconstruction.json")
     console.print(recon.summary() + f"; written to {path}")
     if report:
