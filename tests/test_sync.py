@@ -84,7 +84,7 @@ def test_the_common_span_and_the_sync_file(tmp_path):
 
 def test_the_demos_videos_trimmed_are_synchronised_and_reconstructed(pose2sim_multi, blazepose_models, tmp_path):
     """-7, +3 and +12 frames (cam03 also at 30 fps): every offset within 1 frame (measured: 0.11 / 0.60 / 0.30
-    frames; at 30 fps 0.37 / 0.12 (of its own frames) / 0.33); the reconstruction from the synchronised videos
+    frames; at 30 fps 0.38 / 0.12 (of its own frames) / 0.33); the reconstruction from the synchronised videos
     keeps the two people over the span every camera shows."""
     import json
     import re

@@ -9,7 +9,7 @@ a fundamental matrix is fitted to each pairing of the two cameras' people (norma
 reweighted: the detector's outliers lose their weight) and the people are paired by the Hungarian method on the
 fit's residual. With a calibration (``rig``), the cameras' own epipolar geometry can score the coarse search
 instead: a crowd that barely moves (Shelf) fits a free matrix at many offsets, the rig's it cannot (Shelf: from
-53 and 80 frames off to within 3); but the rig also holds the calibration's and the detector's errors, and on the
+53 and 90 frames off to within 3); but the rig also holds the calibration's and the detector's errors, and on the
 Pose2Sim demo it put the offsets up to 1.9 frames off where the fitted geometry gets within 0.6 — so it is not
 the default, and the fine search always fits its own.
 
@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from .camera import Camera, Rig
 from .conventions import FloatArray
 from .detect.run import CameraDetections, SessionDetections
+from .geometry.epipolar import _sampson
 from .io.video import VideoSource
 from .options import check_options
 
@@ -263,11 +264,7 @@ class _Camera:
 
 def _sampson_px(F: FloatArray, x: FloatArray) -> FloatArray:
     """(N,) Sampson distances of the pairs ``x`` (N, 4) = (x_a, y_a, x_b, y_b) to ``F`` (x_bᵀ F x_a = 0)."""
-    ha = np.concatenate([x[:, :2], np.ones((len(x), 1))], 1)
-    hb = np.concatenate([x[:, 2:], np.ones((len(x), 1))], 1)
-    Fa, Ftb = ha @ F.T, hb @ F
-    num = np.abs(np.einsum("ni,ni->n", hb, Fa))
-    return num / np.sqrt(np.maximum(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Ftb[:, 0] ** 2 + Ftb[:, 1] ** 2, 1e-18))
+    return np.abs(_sampson(F, x[:, :2], x[:, 2:]))  # the essential matrix's formula, on pixels
 
 
 def _normaliser(p: FloatArray) -> FloatArray:
