@@ -130,7 +130,21 @@ def test_world_up_without_ankles(rng):
     up = sim.R @ [0.0, 0.0, 1.0]
     # random_rig's cameras stand on a ring looking down at the people: their tilts cancel in the mean; measured 3.9°
     assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 10.0
-    # without ankles the stature prior cannot apply: the scale says so instead of a silent 1
+    # without ankles the stature prior comes from the knee-hip-shoulder-eye segments' share of it
+    whole = calibrate_from_people(dets, intrinsics_only(rig))
+    print("scale without ankles / with:", cal.scale_m / whole.scale_m)
+    assert abs(cal.scale_m / whole.scale_m - 1) < 0.10
+
+
+def test_no_scale_without_any_segment_of_the_stature_chain(rng):
+    """No ankle, hip or eye ever detected: no segment of the ankle-to-eye chain is seen, and the scale says so (NaN)
+    instead of a silent 1; the calibration itself still works."""
+    rig, dets = _scene(rng)
+    conf = dets.confidence.copy()
+    conf[..., [COCO17.index(f"{s}_{j}") for s in ("left", "right") for j in ("ankle", "hip", "eye")]] = 0.0
+    cut = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, conf, dets.track_id, dets.appearance)
+    cal = calibrate_from_people(cut, intrinsics_only(rig))
+    assert cal.status == CalibrationStatus.OK
     assert np.isnan(cal.scale_m)
 
 

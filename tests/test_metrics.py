@@ -111,13 +111,19 @@ def test_reconstruction_agreement_undoes_a_similarity_and_finds_the_identities(r
     noisy = other + rng.normal(0, 0.01, other.shape)  # 10 mm per axis: a median of ~1.5 * 10 / 1.3 mm in a's units
     agree = reconstruction_agreement(a, _recon(noisy, [7, 8, 9]))
     assert agree.matched == {0: 8, 1: 9, 2: 7}
-    assert agree.identity_agreement == 1.0 and agree.people_a == agree.people_b == 3
+    assert agree.identity_agreement == 1.0 and agree.people_a == agree.people_b == 3 and agree.identity_switches == 0
     assert abs(agree.scale - 1 / 1.3) < 0.01 and 8.0 < agree.median_joint_mm < 16.0, agree
     # b's slots 0 and 1 swap halfway: two of a's three people lie nearest the other b person in half the frames
     swapped = noisy.copy()
     swapped[T // 2:, [0, 1]] = noisy[T // 2:, [1, 0]]
     split = reconstruction_agreement(a, _recon(swapped, [7, 8, 9]))
     assert abs(split.identity_agreement - 2 / 3) < 0.05, split
+    brief = noisy.copy()  # ... and for 4 frames only: each of the two switches there and back
+    brief[T // 2:T // 2 + 4, [0, 1]] = noisy[T // 2:T // 2 + 4, [1, 0]]
+    swap = reconstruction_agreement(a, _recon(brief, [7, 8, 9]))
+    assert swap.identity_switches == 4 and abs(swap.identity_agreement - (1 - 8 / 120)) < 1e-9, swap
     gone = noisy.copy()  # b misses a person in the first quarter of the frames
     gone[: T // 4, 0] = np.nan
-    assert reconstruction_agreement(a, _recon(gone, [7, 8, 9])).people_per_frame_b == 3 - 0.25
+    missed = reconstruction_agreement(a, _recon(gone, [7, 8, 9]))
+    assert missed.people_per_frame_b == 3 - 0.25
+    assert missed.identity_switches == 0  # a person b misses, the others 1+ m away: no switch

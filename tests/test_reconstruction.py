@@ -178,8 +178,11 @@ def test_shelf_cli_json_and_bad_range(data_dir):
     doc = json.loads(out.stdout)
     assert set(doc) >= {"pcp", "mpjpe_mm", "identity_switches", "frames", "fps"}
     assert set(doc["pcp"]) == {"actor1", "actor2", "actor3", "average"}
-    bad = subprocess.run(args + ["--frames", "300:400"], capture_output=True, text=True, check=False)
-    assert bad.returncode == 2 and "300:450" in bad.stderr and "Traceback" not in bad.stderr
+    part = subprocess.run(args + ["--frames", "300:400"], capture_output=True, text=True, check=False)
+    assert part.returncode == 0 and json.loads(part.stdout)["frames"] == 100  # the ground truth's first 100 frames
+    bad = subprocess.run(args + ["--frames", "450:600"], capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "300-449" in bad.stderr and "--calibration auto" in bad.stderr, bad.stderr
 
 
 def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_multi, blazepose_models, tmp_path):
@@ -253,6 +256,21 @@ def test_shelf_calibrated_from_all_its_detection_frames(data_dir):
     assert result["pcp"]["average"] >= 97.8  # measured 98.30
     assert max(c["rotation_error_deg"] for c in result["cameras"].values()) <= 1.0  # measured 0.24-0.60
     assert max(c["center_error_m"] for c in result["cameras"].values()) <= 0.05  # measured 1.7-3.1 cm
+
+
+def test_shelf_auto_against_the_true_rig_where_there_is_no_ground_truth(data_dir):
+    """Shelf 450-599 (no ground truth): OpenPose's hips there never reach the calibration's confidence 0.8, so the
+    stature prior once had no complete ankle-to-eye chain, left the rig in the bundle's units (2.7x small) with the
+    status OK and the joints 15.1 mm from the true rig's; the scale now comes from the segments seen."""
+    from polypose.datasets.shelf import evaluate_shelf
+
+    result = evaluate_shelf(data_dir, calibration="auto", frames=(450, 600))
+    print(json.dumps(result))
+    assert result["pcp"] is None and result["calibration_status"] == "OK"
+    agreement = result["agreement"]
+    assert agreement["median_joint_mm"] <= 15.0  # the issue's bound; measured 7.5
+    assert agreement["identity_switches"] == 0 and agreement["identity_agreement"] == 1.0
+    assert abs(agreement["people_per_frame_auto"] - agreement["people_per_frame_true"]) < 0.1  # 3.77 vs 3.76
 
 
 # Calibrations of Shelf from 50-75 frames, cases that once came out wrong (exchanged actors, a rig 16-129° off):

@@ -259,6 +259,10 @@ def nearest_people(pred: ArrayLike, gt: ArrayLike, person_ids: ArrayLike, actors
     return nearest, switches
 
 
+#: Two reconstructions' people closer than this (mean joint distance, m) can be the same person.
+SAME_PERSON_M = 0.25
+
+
 @dataclass(frozen=True)
 class Agreement:
     """How closely two reconstructions of the same frames agree (:func:`reconstruction_agreement`).
@@ -270,6 +274,9 @@ class Agreement:
     identity_agreement : float
         Fraction of the (frame, person of ``a``) pairs, where both have the person, in which ``a``'s person is
         nearest to the ``b`` person matched to it over the whole sequence: 1.0 = the same identities throughout.
+    identity_switches : int
+        Changes, summed over ``a``'s people, of the ``b`` person nearest to each (within a mean joint distance of
+        :data:`SAME_PERSON_M`, after the similarity): the switches ``b`` adds to ``a``'s (0 = none).
     people_per_frame_a, people_per_frame_b : float
         Mean number of people present per common frame.
     people_a, people_b : int
@@ -282,6 +289,7 @@ class Agreement:
 
     median_joint_mm: float
     identity_agreement: float
+    identity_switches: int
     people_per_frame_a: float
     people_per_frame_b: float
     people_a: int
@@ -352,17 +360,24 @@ def reconstruction_agreement(a: Reconstruction, b: Reconstruction) -> Agreement:
     Bs = sim.apply(B)
     dist = np.concatenate([np.linalg.norm(A[:, p] - Bs[:, q], axis=-1).ravel() for p, q in pairs]) if pairs else \
         np.zeros(0)
-    agree = total = 0
+    from .match.tracking import identity_switches
+
+    agree = total = switches = 0
     for p, q in pairs:
-        for t in np.flatnonzero(present_a[:, p] & present_b[:, q]):
+        nearest = np.full(len(frames), -1, np.int64)  # b's person nearest to a's p, per frame a has p
+        for t in np.flatnonzero(present_a[:, p]):
             e = np.linalg.norm(Bs[t] - A[t, p][None], axis=-1)  # (Pb, J)
             n = np.isfinite(e).sum(-1)
             d = np.where(n > 0, np.nansum(e, -1) / np.maximum(n, 1), np.inf)
-            total += 1
-            agree += int(np.argmin(d) == q)
+            if d.min() < SAME_PERSON_M:  # (a person b misses is no switch)
+                nearest[t] = int(b.person_ids[int(np.argmin(d))])
+            if present_b[t, q]:
+                total += 1
+                agree += int(np.argmin(d) == q)
+        switches += identity_switches(nearest)
     return Agreement(
         median_joint_mm=float(np.nanmedian(dist) * 1000) if np.isfinite(dist).any() else float("nan"),
-        identity_agreement=agree / total if total else float("nan"),
+        identity_agreement=agree / total if total else float("nan"), identity_switches=int(switches),
         people_per_frame_a=float(present_a.sum(1).mean()), people_per_frame_b=float(present_b.sum(1).mean()),
         people_a=len(slots_a), people_b=len(slots_b),
         matched={int(a.person_ids[p]): int(b.person_ids[q]) for p, q in pairs}, scale=float(sim.scale))

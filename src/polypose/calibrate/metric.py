@@ -1,7 +1,10 @@
 """Metric scale and a world frame for a self-calibrated rig (step 4 of :mod:`polypose.calibrate.from_people`).
 
-The ankle-knee-hip-shoulder-eye chain is 0.897 of the stature (Drillis-Contini proportions), the plane of the
-ankles is the floor (z up), the origin at the people's centre.
+The ankle-knee-hip-shoulder-eye chain is 0.897 of the stature (Drillis-Contini proportions: shank 0.246, thigh
+0.245, hip-shoulder 0.288, shoulder-eye 0.118), the plane of the ankles is the floor (z up), the origin at the
+people's centre. A segment seen too rarely is left out and the scale taken from the others' share of the stature
+(OpenPose's hips on Shelf 450-599 never reach confidence 0.8: with the whole chain required the rig stayed in the
+bundle's units, 2.7x off, with the status OK).
 """
 
 from __future__ import annotations
@@ -16,17 +19,20 @@ from ..conventions import FloatArray
 from ..detections import Detections2D
 
 CHAIN = (("ankle", "knee"), ("knee", "hip"), ("hip", "shoulder"), ("shoulder", "eye"))  # each side's
-
-
-CHAIN_FRACTION_OF_STATURE = 0.897
+#: Each segment of :data:`CHAIN` as a fraction of the stature (Drillis-Contini); together 0.897.
+SEGMENT_FRACTION_OF_STATURE = (0.246, 0.245, 0.288, 0.118)
+CHAIN_FRACTION_OF_STATURE = sum(SEGMENT_FRACTION_OF_STATURE)
+#: A segment counts towards the scale when seen at least this often (frames x people x sides).
+MIN_SEGMENT_SAMPLES = 10
 
 
 def metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detections2D, height_m: float
                   ) -> tuple[Rig, float]:
     """Scale from the stature prior; z up from the ankles' plane; origin at the people's centre on the floor.
 
-    The scale is NaN (and the rig keeps the reconstruction's units, the first pair's baseline) when some segment of
-    the ankle-to-eye chain is never seen.
+    The scale is ``height_m`` times the share of the stature of the chain's segments seen at least
+    :data:`MIN_SEGMENT_SAMPLES` times, over the sum of their median lengths; NaN (and the rig keeps the
+    reconstruction's units, the first pair's baseline) when no segment is seen that often.
 
     Without three ankles seen, up is the cameras' mean image up (they are usually held level) and the origin the
     people's centre.
@@ -43,8 +49,10 @@ def metric_world(rig: Rig, X: FloatArray, keys: NDArray[np.int64], dets: Detecti
                                               axis=-1) for side in ("left", "right")])
 
     seen = [seg[np.isfinite(seg)] for seg in (lengths(a, b) for a, b in CHAIN)]
-    chain = sum(float(np.median(seg)) for seg in seen) if all(len(seg) for seg in seen) else float("nan")
-    scale = height_m * CHAIN_FRACTION_OF_STATURE / chain if np.isfinite(chain) and chain > 0 else float("nan")
+    used = [i for i, seg in enumerate(seen) if len(seg) >= MIN_SEGMENT_SAMPLES]
+    chain = sum(float(np.median(seen[i])) for i in used)
+    share = sum(SEGMENT_FRACTION_OF_STATURE[i] for i in used)
+    scale = height_m * share / chain if used and chain > 0 else float("nan")
     ankles = people[:, [dets.skeleton.index("left_ankle"), dets.skeleton.index("right_ankle")]].reshape(-1, 3)
     ankles = ankles[np.isfinite(ankles).all(-1)]
     body = people.reshape(-1, 3)

@@ -73,7 +73,11 @@ def eval_shelf(
                                                                 "to calibrate from (default: --frames)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
-    """The calibrated pipeline on the Shelf OpenPose detections: PCP per actor, MPJPE, identity switches, fps."""
+    """The calibrated pipeline on the Shelf OpenPose detections: PCP per actor, MPJPE, identity switches, fps.
+
+    With ``--calibration auto`` also the agreement with the true rig's reconstruction of the same frames, which
+    needs no ground truth: any frames of 300-600 (``--frames 450:600``).
+    """
     from ..datasets import find_data_dir
     from ..datasets.shelf import evaluate_shelf
 
@@ -92,13 +96,28 @@ def eval_shelf(
     if as_json:
         print(json.dumps(result))
         return
-    table = Table(title=f"Shelf frames {rng.start}-{rng.stop - 1}: PCP (%)")
-    for col in ("actor 1", "actor 2", "actor 3", "average", "MPJPE mm", "identity switches", "fps"):
-        table.add_column(col, justify="right")
     p = result["pcp"]
-    table.add_row(*(f"{p[k]:.1f}" if p[k] is not None else "absent" for k in ("actor1", "actor2", "actor3", "average")),
-                  f"{result['mpjpe_mm']:.1f}", str(result["identity_switches"]), f"{result['fps']:.0f}")
-    console.print(table)
+    if p is not None:
+        table = Table(title=f"Shelf frames {rng.start}-{rng.stop - 1}: PCP (%)")
+        for col in ("actor 1", "actor 2", "actor 3", "average", "MPJPE mm", "identity switches", "fps"):
+            table.add_column(col, justify="right")
+        table.add_row(*(f"{p[k]:.1f}" if p[k] is not None else "absent"
+                        for k in ("actor1", "actor2", "actor3", "average")),
+                      f"{result['mpjpe_mm']:.1f}", str(result["identity_switches"]), f"{result['fps']:.0f}")
+        console.print(table)
+    else:
+        console.print(f"Shelf frames {rng.start}-{rng.stop - 1}: no ground truth for these frames (not scored)")
+    if "agreement" in result:
+        a = result["agreement"]
+        worst = max(result["cameras"].values(), key=lambda c: c["rotation_error_deg"], default=None)
+        console.print(f"calibration from the people: {result['calibration_status']}"
+                      + (f", cameras within {worst['rotation_error_deg']:.2f}° / "
+                         f"{max(c['center_error_m'] for c in result['cameras'].values()) * 100:.1f} cm"
+                         if worst else "")
+                      + f"; against the true rig: joints {a['median_joint_mm']:.1f} mm apart (median, after one "
+                      f"similarity), identities {a['identity_agreement'] * 100:.1f}% the same, "
+                      f"{a['identity_switches']} extra switches, people per frame {a['people_per_frame_auto']:.2f} "
+                      f"vs {a['people_per_frame_true']:.2f}")
 
 
 @eval_app.command("sim")

@@ -21,6 +21,8 @@ if TYPE_CHECKING:
 
 #: Shelf frames covered by the detection files.
 DETECTION_FRAMES = range(300, 601)
+#: Shelf frames covered by the default ground truth (``gt_frames_300_449.txt``).
+GROUND_TRUTH_FRAMES = range(300, 450)
 IMAGE_SIZE = (1032, 776)
 N_ACTORS = 4
 
@@ -173,11 +175,17 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     calibration_frames : with ``"auto"``, the half-open range of detection frames the cameras are calibrated from
         (default: ``frames``; the detections cover 300-600, the ground truth is only needed for scoring)
 
+    Without ``gt_file``, frames outside the default ground truth's 300-449 are not scored against it (``pcp``,
+    ``mpjpe_mm`` and ``identity_switches`` are None) — with ``"auto"`` the agreement with the true rig still is.
+
     Returns
     -------
     dict with ``pcp`` (``actor1``, ``actor2``, ``actor3``, ``average`` in percent; an actor never present is
     None, the average is over the actors present), ``mpjpe_mm``, ``identity_switches``, ``frames``, ``fps``
-    (association + triangulation + tracking + filtering, detection excluded), ``people_per_frame``.
+    (association + triangulation + tracking + filtering, detection excluded), ``people_per_frame``; with
+    ``"auto"`` also ``agreement``: the reconstruction against the same pipeline with the default calibration
+    (:func:`~polypose.metrics.reconstruction_agreement`: ``median_joint_mm`` after one similarity,
+    ``identity_agreement``, ``identity_switches`` it adds, ``people_per_frame_auto`` and ``_true``).
     """
     import time
 
@@ -192,11 +200,23 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     if not root.is_dir():
         raise MissingInputError("no such folder", root, fix)
     first, stop = frames
-    gt = read_shelf_ground_truth(gt_path, first_frame=first)
-    if len(gt.frames) != stop - first:
-        raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks for "
-                              f"{stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
     auto = calibration is not None and str(calibration) == "auto"
+    scored = gt_file is not None or (GROUND_TRUTH_FRAMES.start <= first and stop <= GROUND_TRUTH_FRAMES.stop)
+    if not scored and not auto:
+        raise MissingInputError(f"no ground truth for frames {first}-{stop - 1} (the default file holds "
+                                f"{GROUND_TRUTH_FRAMES.start}-{GROUND_TRUTH_FRAMES.stop - 1})", gt_path,
+                                "pass --gt a ground truth of those frames, or --calibration auto to compare the "
+                                "calibration from the people with the true rig there")
+    if gt_file is not None:
+        gt = read_shelf_ground_truth(gt_path, first_frame=first)
+        if len(gt.frames) != stop - first:
+            raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks "
+                                  f"for {stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
+    else:
+        whole = read_shelf_ground_truth(gt_path, first_frame=GROUND_TRUTH_FRAMES.start)
+        keep = (whole.frames >= first) & (whole.frames < stop)
+        gt = ShelfGroundTruth(np.arange(first, stop), whole.points_3d[keep]) if scored else \
+            ShelfGroundTruth(np.arange(first, stop), np.full((stop - first, N_ACTORS, 14, 3), np.nan))
     rig = read_calibration(calibration) if calibration is not None and not auto else read_shelf_calibration(
         _existing(root / "calibration_metres.json", fix))
     cands = [read_shelf_candidates(_existing(root / "detections" / f"{c}.txt", fix), IMAGE_SIZE, first_frame=300)
@@ -208,25 +228,38 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
                                 f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
     all_dets, dets = dets, dets.select_frames(sel)
     cameras: dict[str, dict[str, float]] = {}
-    sim, status = None, ""
+    sim, status, reference = None, "", rig
     if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
         from ..geometry.similarity import align_similarity
 
-        reference = rig
         rig, status, cameras = _calibrate_from_shelf_people(all_dets, reference, calibration_frames or frames, root)
         sim = align_similarity(rig.centers_world, reference.centers_world)
     t0 = time.perf_counter()
     recon = reconstruct_detections(dets, rig, fps, options)
     elapsed = time.perf_counter() - t0
-    points = recon.points_3d if sim is None else sim.apply(recon.points_3d)
-    pred, _ = convert_joints(points, BODY25, SHELF14)
-    score = pcp(pred, gt.points_3d)
-    # (T, A, 14, 3): the prediction PCP matched to each actor
-    nearest, switches = nearest_people(pred, gt.points_3d, recon.person_ids, actors=(0, 1, 2))
-    present = [a for a in range(3) if gt.present[:, a].any()]
-    pcp_doc = {f"actor{a + 1}": (round(float(score.per_actor[a]), 2) if a in present else None) for a in range(3)}
-    pcp_doc["average"] = round(float(score.mean), 2)
-    return {"pcp": pcp_doc, "mpjpe_mm": round(mpjpe(nearest, gt.points_3d) * 1000, 1),
-            "identity_switches": int(switches), "frames": len(gt.frames),
-            "fps": round(len(gt.frames) / elapsed, 1), "people_per_frame": round(float(recon.present.sum(1).mean()), 2),
-            **({"cameras": cameras, "calibration_status": status} if auto else {})}
+    doc: dict[str, Any] = {"pcp": None, "mpjpe_mm": None, "identity_switches": None}
+    if scored:
+        points = recon.points_3d if sim is None else sim.apply(recon.points_3d)
+        pred, _ = convert_joints(points, BODY25, SHELF14)
+        score = pcp(pred, gt.points_3d)
+        # (T, A, 14, 3): the prediction PCP matched to each actor
+        nearest, switches = nearest_people(pred, gt.points_3d, recon.person_ids, actors=(0, 1, 2))
+        present = [a for a in range(3) if gt.present[:, a].any()]
+        pcp_doc = {f"actor{a + 1}": (round(float(score.per_actor[a]), 2) if a in present else None)
+                   for a in range(3)}
+        pcp_doc["average"] = round(float(score.mean), 2)
+        doc = {"pcp": pcp_doc, "mpjpe_mm": round(mpjpe(nearest, gt.points_3d) * 1000, 1),
+               "identity_switches": int(switches)}
+    doc |= {"frames": len(gt.frames), "fps": round(len(gt.frames) / elapsed, 1),
+            "people_per_frame": round(float(recon.present.sum(1).mean()), 2)}
+    if auto:
+        from ..metrics import reconstruction_agreement
+
+        agree = reconstruction_agreement(reconstruct_detections(dets, reference, fps, options), recon)
+        doc |= {"cameras": cameras, "calibration_status": status, "agreement": {
+            "median_joint_mm": round(agree.median_joint_mm, 1),
+            "identity_agreement": round(agree.identity_agreement, 4),
+            "identity_switches": agree.identity_switches,
+            "people_per_frame_auto": round(agree.people_per_frame_b, 2),
+            "people_per_frame_true": round(agree.people_per_frame_a, 2)}}
+    return doc
