@@ -50,8 +50,8 @@ from polypose.geometry import TriangulationOptions, triangulate_rig
 from polypose.geometry.bundle import bundle_adjust
 from polypose.match.constrained import constrained_kmeans
 from polypose.metrics import camera_pose_errors, clustering_scores
+from sections import marked_sections  # bench/sections.py (the script's folder is on sys.path)
 
-SYNC_BOARD_MARKER = "<!-- bench_sync_board.py -->"
 STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "check", "rematch")
 
 
@@ -388,10 +388,7 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if args.out:
-        kept = ""  # bench_sync_board.py's section, from its marker on, survives this rewrite
-        if args.out.is_file() and SYNC_BOARD_MARKER in args.out.read_text():
-            kept = "\n" + SYNC_BOARD_MARKER + args.out.read_text().split(SYNC_BOARD_MARKER, 1)[1]
-        args.out.write_text(text + kept)
+        args.out.write_text(text + marked_sections(args.out))  # the other scripts' sections survive
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
     make bench-sync-board
     (= .venv/bin/python bench/bench_sync_board.py --out bench/RESULTS_calibrate.md: replaces the file's section
-       from the marker MARKER on; bench_calibrate.py keeps it when it rewrites the rest)
+       that starts at MARKER (bench/sections.py); bench_calibrate.py keeps it when it rewrites the rest)
 
 1. **Board**: the Pose2Sim single-person demo's checkerboard images (4x7 inner corners, 60 mm, 7 per camera)
    → each lens (:func:`polypose.calibrate.session.board_intrinsics`) against the Qualisys file.
@@ -33,6 +33,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from sections import write_section  # bench/sections.py (the script's folder is on sys.path)
 
 MARKER = "<!-- bench_sync_board.py -->"
 TRIM = {"cam01": 12, "cam02": 19, "cam03": 9, "cam04": 0}
@@ -200,8 +202,8 @@ def bare_rows(work: Path) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=None, help="RESULTS_calibrate.md: its section from MARKER on is "
-                                                           "replaced")
+    ap.add_argument("--out", type=Path, default=None, help="RESULTS_calibrate.md: its section (from MARKER to the "
+                                                           "next marker) is replaced")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -226,9 +228,7 @@ def main() -> None:
     section = "\n".join(lines)
     print(section)
     if args.out:
-        text = args.out.read_text() if args.out.is_file() else ""
-        head = text.split(MARKER)[0].rstrip("\n")
-        args.out.write_text((head + "\n\n" if head else "") + section)
+        write_section(args.out, MARKER, section)
 
 
 if __name__ == "__main__":

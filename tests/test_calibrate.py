@@ -136,6 +136,17 @@ def test_world_up_without_ankles(rng):
     assert abs(cal.scale_m / whole.scale_m - 1) < 0.10
 
 
+def test_a_short_clip_is_warned_about_whatever_the_status(rng):
+    from polypose.calibrate.session import SHORT_CLIP_S, calibration_warnings
+
+    rig, dets = _scene(rng)
+    cal = calibrate_from_people(dets, intrinsics_only(rig))
+    assert cal.status == CalibrationStatus.OK and calibration_warnings(cal) == []
+    assert calibration_warnings(cal, seconds=SHORT_CLIP_S + 1) == []
+    (short,) = calibration_warnings(cal, seconds=2.0)
+    assert short.startswith("calibrated from 2.0 s of video")
+
+
 def test_no_scale_without_any_segment_of_the_stature_chain(rng):
     """No ankle, hip or eye ever detected: no segment of the ankle-to-eye chain is seen, and the scale says so (NaN)
     instead of a silent 1; the calibration itself still works."""
@@ -344,6 +355,7 @@ def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models
     doc = json.loads(out.stdout)
     assert [w.split(":")[0] for w in doc["warnings"]] == ["cam01", "cam02"]
     assert "1080x1920" in out.stderr and doc["status"] == "OK"
+    assert "calibrated from 1.7 s of video" in out.stderr  # 100 frames at 60 fps: the short-clip warning
 
 
 def test_geometric_track_matching_without_appearance(rng):

@@ -23,8 +23,8 @@ if TYPE_CHECKING:
     from ..io.video import FrameRange, Session
     from .board import Board, LensCalibration, LensOptions
 
-__all__ = ["board_intrinsics", "calibrate_session", "calibration_summary", "calibration_warnings", "lens_summary",
-           "starting_intrinsics"]
+__all__ = ["SHORT_CLIP_S", "board_intrinsics", "calibrate_session", "calibration_summary", "calibration_warnings",
+           "lens_summary", "starting_intrinsics"]
 
 
 def calibrate_session(session: Session, intrinsics: Rig | None = None, options: SelfCalibrationOptions | None = None,
@@ -74,14 +74,26 @@ def starting_intrinsics(session: Session, intrinsics: Path | None = None, focal_
     return read_calibration(source), False
 
 
-def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions | None = None) -> list[str]:
+#: Calibrations from clips shorter than this (seconds) get a warning: measured (bench/RESULTS_calibrate.md) 2 s
+#: windows of Shelf 2.2-3.4° / 10-14 cm off while their status said OK, 6 s windows 0.6-1.1° / 2-5 cm.
+SHORT_CLIP_S = 5.0
+
+
+def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions | None = None,
+                         seconds: float | None = None) -> list[str]:
     """What a user must know about ``cal`` before trusting it, one sentence each (empty: nothing to say).
 
     A poor fit (``POOR_FIT``), no metric scale (no body chain seen), a camera the others put elsewhere
-    (``INCONSISTENT``, :func:`~.checks.other_pose_gain` over ``options.max_other_pose_gain``).
+    (``INCONSISTENT``, :func:`~.checks.other_pose_gain` over ``options.max_other_pose_gain``), and, given the
+    ``seconds`` of video it was calibrated from, a clip shorter than :data:`SHORT_CLIP_S` (whatever the status:
+    the fit cannot tell a rig 3° off from the right one there).
     """
     opts = options or SelfCalibrationOptions()
     out = []
+    if seconds is not None and seconds < SHORT_CLIP_S and cal.bundle is not None:
+        out.append(f"calibrated from {seconds:.1f} s of video: clips this short came out 2-3.4° and 10-14 cm off "
+                   "while fitting well (Shelf's 2 s windows); 6 s gave 0.6-1.1° — calibrate from a longer clip "
+                   "(or one with the people walking through the whole capture volume)")
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
         out.append(f"the calibrated cameras reproject the people poorly (median {errors} px): the rig is likely "

@@ -77,7 +77,9 @@ def calibrate(
         doc["board"] = lenses
     if warnings:
         doc["warnings"] = warnings
-    print_warnings([*warnings, *calibration_warnings(cal)])  # on stderr: with --json, stdout holds the JSON only
+    seconds = len(dets.frames) / session.sources[0].fps
+    # on stderr: with --json, stdout holds the JSON only
+    print_warnings([*warnings, *calibration_warnings(cal, seconds=seconds)])
     if as_json:
         print(json.dumps(doc))
         return

@@ -61,7 +61,7 @@ def _demo_self_calibration(session: Session, out: Path, workers: int) -> None:
     write_toml_calibration(cal.rig, out / "calibration_from_people.toml")
     write_calibration_report(cal, dets, out / "calibration_from_people_report.html", ref,
                              title="polypose demo: the Pose2Sim rig calibrated from its two people")
-    print_warnings(calibration_warnings(cal))
+    print_warnings(calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps))
     rows = ", ".join(f"{n} {e['rotation_error_deg']:.1f}° {e['center_error_m'] * 100:.0f} cm"
                      for n, e in calibration_summary(cal, ref)["cameras"].items())
     console.print(f"calibrated from the people ({cal.status.name}) → {out / 'calibration_from_people.toml'} (report "

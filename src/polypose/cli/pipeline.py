@@ -269,11 +269,12 @@ def _self_calibrate(session: Session, workers: int, detect_interval: int, board:
         console.print("no calibration file in the session: lenses guessed (principal points at the image centres, "
                       f"no distortion, a {DEFAULT_FOV_DEG:.0f}° field of view), focal lengths refined from the people")
     with camera_progress(session.camera_names, quiet=False) as progress:
-        cal, _ = calibrate_session(session, lenses, detect_options=BlazePoseOptions(detect_interval=detect_interval),
-                                   workers=workers, progress=progress)
+        cal, dets = calibrate_session(session, lenses,
+                                      detect_options=BlazePoseOptions(detect_interval=detect_interval),
+                                      workers=workers, progress=progress)
     console.print(f"calibrated from the people: {cal.status.name}, "
                   f"cameras placed {int(cal.placed.sum())}/{len(cal.rig)}")
-    print_warnings(calibration_warnings(cal))
+    print_warnings(calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps))
     return cal.rig
 
 
