@@ -39,7 +39,7 @@ from polypose.datasets.shelf import (
     read_shelf_candidates,
 )
 from polypose.metrics import camera_pose_errors
-from sections import write_section
+from sections import publish
 
 MARKER = "<!-- bench_calibrate_windows.py -->"
 ROTATION_DEG, CENTRE_M = 2.0, 0.10  # the bounds for a 50-frame window said OK
@@ -165,10 +165,7 @@ def main() -> None:
              "Check: ≤ 1°, ≤ 60 s.", "",
              "| session | status | cameras placed | rotation ° max | centre cm max | s (stages) |",
              "|---|---|---|---|---|---|", *dome, ""]
-    section = "\n".join(lines)
-    print(section)
-    if args.out:
-        write_section(args.out, MARKER, section)
+    publish("\n".join(lines), MARKER, args.out)
 
 
 if __name__ == "__main__":

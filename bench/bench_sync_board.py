@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sections import write_section  # bench/sections.py (the script's folder is on sys.path)
+from sections import publish  # bench/sections.py (the script's folder is on sys.path)
 
 MARKER = "<!-- bench_sync_board.py -->"
 TRIM = {"cam01": 12, "cam02": 19, "cam03": 9, "cam04": 0}
@@ -225,10 +225,7 @@ def main() -> None:
              "reconstruction", "",
              "| lenses | result | identity agreement | median joint mm after one similarity | scale | seconds |",
              "|---|---|---|---|---|---|", *bare, ""]
-    section = "\n".join(lines)
-    print(section)
-    if args.out:
-        write_section(args.out, MARKER, section)
+    publish("\n".join(lines), MARKER, args.out)
 
 
 if __name__ == "__main__":

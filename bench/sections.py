@@ -39,3 +39,10 @@ def write_section(path: Path, marker: str, section: str) -> None:
     head, sections = _split(path.read_text() if path.is_file() else "")
     sections[marker] = section.rstrip("\n") + "\n"
     path.write_text((head + "\n\n" if head else "") + "\n".join(sections.values()))
+
+
+def publish(section: str, marker: str, path: Path | None) -> None:
+    """Print ``section`` and, given a ``path``, put it there (:func:`write_section`)."""
+    print(section)
+    if path is not None:
+        write_section(path, marker, section)
