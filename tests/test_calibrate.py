@@ -144,7 +144,7 @@ def test_a_short_clip_is_warned_about_whatever_the_status(rng):
     assert cal.status == CalibrationStatus.OK and calibration_warnings(cal) == []
     assert calibration_warnings(cal, seconds=SHORT_CLIP_S + 1) == []
     (short,) = calibration_warnings(cal, seconds=2.0)
-    assert short.startswith("calibrated from 2.0 s of video")
+    assert short.startswith(f"calibrated from 2.0 s of video (under {SHORT_CLIP_S:g} s)")
 
 
 def test_no_scale_without_any_segment_of_the_stature_chain(rng):
@@ -353,7 +353,7 @@ def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models
                           "--out", str(tmp_path / "c.toml"), "--json"], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
-    assert [w.split(":")[0] for w in doc["warnings"]] == ["cam01", "cam02"]
+    assert [w.split(":")[0] for w in doc["warnings"]] == ["cam01", "cam02", "calibrated from 1.7 s of video (under 5 s)"]
     assert "1080x1920" in out.stderr and doc["status"] == "OK"
     assert "calibrated from 1.7 s of video" in out.stderr  # 100 frames at 60 fps: the short-clip warning
 

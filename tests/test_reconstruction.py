@@ -183,6 +183,11 @@ def test_shelf_cli_json_and_bad_range(data_dir):
     bad = subprocess.run(args + ["--frames", "450:600"], capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert "300-449" in bad.stderr and "--calibration auto" in bad.stderr, bad.stderr
+    for frames, says in (("450:430", "a < b"), ("450:450", "a < b"), ("700:800", "cover frames 300-600")):
+        empty = subprocess.run(args + ["--frames", frames], capture_output=True, text=True, check=False)
+        assert empty.returncode == 2 and says in empty.stderr and "Traceback" not in empty.stderr, empty.stderr
+    lone = subprocess.run(args + ["--calibration-frames", "300:601"], capture_output=True, text=True, check=False)
+    assert lone.returncode == 2 and "--calibration auto" in lone.stderr
 
 
 def test_pose2sim_two_people_reconstructed_with_constant_identities(pose2sim_multi, blazepose_models, tmp_path):

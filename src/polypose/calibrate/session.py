@@ -75,7 +75,7 @@ def starting_intrinsics(session: Session, intrinsics: Path | None = None, focal_
 
 
 #: Calibrations from clips shorter than this (seconds) get a warning: measured (bench/RESULTS_calibrate.md) 2 s
-#: windows of Shelf 2.2-3.4° / 10-14 cm off while their status said OK, 6 s windows 0.6-1.1° / 2-5 cm.
+#: windows of Shelf up to 2.2-3.4° / 10-14 cm off while their status said OK, 6 s windows within 1.06° / 5.4 cm.
 SHORT_CLIP_S = 5.0
 
 
@@ -91,9 +91,10 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
     opts = options or SelfCalibrationOptions()
     out = []
     if seconds is not None and seconds < SHORT_CLIP_S and cal.bundle is not None:
-        out.append(f"calibrated from {seconds:.1f} s of video: clips this short came out 2-3.4° and 10-14 cm off "
-                   "while fitting well (Shelf's 2 s windows); 6 s gave 0.6-1.1° — calibrate from a longer clip "
-                   "(or one with the people walking through the whole capture volume)")
+        out.append(f"calibrated from {seconds:.1f} s of video (under {SHORT_CLIP_S:g} s): calibrations from 2 s "
+                   "clips came out up to 2.2-3.4° and 10-14 cm off while fitting as well as the true rig, 6 s clips "
+                   "within 1.1° and 5.4 cm (bench/RESULTS_calibrate.md) — calibrate from 5 s or more of the people "
+                   "walking through the whole capture volume")
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
         out.append(f"the calibrated cameras reproject the people poorly (median {errors} px): the rig is likely "

@@ -75,11 +75,10 @@ def calibrate(
                            "intrinsics": source}
     if lenses:
         doc["board"] = lenses
+    warnings += calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps)
     if warnings:
         doc["warnings"] = warnings
-    seconds = len(dets.frames) / session.sources[0].fps
-    # on stderr: with --json, stdout holds the JSON only
-    print_warnings([*warnings, *calibration_warnings(cal, seconds=seconds)])
+    print_warnings(warnings)  # on stderr: with --json, stdout holds the JSON only
     if as_json:
         print(json.dumps(doc))
         return

@@ -66,24 +66,32 @@ app.add_typer(eval_app, name="eval")
 def eval_shelf(
     data: Annotated[Path | None, typer.Option(help="folder holding shelf/ (default: ../shared/data)")] = None,
     gt: Annotated[Path | None, typer.Option(help="ground truth file (default: shelf/gt_frames_300_449.txt)")] = None,
-    frames: Annotated[str, typer.Option(help="Shelf frames a:b, half-open; the ground truth starts at a")] = "300:450",
-    calibration: Annotated[Path | None, typer.Option(help="calibration (default: shelf/calibration_metres.json)")
-                           ] = None,
+    frames: Annotated[str, typer.Option(help="Shelf frames a:b, half-open, within the detections' 300-600; scored "
+                                             "against the ground truth inside its 300-449 (or --gt, whose first "
+                                             "frame is a)")] = "300:450",
+    calibration: Annotated[str | None, typer.Option(help="a calibration file of the 5 cameras (default: "
+                                                         "shelf/calibration_metres.json), or auto: calibrated from "
+                                                         "the people and compared with the file's rig")] = None,
     calibration_frames: Annotated[str | None, typer.Option(help="with --calibration auto: the detection frames a:b "
                                                                 "to calibrate from (default: --frames)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
 ) -> None:
     """The calibrated pipeline on the Shelf OpenPose detections: PCP per actor, MPJPE, identity switches, fps.
 
-    With ``--calibration auto`` also the agreement with the true rig's reconstruction of the same frames, which
-    needs no ground truth: any frames of 300-600 (``--frames 450:600``).
+    With --calibration auto also the agreement with the file's rig's reconstruction of the same frames, which needs
+    no ground truth: any frames of 300-600 (e.g. --frames 450:600).
     """
     from ..datasets import find_data_dir
-    from ..datasets.shelf import evaluate_shelf
+    from ..datasets.shelf import DETECTION_FRAMES, evaluate_shelf
 
     rng = FrameRange.parse(frames)
-    if rng.stop is None or rng.step != 1:
-        raise ValueError(f"--frames must be a:b (half-open, step 1), got {frames!r}")
+    if rng.stop is None or rng.step != 1 or rng.stop <= rng.start:
+        raise ValueError(f"--frames must be a:b with a < b (half-open, step 1), got {frames!r}")
+    if rng.start < DETECTION_FRAMES.start or rng.stop > DETECTION_FRAMES.stop:
+        raise ValueError(f"--frames {frames}: the Shelf detections cover frames {DETECTION_FRAMES.start}-"
+                         f"{DETECTION_FRAMES.stop - 1}")
+    if calibration_frames is not None and calibration != "auto":
+        raise ValueError("--calibration-frames is for --calibration auto (the frames it calibrates from)")
     root = data if data is not None else find_data_dir(required=True)
     assert root is not None
     calib_rng = None
@@ -92,7 +100,9 @@ def eval_shelf(
         if c.stop is None or c.step != 1:
             raise ValueError(f"--calibration-frames must be a:b (half-open, step 1), got {calibration_frames!r}")
         calib_rng = (c.start, c.stop)
-    result = evaluate_shelf(root, gt, (rng.start, rng.stop), calibration, calibration_frames=calib_rng)
+    result = evaluate_shelf(root, gt, (rng.start, rng.stop),
+                            calibration if calibration in (None, "auto") else Path(calibration),
+                            calibration_frames=calib_rng)
     if as_json:
         print(json.dumps(result))
         return
@@ -112,12 +122,12 @@ def eval_shelf(
         worst = max(result["cameras"].values(), key=lambda c: c["rotation_error_deg"], default=None)
         console.print(f"calibration from the people: {result['calibration_status']}"
                       + (f", cameras within {worst['rotation_error_deg']:.2f}° / "
-                         f"{max(c['center_error_m'] for c in result['cameras'].values()) * 100:.1f} cm"
-                         if worst else "")
-                      + f"; against the true rig: joints {a['median_joint_mm']:.1f} mm apart (median, after one "
-                      f"similarity), identities {a['identity_agreement'] * 100:.1f}% the same, "
-                      f"{a['identity_switches']} extra switches, people per frame {a['people_per_frame_auto']:.2f} "
-                      f"vs {a['people_per_frame_true']:.2f}")
+                         f"{max(c['center_error_m'] for c in result['cameras'].values()) * 100:.1f} cm of the "
+                         "file's rig" if worst else ""))
+        console.print(f"its reconstruction against the file's rig's: joints {a['median_joint_mm']:.1f} mm apart "
+                      f"(median, after one similarity), identities {a['identity_agreement'] * 100:.1f}% the same, "
+                      f"{a['identity_switches']} extra identity switches, people per frame "
+                      f"{a['people_per_frame_auto']:.2f} (from the people) vs {a['people_per_frame_true']:.2f} (file)")
 
 
 @eval_app.command("sim")

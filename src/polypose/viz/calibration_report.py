@@ -152,9 +152,14 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
 def pair_rows(cal: SelfCalibration, max_chain_deg: float = MAX_CHAIN_DEG) -> list[list[str]]:
     """One row per camera pair: correspondences, essential-matrix inliers, median Sampson error, chain check, status.
 
-    The chain check is the pair's rotation against the best chain through a third camera (self-validation, §3.2).
+    The chain check is the pair's rotation against the best chain through a third camera (self-validation, §3.2);
+    when no pair passes it, none is set aside (the calibration uses them all) and the rows say so.
     """
     rows = []
+    over = {k for k, rp in cal.pairs.items() if rp.ok and cal.chain_deg.get(k, np.nan) > max_chain_deg}
+    none_passed = bool(over) and over == {k for k, rp in cal.pairs.items() if rp.ok}
+    aside = " over the chain check's limit (no pair passed it: all used)" if none_passed else \
+        " set aside by the chain check"
     for (a, b), rp in sorted(cal.pairs.items()):
         n = len(rp.inliers)
         rows.append([f"{cal.rig[a].name} – {cal.rig[b].name}", str(n), str(int(rp.inliers.sum())),
@@ -162,7 +167,7 @@ def pair_rows(cal: SelfCalibration, max_chain_deg: float = MAX_CHAIN_DEG) -> lis
                      f"{rp.median_sampson_px:.2f}" if np.isfinite(rp.median_sampson_px) else "-",
                      f"{chain:.2f}" if np.isfinite(chain := cal.chain_deg.get((a, b), np.nan)) else "-",
                      rp.status.name + (" (seed)" if cal.seed_pair == (a, b) else "")
-                     + (" set aside by the chain check" if chain > max_chain_deg else "")])
+                     + (aside if chain > max_chain_deg else "")])
     return rows
 
 
