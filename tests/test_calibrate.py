@@ -356,6 +356,7 @@ def test_cli_calibrate_json_carries_the_warnings(pose2sim_demo, blazepose_models
     assert [w.split(":")[0] for w in doc["warnings"]] == ["cam01", "cam02", "calibrated from 1.7 s of video (under 5 s)"]
     assert "1080x1920" in out.stderr and doc["status"] == "OK"
     assert "calibrated from 1.7 s of video" in out.stderr  # 100 frames at 60 fps: the short-clip warning
+    assert "warning: calibrated from 1.7 s of video" in Path(doc["report"]).read_text()  # the report lists it too
 
 
 def test_geometric_track_matching_without_appearance(rng):

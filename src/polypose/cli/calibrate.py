@@ -68,14 +68,15 @@ def calibrate(
         cal, dets = calibrate_session(session, rig, options, workers=workers, progress=progress)
     write_toml_calibration(cal.rig, path)
     ref = read_calibration(session.calibration) if session.calibration is not None else None
+    warnings += calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps)
     report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"),
                                       ref.subset(cal.rig.names) if ref is not None else None,
-                                      title=f"calibration of {session.root.name} from its people")
+                                      title=f"calibration of {session.root.name} from its people",
+                                      warnings=warnings)
     doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref),
                            "intrinsics": source}
     if lenses:
         doc["board"] = lenses
-    warnings += calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps)
     if warnings:
         doc["warnings"] = warnings
     print_warnings(warnings)  # on stderr: with --json, stdout holds the JSON only

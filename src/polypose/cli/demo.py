@@ -59,9 +59,10 @@ def _demo_self_calibration(session: Session, out: Path, workers: int) -> None:
     ref = read_calibration(session.calibration)
     cal, dets = calibrate_session(session, ref, workers=workers)  # the detections: cached by the reconstruction
     write_toml_calibration(cal.rig, out / "calibration_from_people.toml")
+    warnings = calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps)
     write_calibration_report(cal, dets, out / "calibration_from_people_report.html", ref,
-                             title="polypose demo: the Pose2Sim rig calibrated from its two people")
-    print_warnings(calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps))
+                             title="polypose demo: the Pose2Sim rig calibrated from its two people", warnings=warnings)
+    print_warnings(warnings)
     rows = ", ".join(f"{n} {e['rotation_error_deg']:.1f}° {e['center_error_m'] * 100:.0f} cm"
                      for n, e in calibration_summary(cal, ref)["cameras"].items())
     console.print(f"calibrated from the people ({cal.status.name}) → {out / 'calibration_from_people.toml'} (report "

@@ -197,17 +197,22 @@ def people_rows(cal: SelfCalibration, dets: Detections2D) -> list[list[str]]:
 
 
 def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str | Path,
-                             reference: Rig | None = None, title: str = "polypose calibration from the people"
-                             ) -> Path:
-    """Write the HTML page; ``reference`` (another calibration of the same cameras) adds the error columns."""
+                             reference: Rig | None = None, title: str = "polypose calibration from the people",
+                             warnings: list[str] | None = None) -> Path:
+    """Write the HTML page; ``reference`` (another calibration of the same cameras) adds the error columns.
+
+    ``warnings`` (what the command printed, e.g. :func:`~polypose.calibrate.session.calibration_warnings`) are
+    listed at the top.
+    """
     path = Path(path)
     figs = [figure_layout(cal, reference), figure_residuals(cal)]
     parts = [f.to_html(full_html=False, include_plotlyjs="inline" if i == 0 else False) for i, f in enumerate(figs)]
     ba = cal.bundle
     head = (f"status {cal.status.name}: {int(cal.placed.sum())} of {len(cal.rig)} cameras placed, "
-            f"{cal.n_people} people matched across views, {len(cal.point_keys)} joint points"
-            + (f"; bundle adjustment: cost {ba.initial_cost:.4g} → {ba.final_cost:.4g} in {ba.n_evaluations} "
-               f"evaluations ({ba.message})" if ba is not None else "")
+            f"{cal.n_people} {'person' if cal.n_people == 1 else 'people'} matched across views, "
+            f"{len(cal.point_keys)} joint points"
+            + (f"; bundle adjustment: cost {ba.initial_cost:.4g} → {ba.final_cost:.4g} px² in {ba.n_evaluations} "
+               f"evaluations" + ("" if ba.success else f" (not converged: {ba.message})") if ba is not None else "")
             + (f"; metric scale {cal.scale_m:.3f} m per unit (stature prior)" if np.isfinite(cal.scale_m)
                else "; scale unknown (no ankle-to-eye chain seen): units are the first camera pair's baseline")
             + ("; seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in cal.seconds.items()) if cal.seconds else ""))
@@ -219,6 +224,7 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
 <style>body{{font-family:sans-serif;margin:24px;max-width:1400px}} table{{border-collapse:collapse;margin:8px 0}}
 td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}</style></head><body>
 <h1>{html.escape(title)}</h1><p>{html.escape(head)}</p>
+{"".join(f'<p class="warning" style="color:#a40">warning: {html.escape(w)}</p>' for w in warnings or [])}
 <h2>Cameras</h2>{_table(cam_head, camera_rows(cal, reference))}
 <p>Other cameras' pose gain: how many times more of the camera's observations a pose found on the joints the other
 cameras triangulate explains than its own pose; over {MAX_GAIN:g} the camera disagrees with the others (status
