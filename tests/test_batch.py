@@ -87,3 +87,22 @@ def test_batch_on_a_loopback_cluster_equals_a_local_run(ray_cluster, sessions, t
     for r in again["sessions"]:
         if Path(r["session"]).name != "broken":
             assert r["status"] == "skipped" and not r["steps_run"], r
+
+
+def test_a_dead_ray_address_is_one_clear_error(tmp_path):
+    """Nothing listening at --ray-address: one error line naming it, at once (ray.init would wait without end)."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    with socket.socket() as s:  # a port nobody listens on (closed again before the batch runs)
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    session = tmp_path / "s"
+    session.mkdir()
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "polypose.cli", "batch", str(session), "--ray-address",
+                          f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 2 and f"no Ray cluster answers at 127.0.0.1:{port}" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr and time.perf_counter() - t0 < 60

@@ -281,6 +281,25 @@ def _run_local(plans: list[tuple[Path, list[str], str | None]], opts: BatchOptio
     return out
 
 
+def check_ray_address(address: str, timeout_s: float = 5.0) -> None:
+    """One clear error when nothing answers at a Ray cluster's ``host:port``.
+
+    ray.init waits on a dead cluster's address without end. Other forms (``auto``, ``ray://...``) are left to Ray.
+    """
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "/" in host or not host:
+        return
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise PolyposeError(f"no Ray cluster answers at {address} ({exc.strerror or exc})",
+                            fix="start one (`ray start --head --port PORT` on the head machine) or check the "
+                                "address; without --ray-address the batch starts a local one") from exc
+
+
 def _run_ray(plans: list[tuple[Path, list[str], str | None]], opts: BatchOptions,
              progress: ProgressFn | None) -> list[SessionResult]:
     import ray
@@ -288,6 +307,7 @@ def _run_ray(plans: list[tuple[Path, list[str], str | None]], opts: BatchOptions
     started = False
     if not ray.is_initialized():
         if opts.ray_address:
+            check_ray_address(opts.ray_address)
             ray.init(address=opts.ray_address, log_to_driver=False, logging_level=logging.ERROR)
         else:
             ray.init(num_cpus=opts.workers, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR)
