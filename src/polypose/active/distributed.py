@@ -99,7 +99,11 @@ class RayCollector:
         if self._started:
             import logging
 
+            from ..batch import check_ray_address
+
             kw: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
+            if address:
+                check_ray_address(address)  # (ray.init waits on a dead cluster without end)
             ray.init(address=address, **kw) if address else ray.init(num_cpus=workers, include_dashboard=False, **kw)
         actor: Any = ray.remote(num_cpus=1)(_Worker)
         self.actors: list[Any] = [actor.remote(factory, only_blob) for _ in range(workers)]

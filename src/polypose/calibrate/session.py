@@ -93,8 +93,8 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
     if seconds is not None and seconds < SHORT_CLIP_S and cal.bundle is not None:
         out.append(f"calibrated from {seconds:.1f} s of video (under {SHORT_CLIP_S:g} s): calibrations from 2 s "
                    "clips came out up to 2.2-3.4° and 10-14 cm off with the status OK, 6 s clips within 1.1° and "
-                   "5.4 cm (bench/RESULTS_calibrate.md) — calibrate from 5 s or more of the people "
-                   "walking through the whole capture volume")
+                   f"5.4 cm (bench/RESULTS_calibrate.md) — calibrate from {SHORT_CLIP_S:g} s or more of "
+                   "the people walking through the whole capture volume")
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
         out.append(f"the calibrated cameras reproject the people poorly (median {errors} px): the rig is likely "

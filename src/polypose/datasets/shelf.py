@@ -212,11 +212,12 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
         if len(gt.frames) != stop - first:
             raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks "
                                   f"for {stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
-    else:
+    elif scored:  # the default ground truth's frames of the range
         whole = read_shelf_ground_truth(gt_path, first_frame=GROUND_TRUTH_FRAMES.start)
         keep = (whole.frames >= first) & (whole.frames < stop)
-        gt = ShelfGroundTruth(np.arange(first, stop), whole.points_3d[keep]) if scored else \
-            ShelfGroundTruth(np.arange(first, stop), np.full((stop - first, N_ACTORS, 14, 3), np.nan))
+        gt = ShelfGroundTruth(np.arange(first, stop), whole.points_3d[keep])
+    else:  # nothing to score against (only the agreement of --calibration auto)
+        gt = ShelfGroundTruth(np.arange(first, stop), np.full((stop - first, N_ACTORS, 14, 3), np.nan))
     rig = read_calibration(calibration) if calibration is not None and not auto else read_shelf_calibration(
         _existing(root / "calibration_metres.json", fix))
     cands = [read_shelf_candidates(_existing(root / "detections" / f"{c}.txt", fix), IMAGE_SIZE, first_frame=300)
