@@ -80,6 +80,8 @@ def test_no_code_downloads_from_anywhere_but_the_registry():
                 pip_calls.append(path.relative_to(ROOT).as_posix())
     # the editor's server binds its own port to check it is free before it starts (no client, nothing sent)
     offenders.remove("src/polypose/app/server.py: socket")
+    # batch checks that the user's own Ray head answers before ray.init waits on it forever (connect, nothing sent)
+    offenders.remove("src/polypose/batch.py: socket")
     assert offenders == []
     assert pip_calls == ["src/polypose/fetch.py"]
 
