@@ -260,3 +260,43 @@ def test_reinforce_learns_to_look_where_the_people_are(tmp_path):
     assert before_on <= 0.25 and before <= 0.5  # the neighbours first (0.4: three steps of -0.2, then +1)
     assert last >= first + 0.3  # the objective REINFORCE climbs: the expected return of the sampled policy
     assert after >= 0.8 and after_on >= 0.5  # the shipped policy's first jump lands in the arc
+
+
+class _Fixed:
+    """Visits the given cameras in order."""
+
+    def __init__(self, cams: list[int]) -> None:
+        self.cams = cams
+
+    def next_camera(self, view: ActiveView) -> int:
+        return next(c for c in self.cams if c not in view.path)
+
+
+def test_carried_and_guessed_joints_are_not_marked_triangulated(rng):
+    """A joint the fusion carries over from an earlier time-freeze is INTERPOLATED with the confidence of its last
+    triangulation; a joint never triangulated (the paper's guess) is MISSING with confidence 0."""
+    from polypose.reconstruction import JointStatus as S
+
+    rig = ring(8, radius_m=4.0)
+    person = np.c_[rng.uniform(-0.3, 0.3, (J, 2)), rng.uniform(0.2, 1.7, J)]  # (J, 3) m near the centre
+    P = RigGeometry.of(rig).projections
+    h = np.c_[person, np.ones(J)] @ P.transpose(0, 2, 1)  # (C, J, 3)
+    px = h[..., :2] / h[..., 2:]
+    kp = np.broadcast_to(px[:, None, None], (8, 2, 2, J, 2)).copy()  # person 1 sits where person 0 is: unused
+    conf = np.zeros((8, 2, 2, J))
+    conf[[0, 3], 0, 0] = 0.8  # t = 0: person 0 seen by cameras 0 and 3
+    conf[[0, 3], 1, 0] = 0.6  # t = 1: the same, but joint 5 only by camera 0
+    conf[3, 1, 0, 5] = 0.0
+    conf[0, :, 1] = 0.9  # person 1: only ever in one view
+    ident = np.broadcast_to(np.arange(2), (8, 2, 2)).copy()
+    ep = Episode(kp, conf, ident, 2, RigGeometry.of(rig), 0)
+    res = run_sequence(ep, _Fixed([3, 0]), fixed_cameras=2)
+    assert res.cameras == [[0, 3], [3, 0]]
+    assert (res.status[0, 0] == S.TRIANGULATED).all() and res.confidence[0, 0] == pytest.approx(0.8)
+    assert res.status[1, 0, 5] == S.INTERPOLATED and res.confidence[1, 0, 5] == pytest.approx(0.8)
+    assert (res.n_views[0, 0] == 2).all() and res.n_views[1, 0, 5] == 0 and (res.n_views[:, 1] == 0).all()
+    np.testing.assert_allclose(res.estimates[1, 0, 5], res.estimates[0, 0, 5])  # carried over
+    others = np.arange(J) != 5
+    assert (res.status[1, 0, others] == S.TRIANGULATED).all() and res.confidence[1, 0, 0] == pytest.approx(0.6)
+    assert (res.status[:, 1] == S.MISSING).all() and (res.confidence[:, 1] == 0).all()
+    np.testing.assert_allclose(res.estimates[0, 0], person, atol=1e-6)

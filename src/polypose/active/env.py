@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from ..conventions import FloatArray
 from ..geometry.triangulation import TriangulationOptions, triangulate
 from ..options import check_options
+from ..reconstruction import JointStatus
 from .episode import SKELETON, Episode, Truth
 
 
@@ -115,14 +116,25 @@ class ActiveView:
 def triangulate_view(episode: Episode, t: int, cameras: list[int],
                      method: Literal["pairwise", "robust"] = "pairwise") -> tuple[FloatArray, NDArray[np.bool_]]:
     """(M, J, 3) m and (M, J) ok: the people triangulated from the given views of time-freeze t."""
+    pts, ok, _, _ = _triangulate_view(episode, t, cameras, method)
+    return pts, ok
+
+
+def _triangulate_view(episode: Episode, t: int, cameras: list[int], method: Literal["pairwise", "robust"]
+                      ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.int32]]:
+    """``triangulate_view``, the (M, J) mean 2D confidence of the views each joint was triangulated from and their
+    number."""
     M, J = episode.n_people, len(SKELETON)
     if len(cameras) < 2:
-        return np.full((M, J, 3), np.nan), np.zeros((M, J), bool)
+        return np.full((M, J, 3), np.nan), np.zeros((M, J), bool), np.zeros((M, J)), np.zeros((M, J), np.int32)
     views = [episode.person_view(c, t) for c in cameras]
     kp = np.stack([v[0] for v in views])  # (k, M, J, 2)
     conf = np.stack([v[1] for v in views])
     res = triangulate(kp, episode.geometry.projections[cameras], conf, TriangulationOptions(method=method))
-    return res.points_3d, res.ok
+    used = res.views_used
+    mean_conf = np.where(used, conf, 0).sum(0) / np.maximum(used.sum(0), 1)
+    n = np.where(res.ok, used.sum(0), 0).astype(np.int32)
+    return res.points_3d, res.ok, np.where(res.ok, mean_conf, 0.0), n
 
 
 def fuse(current: FloatArray, ok: NDArray[np.bool_], previous: FloatArray | None, centre: FloatArray,
@@ -161,6 +173,12 @@ class SequenceResult:
     paths : per time-freeze, every location chosen (revisits included)
     rewards : per time-freeze, the rewards of its steps
     completed : (T,) bool, d = 1 reached
+    status : (T, M, J) int8 ``JointStatus`` of each fused joint: TRIANGULATED in this time-freeze, INTERPOLATED
+        (carried over from the last time-freeze that triangulated it), MISSING (never triangulated: the estimate is
+        the paper's guess, the person's mean joint or the rig centre, kept for the error only)
+    confidence : (T, M, J) mean 2D confidence of the views a joint was triangulated from (carried joints: that of
+        their last triangulation; MISSING: 0)
+    n_views : (T, M, J) int32 views a joint was triangulated from in that time-freeze (0 unless TRIANGULATED)
     """
 
     estimates: FloatArray
@@ -168,6 +186,9 @@ class SequenceResult:
     paths: list[list[int]]
     rewards: list[list[float]]
     completed: NDArray[np.bool_]
+    status: NDArray[np.int8]
+    confidence: FloatArray
+    n_views: NDArray[np.int32]
 
     @property
     def mean_cameras(self) -> float:
@@ -186,6 +207,9 @@ def run_sequence(episode: Episode, selector: Selector, budget: int = 10, fixed_c
     """
     M, J = episode.n_people, len(SKELETON)
     estimates = np.full((episode.n_steps, M, J, 3), np.nan)
+    status = np.full((episode.n_steps, M, J), JointStatus.MISSING, np.int8)
+    confidence = np.zeros((episode.n_steps, M, J))
+    n_views = np.zeros((episode.n_steps, M, J), np.int32)
     cams, paths, rews, completed = [], [], [], []
     previous: FloatArray | None = None
     start = episode.first_camera
@@ -199,15 +223,20 @@ def run_sequence(episode: Episode, selector: Selector, budget: int = 10, fixed_c
             r.append(view.visit(cam, rewards))
         if on_view is not None:
             on_view(view)
-        pts, ok = triangulate_view(episode, t, view.visited, method)
+        pts, ok, conf, n_views[t] = _triangulate_view(episode, t, view.visited, method)
         estimates[t] = fuse(pts, ok, previous, episode.geometry.centre_m, temporal_fusion)
+        carried = ~ok & (status[t - 1] != JointStatus.MISSING) if (t > 0 and temporal_fusion) else np.zeros_like(ok)
+        status[t] = np.where(ok, JointStatus.TRIANGULATED, np.where(carried, JointStatus.INTERPOLATED,
+                                                                     JointStatus.MISSING))
+        confidence[t] = np.where(ok, conf, confidence[t - 1] if t > 0 else 0.0) * (status[t] != JointStatus.MISSING)
         previous = estimates[t]
         cams.append(view.visited)
         paths.append(view.path)
         rews.append(r[1:])
         completed.append(view.done)
         start = view.path[-1]
-    return SequenceResult(estimates, cams, paths, rews, np.array(completed))
+    return SequenceResult(estimates, cams, paths, rews, np.array(completed), status, confidence,
+                          n_views)
 
 
 def errors_mm(estimates: FloatArray, truth: Truth) -> tuple[float, float]:

@@ -47,9 +47,9 @@ def run_on_sim_session(session: Path, policy: Path, budget: int = 10, seed: int 
     ep = episode_from_detections(np.random.default_rng(seed), dets, rig, person, len(truth.person_ids))
     res = run_sequence(ep, PolicySelector(load_policy(policy)), budget=budget)
     T, M, J = res.estimates.shape[:3]
-    recon = Reconstruction(SKELETON, dets.frames, float(meta["fps"]), np.arange(M), res.estimates,  # type: ignore[arg-type]
-                           np.ones((T, M, J)), np.full((T, M, J), JointStatus.TRIANGULATED, np.int8),
-                           np.full((T, M, J), np.nan), np.zeros((T, M, J), np.int32), rig,
+    written = np.where((res.status == JointStatus.MISSING)[..., None], np.nan, res.estimates)
+    recon = Reconstruction(SKELETON, dets.frames, float(meta["fps"]), np.arange(M), written,  # type: ignore[arg-type]
+                           res.confidence, res.status, np.full((T, M, J), np.nan), res.n_views, rig,
                            {"session": str(session), "policy": str(policy), "budget": budget})
     gt = convert_joints(truth.points_3d, truth.skeleton, SKELETON)[0]
     err, hip = errors_mm(res.estimates, Truth(gt))
