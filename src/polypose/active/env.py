@@ -96,6 +96,7 @@ class ActiveView:
         revisit = camera in self.path
         self.path.append(camera)
         if not revisit:
+            self.episode.observe(camera, self.t)
             _, conf = self.episode.person_view(camera, self.t)
             self.counts += conf > 0
         if self.steps == 1:
@@ -122,8 +123,7 @@ def triangulate_view(episode: Episode, t: int, cameras: list[int],
 
 def _triangulate_view(episode: Episode, t: int, cameras: list[int], method: Literal["pairwise", "robust"]
                       ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray, NDArray[np.int32]]:
-    """``triangulate_view``, the (M, J) mean 2D confidence of the views each joint was triangulated from and their
-    number."""
+    """``triangulate_view`` with (M, J) the mean 2D confidence and the number of the views used per joint."""
     M, J = episode.n_people, len(SKELETON)
     if len(cameras) < 2:
         return np.full((M, J, 3), np.nan), np.zeros((M, J), bool), np.zeros((M, J)), np.zeros((M, J), np.int32)
@@ -215,6 +215,8 @@ def run_sequence(episode: Episode, selector: Selector, budget: int = 10, fixed_c
     start = episode.first_camera
     filler = np.random.default_rng(0)
     for t in range(episode.n_steps):
+        episode.begin(t, None if previous is None else np.where(
+            (status[t - 1] == JointStatus.MISSING)[..., None], np.nan, previous))
         view = ActiveView(episode, t, budget if fixed_cameras is None else 3 * fixed_cameras, previous=previous)
         r = [view.visit(start, rewards)]
         while (len(view.visited) < fixed_cameras) if fixed_cameras is not None else not view.finished:

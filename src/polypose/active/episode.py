@@ -100,12 +100,25 @@ class Episode:
         """T, the time-freezes of the active-sequence."""
         return int(self.keypoints.shape[1])
 
+    def begin(self, t: int, previous: FloatArray | None) -> None:
+        """Time-freeze ``t`` starts; ``previous`` (M, J, 3) m is the fused estimate so far (NaN where none).
+
+        Nothing to do here (identities are known); ``polypose.active.live`` matches recorded people with it.
+        """
+
+    def observe(self, camera: int, t: int) -> None:
+        """The agent looks at ``camera`` in time-freeze ``t`` (recorded sessions run their detector here)."""
+
+    def ids(self, camera: int, t: int) -> NDArray[np.int64]:
+        """(D,) the person each detection slot of one view is matched to (-1: none)."""
+        return self.identity[camera, t]
+
     def person_view(self, camera: int, t: int) -> tuple[FloatArray, FloatArray]:
         """(M, J, 2) px and (M, J) confidence of the matched people in one view (NaN / 0 where unseen)."""
         M, J = self.n_people, self.keypoints.shape[3]
         kp = np.full((M, J, 2), np.nan)
         conf = np.zeros((M, J))
-        ids = self.identity[camera, t]
+        ids = self.ids(camera, t)
         for d in np.nonzero(ids >= 0)[0]:
             kp[ids[d]] = self.keypoints[camera, t, d]
             conf[ids[d]] = self.confidence[camera, t, d]

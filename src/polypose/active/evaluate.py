@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..conventions import FloatArray
 from .baselines import MaxAzimSelector, OracleSelector, RandomSelector
 from .data import SceneSource
 from .env import Selector, errors_mm, run_sequence
@@ -143,3 +144,138 @@ def plot_figures(result: dict[str, Any], folder: str | Path) -> list[Path]:
         plt.close(fig)
         paths.append(p)
     return paths
+
+
+SHELF_FIXED = (2, 3, 4)
+SHELF_METHODS = ("actor", "random", "max_azim", "oracle")
+
+
+def paper_fill(points: FloatArray) -> FloatArray:
+    """(T, P, J, 3) with each missing joint of a present person at the mean of its joints (the paper's rule)."""
+    finite = np.asarray(np.isfinite(points).all(-1))
+    n = finite.sum(-1, keepdims=True)  # (T, P, 1)
+    mean = np.where(finite[..., None], points, 0).sum(-2) / np.maximum(n, 1)  # (T, P, 3)
+    fill = np.where((n > 0)[..., None], mean[:, :, None], np.nan)
+    return np.where(finite[..., None], points, fill)
+
+
+def shelf_oracle_truth(ep: Any, gt_points: FloatArray) -> Truth:
+    """The Oracle's truth for a Shelf episode: per person, the ground-truth actor nearest at time-freeze 0.
+
+    PANOPTIC15 joints are derived from SHELF14 (the nose is left out, NaN).
+    """
+    from ..skeleton import SHELF14, convert_joints
+    from .episode import SKELETON
+
+    gt15 = convert_joints(gt_points, SHELF14, SKELETON)[0]  # (T, A, 15, 3)
+    T, M = ep.n_steps, ep.n_people
+    truth = np.full((T, M, len(SKELETON), 3), np.nan)
+    # where each person is at time-freeze 0: triangulated from every view (the association that defined them)
+    from .env import triangulate_view
+
+    start, _ = triangulate_view(ep, 0, list(range(ep.n_cameras)), "robust")
+    for m in range(M):
+        with np.errstate(invalid="ignore"):
+            d = np.nanmean(np.linalg.norm(gt15[0] - start[m][None], axis=-1), axis=-1)  # (A,)
+        if np.isfinite(d).any():
+            truth[:, m] = gt15[:, int(np.nanargmin(d))]
+    return Truth(truth)
+
+
+def evaluate_shelf_active(data_dir: str | Path, nets: dict[str, PolicyNet], frames: tuple[int, int] = (300, 450),
+                          gt_file: str | Path | None = None, seeds: int = 5,
+                          methods: Sequence[str] = SHELF_METHODS,
+                          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """The methods on Shelf's real OpenPose detections of its 5 cameras, scored against the ground truth.
+
+    Every frame of ``frames`` is a time-freeze (25 fps); the people are those the association finds in every view
+    of the first frame (``polypose.active.live``). Per method: auto mode (stop when every joint is in two views, or
+    after all 5 cameras) and k = 2, 3, 4 cameras per time-freeze; ``seeds`` initial cameras (seed s starts at camera
+    s mod 5). Scores: Shelf PCP of actors 1-3 on the written reconstruction (BODY25 → SHELF14, never-triangulated
+    joints missing), MPJPE (mm) of the nearest person with missing joints filled by the paper's rule.
+
+    Returns ``{"methods": {m: {"auto": {error_mm, pcp, cameras, seconds_per_view}, "fixed": {"2".."4": {...}}}},
+    "frames": [a, b], "seeds", "people", "detector_views"}``.
+    """
+    from ..datasets.shelf import GROUND_TRUTH_FRAMES, IMAGE_SIZE, ShelfGroundTruth, read_shelf_ground_truth
+    from ..errors import MissingInputError
+    from ..io.calibration import read_shelf_calibration
+    from ..io.detections import read_shelf_candidates
+    from ..match.paf import candidates_to_detections
+    from ..metrics import mpjpe, nearest_people, pcp
+    from ..skeleton import BODY25, SHELF14, convert_joints
+    from .live import full_reconstruction, recorded_episode
+
+    root = Path(data_dir) / "shelf"
+    first, stop = frames
+    fix = "pass --data the folder holding shelf/ (calibration_metres.json, detections/0.txt ... 4.txt)"
+    if not root.is_dir():
+        raise MissingInputError("no such folder", root, fix)
+    if gt_file is None:
+        if not (GROUND_TRUTH_FRAMES.start <= first < stop <= GROUND_TRUTH_FRAMES.stop):
+            raise MissingInputError(f"no ground truth for frames {first}-{stop - 1} (the default file holds "
+                                    f"{GROUND_TRUTH_FRAMES.start}-{GROUND_TRUTH_FRAMES.stop - 1})",
+                                    root / "gt_frames_300_449.txt", "pass --gt a ground truth of those frames")
+        whole = read_shelf_ground_truth(root / "gt_frames_300_449.txt", GROUND_TRUTH_FRAMES.start)
+        keep = (whole.frames >= first) & (whole.frames < stop)
+        gt = ShelfGroundTruth(whole.frames[keep], whole.points_3d[keep])
+    else:
+        gt = read_shelf_ground_truth(gt_file, first_frame=first)
+    rig = read_shelf_calibration(root / "calibration_metres.json")
+    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
+    dets = candidates_to_detections(cands, rig.names)
+    sel = np.isin(dets.frames, gt.frames)
+    if sel.sum() != len(gt.frames):
+        raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
+                                f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
+    dets = dets.select_frames(sel)
+    methods = [m for m in methods if m != "actor" or "actor" in nets]
+    C = len(rig)
+    rows: dict[str, dict[str, list[tuple[float, float, float, float]]]] = {m: {} for m in methods}
+    people = 0
+    for seed in range(seeds):
+        ep = recorded_episode(dets, rig, first_camera=seed % C)
+        people = ep.n_people
+        truth = shelf_oracle_truth(ep, gt.points_3d)
+        for m in methods:
+            sel_rng = np.random.default_rng([seed, 3])
+            for key, k in [("auto", None), *((str(k), k) for k in SHELF_FIXED)]:
+                selector = (PolicySelector(nets["actor"]) if m == "actor" else RandomSelector(sel_rng)
+                            if m == "random" else MaxAzimSelector(sel_rng) if m == "max_azim"
+                            else OracleSelector(truth))
+                t0 = time.perf_counter()
+                res = run_sequence(ep, selector, budget=C, fixed_cameras=k)
+                dt = (time.perf_counter() - t0) / ep.n_steps
+                rec = full_reconstruction(ep, res, 25.0, {})
+                pred = convert_joints(rec.points_3d, BODY25, SHELF14)[0]
+                near, _ = nearest_people(paper_fill(pred), gt.points_3d, rec.person_ids, actors=(0, 1, 2))
+                rows[m].setdefault(key, []).append((mpjpe(near, gt.points_3d) * 1000, pcp(pred, gt.points_3d).mean,
+                                                    res.mean_cameras, dt))
+            if progress is not None:
+                progress(f"shelf seed {seed} {m}")
+
+    def stats(r: list[tuple[float, float, float, float]], auto: bool) -> dict[str, float]:
+        a = np.array(r)
+        d = {"error_mm": round(float(a[:, 0].mean()), 1),
+             "error_se": round(float(a[:, 0].std(ddof=1) / np.sqrt(len(a))), 1) if len(a) > 1 else 0.0,
+             "pcp": round(float(a[:, 1].mean()), 2), "cameras": round(float(a[:, 2].mean()), 2)}
+        if auto:
+            d["seconds_per_view"] = round(float(a[:, 3].mean()), 4)
+        return d
+
+    return {"methods": {m: {"auto": stats(r["auto"], True), "fixed": {str(k): stats(r[str(k)], False)
+                                                                     for k in SHELF_FIXED}}
+                        for m, r in rows.items()},
+            "frames": [first, stop], "seeds": seeds, "people": people, "data": "shelf"}
+
+
+def shelf_table(doc: dict[str, Any]) -> str:
+    """Markdown: per method, MPJPE (PCP) in auto mode (cameras) and at 2-4 cameras."""
+    lines = ["| method | auto: MPJPE mm (PCP) [cameras] | " + " | ".join(f"{k} cameras" for k in SHELF_FIXED) + " |",
+             "|---|---|" + "---|" * len(SHELF_FIXED)]
+    for m, r in doc["methods"].items():
+        a = r["auto"]
+        lines.append(f"| {m} | {a['error_mm']:.1f} ± {a['error_se']:.1f} ({a['pcp']:.1f}) [{a['cameras']:.2f}] | "
+                     + " | ".join(f"{r['fixed'][str(k)]['error_mm']:.1f} ({r['fixed'][str(k)]['pcp']:.1f})"
+                                  for k in SHELF_FIXED) + " |")
+    return "\n".join(lines)

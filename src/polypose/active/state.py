@@ -73,7 +73,7 @@ def camera_history(view: ActiveView) -> F32:
 def auxiliary(view: ActiveView) -> F32:
     """u: (17,) float32."""
     ep = view.episode
-    seen = int((ep.identity[view.path[-1], view.t] >= 0).sum())
+    seen = int((ep.ids(view.path[-1], view.t) >= 0).sum())
     flags = view.covered.all(axis=0) if ep.n_people else np.ones(len(SKELETON), bool)
     return np.concatenate([[view.steps / view.budget, seen / max(ep.n_people, 1)], flags]).astype(np.float32)
 

@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 
 if TYPE_CHECKING:
@@ -94,9 +93,34 @@ def active_train(
             collector.close()
 
 
+def _agent(policy: Path | None, n_cameras: int) -> tuple[Any, str]:
+    """The policy to run and how to name it: ``--policy`` or the shipped agent for a rig of ``n_cameras``."""
+    from ..active.shipped import load_shipped, manifest, policy_for_rig
+    from ..active.train import load_policy
+
+    if policy is not None:
+        return load_policy(policy), str(policy)
+    name = policy_for_rig(n_cameras)
+    info = manifest().get(name, {})
+    return load_shipped(name), f"shipped:{name} (seed {info.get('picked_seed')}, sha256 {info.get('sha256', '')[:12]})"
+
+
+def _frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
+    if text is None:
+        return default
+    try:
+        a, b = (int(x) for x in text.split(":"))
+    except ValueError:
+        raise typer.BadParameter(f"expected first:stop (e.g. 300:450), got {text!r}", param_hint="--frames") from None
+    if not a < b:
+        raise typer.BadParameter(f"first must be below stop, got {text!r}", param_hint="--frames")
+    return a, b
+
+
 @active_app.command("eval")
 def active_eval(
-    policy: Annotated[Path | None, typer.Option(help="policy.pt of ACTOR (omit: baselines only)")] = None,
+    policy: Annotated[Path | None, typer.Option(help="policy.pt of ACTOR (default: the agent shipped for the rig)")
+                      ] = None,
     policy_ob: Annotated[Path | None, typer.Option(help="policy.pt of ACTOR-ob")] = None,
     scenes: Annotated[int, typer.Option(help="test scenes per kind")] = 4,
     seeds: Annotated[int, typer.Option(help="seeds (detector noise and initial cameras)")] = 5,
@@ -110,13 +134,52 @@ def active_eval(
     as_json: Annotated[bool, typer.Option("--json", help="print the result as JSON")] = False,
     rig: Annotated[str, typer.Option(help="panoptic or drone<N>")] = "panoptic",
     data: Annotated[Path | None, typer.Option(help="data folder (default ../shared/data)")] = None,
+    shelf: Annotated[bool, typer.Option("--shelf", help="real people: Shelf's OpenPose detections of its 5 "
+                                                        "cameras against its ground truth (k = 2-4 and auto)")
+                     ] = False,
+    frames: Annotated[str | None, typer.Option(help="with --shelf: Shelf frames first:stop (default 300:450)")
+                      ] = None,
+    gt: Annotated[Path | None, typer.Option(help="with --shelf: a ground truth starting at --frames' first")
+                  ] = None,
 ) -> None:
-    """Table 1, Fig. 2 and Fig. 3 of the ACTOR paper on the test scenes (or on Panoptic ground truth)."""
+    """Table 1, Fig. 2 and Fig. 3 of the ACTOR paper on the test scenes (or on Panoptic ground truth, or Shelf)."""
     from ..active.data import panoptic_episodes
     from ..active.evaluate import evaluate, plot_figures, table1
     from ..active.train import load_policy
+    from ..datasets import find_data_dir
 
-    nets = {k: load_policy(p) for k, p in (("actor", policy), ("actor_ob", policy_ob)) if p is not None}
+    wanted = methods.split(",")
+    if shelf:
+        from ..active.evaluate import SHELF_METHODS, evaluate_shelf_active, shelf_table
+
+        nets = {}
+        agent = None
+        if "actor" in wanted:
+            nets["actor"], agent = _agent(policy, 5)
+        doc = evaluate_shelf_active(data or find_data_dir(required=True) or Path("."), nets,
+                                    _frames(frames, (300, 450)), gt, seeds,
+                                    [m for m in wanted if m in SHELF_METHODS],
+                                    progress=None if as_json else lambda msg: err_console.print(f"  {msg}"))
+        doc["agent"] = agent
+        if out is not None:
+            from ..io.atomic import atomic_write_bytes
+
+            atomic_write_bytes(out / "result.json", json.dumps(doc, indent=1).encode())
+        if as_json:
+            print(json.dumps(doc))
+        else:
+            console.print(f"Shelf frames {doc['frames'][0]}-{doc['frames'][1] - 1}, {doc['people']} people, "
+                          f"{seeds} initial cameras; agent: {agent}")
+            console.print(shelf_table(doc))
+        return
+    if frames is not None or gt is not None:
+        raise typer.BadParameter("--frames and --gt go with --shelf", param_hint="--frames")
+    nets = {k: load_policy(p) for k, p in (("actor_ob", policy_ob),) if p is not None}
+    agent = None
+    if any(m.startswith("actor") and m != "actor_ob" for m in wanted):
+        from ..sim import named_rig
+
+        nets["actor"], agent = _agent(policy, len(named_rig(rig, data).rig))
     source = _scene_source(data, rig)
     getter = None
     kind_list = [k for k in kinds.split(",") if k]
@@ -132,7 +195,7 @@ def active_eval(
     doc = {"methods": {m: {"auto": {k: r["auto"][k] for k in (*keep, "cameras")},
                            "fixed": {c: {k: v[k] for k in keep} for c, v in r["fixed"].items()}}
                        for m, r in result[main_kind].items()},
-           "scenes": scenes, "seeds": seeds, "data": main_kind, "all": result}
+           "scenes": scenes, "seeds": seeds, "data": main_kind, "agent": agent, "all": result}
     if out is not None:
         from ..io.atomic import atomic_write_bytes
 
@@ -149,25 +212,106 @@ def active_eval(
 
 @active_app.command("run")
 def active_run(
-    session: Annotated[Path, typer.Argument(help="a session written by polypose sim (e.g. --rig panoptic)")],
-    policy: Annotated[Path, typer.Option(help="policy.pt of a trained agent")],
-    budget: Annotated[int, typer.Option(help="cameras per time-freeze at most (B)")] = 10,
+    session: Annotated[Path, typer.Argument(help="a session: videos/ or images/ with a calibration; OpenPose JSON "
+                                                 "folders per camera in openpose/; Shelf-style detections/*.txt; or "
+                                                 "one written by polypose sim")],
+    policy: Annotated[Path | None, typer.Option(help="policy.pt of a trained agent (default: the shipped one for "
+                                                     "the rig)")] = None,
+    budget: Annotated[int, typer.Option(help="cameras per time step at most (B)")] = 10,
+    calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's)")] = None,
+    frames: Annotated[str | None, typer.Option(help="time steps start:stop:step of the videos (default every "
+                                                    "frame)")] = None,
     out: Annotated[Path | None, typer.Option(help="output folder (default <session>/active)")] = None,
-    seed: Annotated[int, typer.Option(help="seed of the initial camera and the simulated appearance")] = 0,
+    seed: Annotated[int, typer.Option(help="the initial camera (index, modulo the cameras)")] = 0,
+    report: Annotated[bool, typer.Option(help="also write report.html")] = True,
 ) -> None:
-    """Reconstruct a session with a trained agent: the views it chose per time step and the fused 3D people."""
-    from ..active.run import run_on_sim_session
+    """Reconstruct a session looking at a few cameras per time step, chosen by the agent; only those are detected."""
+    from ..active.run import run_on_detections, run_on_session, run_on_sim_session
     from ..io.atomic import atomic_write_bytes
     from ..io.reconstruction import write_reconstruction
 
-    run = run_on_sim_session(session, policy, budget, seed)
     folder = out or session / "active"
+    src: Any = None
+    if (session / "scene.json").is_file() and (session / "ground_truth").is_dir():
+        from ..sim.session import read_sim_session
+
+        net, agent = _agent(policy, len(read_sim_session(session)[1]))
+        run = run_on_sim_session(session, net, budget, seed)
+    else:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        dets, rig, fps, src = _recorded_inputs(session, calibration, frames)
+        net, agent = _agent(policy, len(rig))
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeRemainingColumn(), console=err_console) as bar:
+            task = bar.add_task("time steps", total=None)
+
+            def tick(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+
+            if dets is None:
+                from ..io.video import FrameRange
+
+                err_console.print(f"detecting only the views the agent looks at ({len(rig)} cameras; agent {agent})")
+                run = run_on_session(src, rig, net, budget, FrameRange.parse(frames), seed, progress=tick)
+            else:
+                run = run_on_detections(dets, rig, net, budget, fps, seed, {"session": str(session)}, tick)
+    run.reconstruction.provenance["agent"] = agent
     path = write_reconstruction(run.reconstruction, folder / "reconstruction.json")
-    views = {"cameras": run.cameras, "completed": run.completed}
-    atomic_write_bytes(folder / "views.json", json.dumps(views, indent=1).encode())
-    console.print(f"{len(run.cameras)} time-freezes, {run.mean_cameras:.1f} cameras per time-freeze, "
-                  f"{np.mean(run.completed) * 100:.0f}% completed; error {run.error_mm:.0f} mm "
-                  f"({run.hip_aligned_mm:.0f} hip-aligned) → {path}, {folder / 'views.json'}")
+    atomic_write_bytes(folder / "views.json", json.dumps(run.views_doc(), indent=1).encode())
+    console.print(run.summary())
+    if run.error_mm is not None:
+        console.print(f"error {run.error_mm:.0f} mm ({run.hip_aligned_mm:.0f} hip-aligned) against the ground truth")
+    console.print(f"→ {path}, {folder / 'views.json'}")
+    if report:
+        from ..viz.report import write_report
+
+        page = write_report(run.reconstruction, folder / "report.html", src, title="polypose active run")
+        console.print(f"report: {page}")
+
+
+def _recorded_inputs(session: Path, calibration: Path | None, frames: str | None) -> tuple[Any, Any, float, Any]:
+    """(detections or None, rig, fps, video session or None) of a session folder."""
+    from ..errors import MissingInputError
+    from ..io.calibration import read_calibration
+    from ..io.video import find_calibration
+
+    cal = calibration or find_calibration(session)
+    if cal is None:
+        raise MissingInputError("no calibration in the session", session,
+                                "put calibration.toml in it or pass --calibration (polypose calibrate makes one)")
+    rig = read_calibration(cal)
+    if (session / "openpose").is_dir():
+        from ..io.detections import read_openpose_cameras
+
+        folders = sorted(p for p in (session / "openpose").iterdir() if p.is_dir())
+        dets = read_openpose_cameras(folders, [p.name for p in folders])
+        return _frames_of(dets, frames), rig, 25.0, None
+    texts = sorted((session / "detections").glob("*.txt")) if (session / "detections").is_dir() else []
+    if texts:
+        from ..io.detections import read_shelf_candidates
+        from ..match.paf import candidates_to_detections
+
+        if len(texts) != len(rig):
+            raise MissingInputError(f"{len(texts)} detection files for {len(rig)} cameras", session / "detections",
+                                    "one <camera index>.txt per camera of the calibration")
+        # the files do not say where they start: their first frame is frame 0 (Shelf's are its frames 300-600)
+        cands = [read_shelf_candidates(p, rig[i].image_size) for i, p in enumerate(texts)]
+        return _frames_of(candidates_to_detections(cands, rig.names), frames), rig, 25.0, None
+    from ..io.video import open_session
+
+    return None, rig, 0.0, open_session([session])
+
+
+def _frames_of(dets: Any, frames: str | None) -> Any:
+    if frames is None:
+        return dets
+    from ..io.video import FrameRange
+
+    fr = FrameRange.parse(frames)
+    keep = (dets.frames >= fr.start) & ((dets.frames < fr.stop) if fr.stop is not None else True)
+    keep &= (dets.frames - fr.start) % fr.step == 0
+    return dets.select_frames(keep)
 
 
 @active_app.command("demo")

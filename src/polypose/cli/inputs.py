@@ -65,6 +65,19 @@ def models(
     console.print(table)
     if any(st.state != "ok" for st in statuses):
         console.print("run `polypose models --fetch` to fetch them from the mediapipe==0.10.14 wheel on PyPI")
+    from ..active.shipped import POLICY_DIR, shipped_status
+
+    agents = Table(title=f"ACTOR agents shipped in the package ({POLICY_DIR.name}/, sha256 checked on every load)")
+    for col in ("agent", "file", "size", "sha256", "trained on", "picked"):
+        agents.add_column(col)
+    for ag in shipped_status():
+        mix = ag.info.get("mix", {})
+        seeds = ag.info.get("seeds", [])
+        agents.add_row(ag.name, ag.path.name, f"{ag.size_bytes / 1e6:.2f} MB" if ag.size_bytes else "-", ag.state,
+                       f"{mix.get('rig', '?')} rig, {mix.get('updates', '?')} updates"
+                       + (f" from {mix['init']}" if mix.get("init") else ""),
+                       f"seed {ag.info.get('picked_seed')} of {len(seeds)} by validation return")
+    console.print(agents)
 
 
 data_app = typer.Typer(no_args_is_help=True, help="Public data polypose can fetch into its cache.")
