@@ -33,7 +33,7 @@ MIXES = {
     # the Shelf's 5 cameras (simulated from its calibration), fine-tuned from the shipped dome agent
     # (budget 5: every camera once; a bigger budget on 5 cameras only teaches the revisit penalty)
     "shelf": {"rig": "shelf", "updates": 200, "single_fraction": 0.25, "learning_rate": 5e-5, "init": "dome",
-              "validate_every": 25, "budget": 5},
+              "validate_every": 25, "budget": 5, "fps": 25.0},
 }
 
 
@@ -48,7 +48,8 @@ def train_one(name: str, seed: int, out: Path, data: Path | None, init: Path | N
 
     torch.set_num_threads(1)
     mix = MIXES[name]
-    source = SceneSource.load(data or find_data_dir(required=True) or Path("."), mix["rig"])
+    source = SceneSource.load(data or find_data_dir(required=True) or Path("."), mix["rig"],
+                              fps=mix.get("fps", 2.0))
     val = [source.evaluation("val", kind, i)[0] for kind in ("multi", "single") for i in range(6)]
     opts = TrainOptions(updates=mix["updates"], learning_rate=mix["learning_rate"], seed=seed,
                         validate_every=mix["validate_every"], budget=mix["budget"])

@@ -36,18 +36,20 @@ class SceneSource:
     rig: SimRig
     clips: dict[str, list[MotionClip]]
     model: DetectorModel
+    fps: float = 2.0  # time-freezes per second
 
     @classmethod
-    def load(cls, data_dir: Path, rig: str = "panoptic", model: str = "openpose_shelf") -> SceneSource:
-        """Clips of every split (resampled to 2 fps), the rig and the detector model."""
+    def load(cls, data_dir: Path, rig: str = "panoptic", model: str = "openpose_shelf", fps: float = 2.0
+             ) -> SceneSource:
+        """Clips of every split (resampled to ``fps``: the paper's 2, or a video's rate), the rig, the detector."""
         paths = {p.stem: p for p in default_clip_paths(data_dir)}
         clips = {}
         for split, names in SPLITS.items():
             missing = [n for n in names if n not in paths]
             if missing:
                 raise ValueError(f"mocap clips {missing} of the {split} split are missing from {data_dir / 'mocap'}")
-            clips[split] = load_clips([paths[n] for n in names], 2.0)
-        return cls(named_rig(rig, data_dir), clips, shipped_model(model))
+            clips[split] = load_clips([paths[n] for n in names], fps)
+        return cls(named_rig(rig, data_dir), clips, shipped_model(model), fps)
 
     def n_people(self, rng: np.random.Generator, kind: str) -> int:
         """3-6 for multi-person scenes, 1 for single."""
@@ -57,7 +59,7 @@ class SceneSource:
         """Training episode ``index`` (truth dropped): multi-person, a quarter of them single-person."""
         kind = "single" if rng.random() < single_fraction else "multi"
         return training_episode(rng, self.rig, self.clips["train"], self.n_people(rng, kind), self.model,
-                                seed=SEED_BASE["train"] + index)
+                                seed=SEED_BASE["train"] + index, fps=self.fps)
 
     def evaluation(self, split: str, kind: str, index: int, seed: int = 0) -> tuple[Episode, Truth]:
         """Scene ``index`` of a split with its truth.
@@ -67,7 +69,7 @@ class SceneSource:
         scene_rng = np.random.default_rng([SEED_BASE[split] + index, 7])
         rng = np.random.default_rng([SEED_BASE[split] + index, seed, 11])
         return make_episode(rng, self.rig, self.clips[split], self.n_people(scene_rng, kind), self.model,
-                            seed=SEED_BASE[split] + index)
+                            fps=self.fps, seed=SEED_BASE[split] + index)
 
 
 def panoptic_episodes(gt_dir: Path, calibration: Path, model: DetectorModel | None = None, steps: int = 10

@@ -186,9 +186,9 @@ def _identities(rng: np.random.Generator, person: NDArray[np.int64], confidence:
     return np.stack([np.stack([match_appearance(desc[c, t], models, 0.9) for t in range(T)]) for c in range(C)])
 
 def training_episode(rng: np.random.Generator, rig: SimRig, clips: Sequence[MotionClip], n_people: int,
-                     model: DetectorModel, n_steps: int = 10, seed: int = 0) -> Episode:
+                     model: DetectorModel, n_steps: int = 10, seed: int = 0, fps: float = 2.0) -> Episode:
     """An episode for training: the truth is dropped here, before any training code can see it."""
-    return make_episode(rng, rig, clips, n_people, model, n_steps, seed=seed)[0]
+    return make_episode(rng, rig, clips, n_people, model, n_steps, fps, seed=seed)[0]
 
 
 def episode_from_detections(rng: np.random.Generator, detections: Detections2D, rig: Rig,
