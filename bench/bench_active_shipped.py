@@ -155,9 +155,9 @@ def main() -> None:
               f"`{name}`; {args.seeds} initial cameras; MPJPE with never-triangulated joints filled by the paper's "
               "rule, PCP of the written reconstruction)\n", shelf_table(shelf), ""]
     if args.demo is None:
-        from polypose.datasets.pose2sim_demo import fetch_pose2sim_demo
+        from polypose.datasets.pose2sim_demo import demo_dir
 
-        args.demo = fetch_pose2sim_demo() / "Demo_MultiPerson"
+        args.demo = demo_dir("Demo_MultiPerson")
     lines += video_saving(args.demo, shipped)
     publish("\n".join(lines) + "\n", MARKER, args.out)
 

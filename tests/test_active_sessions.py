@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from polypose.cli import app
 from polypose.reconstruction import JointStatus
 
-from .conftest import link_session
+from conftest import link_session
 
 runner = CliRunner()
 
@@ -83,13 +83,14 @@ def test_active_run_on_shelf_detections(data_dir, tmp_path):
 
     gt = read_shelf_ground_truth(shelf / "gt_frames_300_449.txt").points_3d[:40]
     pred = convert_joints(rec.points_3d, rec.skeleton, SHELF14)[0]
+    err = np.linalg.norm(pred[:, :, None] - gt[:, None], axis=-1)  # (T, P, A, 14)
+    d = np.where(np.isfinite(err).any(-1), np.nanmean(np.where(np.isfinite(err), err, 0), -1) * 14
+                 / np.maximum(np.isfinite(err).sum(-1), 1), np.inf)  # (T, P, A) mean joint distance
     for p in range(2):
-        with np.errstate(invalid="ignore"):
-            d = np.nanmean(np.linalg.norm(pred[:, p, None] - gt, axis=-1), axis=-1)  # (T, A)
-        seen = np.isfinite(d).any(1)
-        nearest = np.nanargmin(np.where(np.isfinite(d[seen]), d[seen], np.inf), axis=1)
+        seen = np.isfinite(d[:, p]).any(1)
+        nearest = np.argmin(d[seen, p], axis=1)
         assert len(set(nearest.tolist())) == 1, nearest
-        assert np.nanmedian(np.min(d[seen], axis=1)) < 0.1  # within 10 cm of its actor
+        assert np.median(np.min(d[seen, p], axis=1)) < 0.1  # within 10 cm of its actor
 
 
 def test_active_run_on_videos_detects_only_the_views_it_visits(pose2sim_multi, blazepose_models, tmp_path):

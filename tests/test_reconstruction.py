@@ -366,3 +366,45 @@ def test_a_camera_the_others_contradict_is_flagged(data_dir, turned_deg):
     said = calibration_warnings(SelfCalibration(turned, status, np.ones(5, bool), {}, {}, None, 1.0,
                                                 other_pose_gain=gain))
     assert len(said) == 1 and f"put {rig.names[2]} ({gain[2]:.1f}x) elsewhere" in said[0]
+
+
+def _association(people: np.ndarray, views: list[list[int]], n_cameras: int = 4):
+    """A FrameAssociation of the given (K, J, 3) people, person k taking one detection in each of ``views[k]``."""
+    from polypose.match.calibrated import FrameAssociation
+
+    K, J = people.shape[:2]
+    labels = np.full((n_cameras, K), -1, np.int64)
+    for k, vs in enumerate(views):
+        labels[vs, k] = k
+    return FrameAssociation(labels, np.zeros_like(labels, bool), people, np.ones((K, J)),
+                            np.full((K, J), 2, np.int32), np.ones((K, J)))
+
+
+def test_a_double_from_disjoint_views_is_merged_and_two_people_are_not(rng):
+    """One person's views split in two groups (a rough rig) make two tracks that take turns: merged into one; two
+    people seen by the same cameras stay two, however close."""
+    from polypose.reconstruct import _TrackRows
+
+    one = rng.normal(size=(1, 12, 3)) * 0.2
+    acc = _TrackRows()
+    for t in range(30):
+        if t >= 25:  # track 0 lost: only the double goes on
+            acc.add(1, t, 0, _association(one, [[0, 1, 2, 3]]))
+        elif t % 3:  # track 0 alone
+            acc.add(0, t, 0, _association(one, [[0, 1, 2, 3]]))
+        else:  # the double: track 0 from cameras 0-1, track 1 from cameras 2-3, 0.3 m apart
+            a = _association(np.concatenate([one, one + 0.3]), [[0, 1], [2, 3]])
+            acc.add(0, t, 0, a)
+            acc.add(1, t, 1, a)
+    acc.flush()
+    assert acc.merge_doubles([0, 1], 0.6) == [0]
+    frames = acc.merged(0)[0]
+    assert frames.tolist() == list(range(30))  # every frame once, its own row kept where both had one
+    np.testing.assert_allclose(acc.merged(0)[1][:25], np.broadcast_to(one, (25, 12, 3)))
+    two = _TrackRows()
+    for t in range(30):
+        a = _association(np.concatenate([one, one + 0.3]), [[0, 1, 2, 3], [0, 1, 2]])
+        two.add(0, t, 0, a)
+        two.add(1, t, 1, a)
+    two.flush()
+    assert two.merge_doubles([0, 1], 0.6) == [0, 1]

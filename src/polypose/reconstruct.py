@@ -60,6 +60,12 @@ class ReconstructOptions:
         5 of them ghosts of 5-10 frames at densities 0.07-0.35; a real fragment of 41 frames had 0.49).
     prior_max_age_s : float
         Tracks seen within this time seed the next frame's association with their predicted skeletons.
+    double_m : float
+        A track is a double of a longer one, and merged into it, when in the frames both were triangulated they
+        lie within this median mean-joint distance and (nearly always) took their detections from different
+        views: one person's views split into two groups that a rough rig triangulates apart (seen: the demo's
+        bare videos self-calibrated, one man as two tracks 0.12-0.5 m apart that took turns over 24 frames).
+        Two people seen by the same cameras share views; 0 turns it off.
     recovery : RecoveryOptions or None
         Cross-view recovery (``polypose.detect.recover``) in :func:`reconstruct`: people triangulated from two or
         more views are looked for, with the landmark model, in the views that missed them, then everything is
@@ -74,10 +80,12 @@ class ReconstructOptions:
     min_track_density: float = 0.5
     short_track_s: float = 1.0
     prior_max_age_s: float = 0.5
+    double_m: float = 0.6
     recovery: RecoveryOptions | None = field(default_factory=RecoveryOptions)
 
     def __post_init__(self) -> None:
-        check_options(self, fractions=("min_track_density",), non_negative=("short_track_s", "prior_max_age_s"),
+        check_options(self, fractions=("min_track_density",),
+                      non_negative=("short_track_s", "prior_max_age_s", "double_m"),
                       at_least={"min_track_frames": 1})
 
 
@@ -105,7 +113,7 @@ class _TrackRows:
 
     def __init__(self) -> None:
         self.blocks: dict[int, list[tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int32],
-                                          FloatArray]]] = {}
+                                          FloatArray, NDArray[np.bool_]]]] = {}
         self._open: dict[int, list[tuple[int, int, FrameAssociation]]] = {}
 
     def add(self, tid: int, t: int, k: int, a: FrameAssociation) -> None:
@@ -118,8 +126,50 @@ class _TrackRows:
                 np.array([t for t, _, _ in rows], np.int64), np.stack([a.points_3d[k] for _, k, a in rows]),
                 np.stack([a.reproj_error_px[k] for _, k, a in rows]),
                 np.stack([a.n_views[k] for _, k, a in rows]).astype(np.int32),
-                np.stack([a.confidence[k] for _, k, a in rows])))
+                np.stack([a.confidence[k] for _, k, a in rows]),
+                np.stack([(a.labels == k).any(axis=1) for _, k, a in rows])))  # (n, C) the views it took
         self._open = {}
+
+    def merged(self, tid: int) -> tuple[NDArray[np.int64], FloatArray, FloatArray, NDArray[np.int32], FloatArray,
+                                        NDArray[np.bool_]]:
+        """The track's rows as one block (frames increasing)."""
+        parts = self.blocks[tid]
+        out = tuple(np.concatenate([b[i] for b in parts]) for i in range(6))
+        self.blocks[tid] = [out]  # type: ignore[list-item]
+        return out  # type: ignore[return-value]
+
+    def merge_doubles(self, tids: list[int], max_m: float, min_disjoint: float = 0.9) -> list[int]:
+        """``tids`` without the doubles (``ReconstructOptions.double_m``), their frames given to the longer track.
+
+        In frames both have, the longer track keeps its own row; the double's other frames continue it.
+        """
+        order = sorted(tids, key=lambda t: -self.n_frames(t))
+        keep: list[int] = []
+        for tid in order:
+            f, x, *_, views = self.merged(tid)
+            into = None
+            for other in keep:
+                g, y, *_, oviews = self.merged(other)
+                common, i, j = np.intersect1d(f, g, return_indices=True)
+                if len(common) == 0:
+                    continue
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    d = np.nanmean(np.linalg.norm(x[i] - y[j], axis=-1), axis=-1)
+                disjoint = ~(views[i] & oviews[j]).any(-1)
+                if np.isfinite(d).any() and np.nanmedian(d) < max_m and disjoint.mean() >= min_disjoint:
+                    into = other
+                    break
+            if into is None:
+                keep.append(tid)
+                continue
+            g_rows = self.merged(into)
+            new = ~np.isin(f, g_rows[0])
+            rows = [np.concatenate([a, b[new]]) for a, b in zip(g_rows, self.merged(tid), strict=True)]
+            order_f = np.argsort(rows[0], kind="stable")
+            self.blocks[into] = [tuple(r[order_f] for r in rows)]  # type: ignore[list-item]
+            del self.blocks[tid]
+        return sorted(keep)
 
     def n_frames(self, tid: int) -> int:
         return sum(len(b[0]) for b in self.blocks[tid])
@@ -217,6 +267,8 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
         return n >= opts.min_track_frames and not ghost
 
     ids = [tid for tid in sorted(acc.blocks) if kept(tid)]
+    if opts.double_m > 0 and len(ids) > 1:
+        ids = acc.merge_doubles(ids, opts.double_m)
     if not ids and acc.blocks:
         longest = max(acc.n_frames(tid) for tid in acc.blocks)
         raise NobodyKeptError(
@@ -229,7 +281,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
     err, conf = np.full((T, P, J), np.nan), np.zeros((T, P, J))
     nv = np.zeros((T, P, J), np.int32)
     for p, tid in enumerate(ids):
-        for frames, x, e, n, c in acc.blocks.pop(tid):
+        for frames, x, e, n, c, _ in acc.blocks.pop(tid):
             X[frames, p], err[frames, p], nv[frames, p], conf[frames, p] = x, e, n, c
     acc.blocks.clear()
     status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
