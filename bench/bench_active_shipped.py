@@ -26,10 +26,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from sections import publish  # noqa: E402
-
-from polypose.active.data import SceneSource, panoptic_episodes  # noqa: E402
-from polypose.active.evaluate import (  # noqa: E402
+from polypose.active.data import SceneSource, panoptic_episodes
+from polypose.active.evaluate import (
     FIXED,
     evaluate,
     evaluate_shelf_active,
@@ -37,9 +35,10 @@ from polypose.active.evaluate import (  # noqa: E402
     shelf_table,
     table1,
 )
-from polypose.active.shipped import load_shipped, manifest, policy_for_rig  # noqa: E402
-from polypose.active.train import load_policy  # noqa: E402
-from polypose.datasets import find_data_dir  # noqa: E402
+from polypose.active.shipped import load_shipped, manifest, policy_for_rig
+from polypose.active.train import load_policy
+from polypose.datasets import find_data_dir
+from sections import publish
 
 MARKER = "<!-- bench_active_shipped.py -->"
 
@@ -120,7 +119,8 @@ def main() -> None:
              f"torch {torch.__version__}, one thread)\n",
              f"`scripts/train_policy.py dome`: {info['mix']}; picked: seed {info['picked_seed']} by "
              f"{info['picked_by']}; file {info['file']} {info['size_bytes'] / 1e6:.2f} MB (float16), sha256 "
-             f"{info['sha256'][:16]}…\n", "| seed | best validation return | at update | minutes |", "|---|---|---|---|"]
+             f"{info['sha256'][:16]}…\n", "| seed | best validation return | at update | minutes |",
+             "|---|---|---|---|"]
     lines += [f"| {s['seed']}{' (shipped)' if s['seed'] == info['picked_seed'] else ''} | {s['best_val_return']:.3f} "
               f"| {s['best_at_update']} | {s['minutes']} |" for s in info["seeds"]]
     shipped = load_shipped("dome")

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import link_session
 from polypose.cli import app
 from polypose.reconstruction import JointStatus
-
-from conftest import link_session
 
 runner = CliRunner()
 
@@ -130,4 +129,4 @@ def test_active_eval_on_shelf_json_layout(data_dir):
     assert rnd["4"]["pcp"] >= rnd["2"]["pcp"]
     assert doc["agent"].startswith("shipped:")
     r = runner.invoke(app, ["active", "eval", "--shelf", "--frames", "450:500", "--data", str(data_dir)])
-    assert r.exit_code != 0 and "no ground truth for frames 450-499" in r.output
+    assert r.exit_code != 0 and "no ground truth for frames 450-499" in str(r.exception)

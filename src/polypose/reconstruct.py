@@ -165,7 +165,8 @@ class _TrackRows:
                 continue
             g_rows = self.merged(into)
             new = ~np.isin(f, g_rows[0])
-            rows = [np.concatenate([a, b[new]]) for a, b in zip(g_rows, self.merged(tid), strict=True)]
+            rows = [np.concatenate([np.asarray(a), np.asarray(b)[new]])
+                    for a, b in zip(g_rows, self.merged(tid), strict=True)]
             order_f = np.argsort(rows[0], kind="stable")
             self.blocks[into] = [tuple(r[order_f] for r in rows)]  # type: ignore[list-item]
             del self.blocks[tid]

@@ -76,13 +76,15 @@ Progress = Callable[[int, int], None]
 
 
 def _run(ep: Any, net: Any, budget: int, fps: float, provenance: dict[str, Any], rig: Rig,
-         detect_s: Callable[[], float] | None = None, progress: Progress | None = None) -> ActiveRun:
+         detect_s: Callable[[], float] | None = None, progress: Progress | None = None,
+         cameras: int | None = None) -> ActiveRun:
     from .env import run_sequence
     from .live import full_reconstruction
     from .policy import PolicySelector
 
     t0 = time.perf_counter()
     res = run_sequence(ep, PolicySelector(net), budget=min(budget, ep.n_cameras),
+                       fixed_cameras=None if cameras is None else min(cameras, ep.n_cameras),
                        on_view=None if progress is None else lambda v: progress(v.t + 1, ep.n_steps))
     rec = full_reconstruction(ep, res, fps, provenance)
     total = time.perf_counter() - t0
@@ -94,8 +96,12 @@ def _run(ep: Any, net: Any, budget: int, fps: float, provenance: dict[str, Any],
 
 def run_on_detections(detections: Detections2D, rig: Rig, net: Any, budget: int = 10, fps: float = 25.0,
                       first_camera: int = 0, provenance: dict[str, Any] | None = None,
-                      progress: Progress | None = None) -> ActiveRun:
-    """The agent over recorded detections (distorted px) of a calibrated rig; every frame is a time step."""
+                      progress: Progress | None = None, cameras: int | None = None) -> ActiveRun:
+    """The agent over recorded detections (distorted px) of a calibrated rig; every frame is a time step.
+
+    ``cameras``: exactly this many views per time step (default: auto mode, stop once every joint of everyone is
+    in two views, or after ``budget``).
+    """
     from .live import recorded_episode
 
     if list(detections.camera_names) != list(rig.names):
@@ -103,7 +109,8 @@ def run_on_detections(detections: Detections2D, rig: Rig, net: Any, budget: int 
     ep = recorded_episode(detections, rig, first_camera)
     ep.revealed[:] = False  # count the views the agent reads
     ep.revealed[:, 0] = True
-    return _run(ep, net, budget, fps, {"budget": budget, **(provenance or {})}, rig, progress=progress)
+    return _run(ep, net, budget, fps, {"budget": budget, "cameras": cameras, **(provenance or {})}, rig,
+                progress=progress, cameras=cameras)
 
 
 class _LazyDetector:
@@ -147,10 +154,12 @@ class _LazyDetector:
 
 
 def run_on_session(session: Any, rig: Rig, net: Any, budget: int = 10, frames: Any = None, first_camera: int = 0,
-                   detect_options: Any = None, progress: Progress | None = None) -> ActiveRun:
+                   detect_options: Any = None, progress: Progress | None = None, cameras: int | None = None
+                   ) -> ActiveRun:
     """The agent on a session's videos or image folders: the detector runs on the visited views only.
 
-    ``frames``: a ``FrameRange`` of time steps (default every frame); ``detect_options``: ``BlazePoseOptions``.
+    ``frames``: a ``FrameRange`` of time steps (default every frame); ``detect_options``: ``BlazePoseOptions``;
+    ``cameras``: as in ``run_on_detections``.
     """
     from ..detect.blazepose import N_BODY, BlazePoseOptions
     from ..io.video import FrameRange
@@ -177,9 +186,9 @@ def run_on_session(session: Any, rig: Rig, net: Any, budget: int = 10, frames: A
     detector = _LazyDetector(list(session.sources), idx, dets, opts)
     fps = float(getattr(session.sources[0], "fps", 25.0) or 25.0) / (frames.step if frames else 1)
     ep = recorded_episode(dets, rig, first_camera, reveal=detector, revealed=np.zeros((C, T), bool))
-    return _run(ep, net, budget, fps, {"session": str(session.root), "budget": budget,
+    return _run(ep, net, budget, fps, {"session": str(session.root), "budget": budget, "cameras": cameras,
                                        "frames": [int(i) for i in idx[[0, -1]]]}, rig, lambda: detector.seconds,
-                progress)
+                progress, cameras)
 
 
 def run_on_sim_session(session: Path, net: Any, budget: int = 10, seed: int = 0) -> ActiveRun:

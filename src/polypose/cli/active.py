@@ -218,6 +218,10 @@ def active_run(
     policy: Annotated[Path | None, typer.Option(help="policy.pt of a trained agent (default: the shipped one for "
                                                      "the rig)")] = None,
     budget: Annotated[int, typer.Option(help="cameras per time step at most (B)")] = 10,
+    cameras: Annotated[int | None, typer.Option(min=2, help="exactly this many cameras per time step (default: "
+                                                            "auto, stop once everyone's joints are in two views: "
+                                                            "fewest detector calls; more views, better joints)")
+                       ] = None,
     calibration: Annotated[Path | None, typer.Option(help="calibration file (default: the session's)")] = None,
     frames: Annotated[str | None, typer.Option(help="time steps start:stop:step of the videos (default every "
                                                     "frame)")] = None,
@@ -253,9 +257,10 @@ def active_run(
                 from ..io.video import FrameRange
 
                 err_console.print(f"detecting only the views the agent looks at ({len(rig)} cameras; agent {agent})")
-                run = run_on_session(src, rig, net, budget, FrameRange.parse(frames), seed, progress=tick)
+                run = run_on_session(src, rig, net, budget, FrameRange.parse(frames), seed, progress=tick,
+                                     cameras=cameras)
             else:
-                run = run_on_detections(dets, rig, net, budget, fps, seed, {"session": str(session)}, tick)
+                run = run_on_detections(dets, rig, net, budget, fps, seed, {"session": str(session)}, tick, cameras)
     run.reconstruction.provenance["agent"] = agent
     path = write_reconstruction(run.reconstruction, folder / "reconstruction.json")
     atomic_write_bytes(folder / "views.json", json.dumps(run.views_doc(), indent=1).encode())
