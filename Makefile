@@ -7,7 +7,7 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 MP_VENV := .venv-mediapipe
 MP_STAMP := $(MP_VENV)/.installed
 
-.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sync-board bench-calibrate-windows bench-calibrate-crowd bench-sim bench-active bench-edit bench-editor bench-kinematics bench-scale bench-load fuzz clean
+.PHONY: all venv lock test lint demo bench bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sync-board bench-calibrate-windows bench-calibrate-crowd bench-sim bench-active bench-active-shipped bench-edit bench-editor bench-kinematics bench-scale bench-load fuzz clean
 
 all: test
 
@@ -51,7 +51,7 @@ $(MP_STAMP): bench/requirements-mediapipe.txt
 	$(MP_VENV)/bin/python -m pip install -q -r bench/requirements-mediapipe.txt
 	touch $@
 
-bench: bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sync-board bench-calibrate-windows bench-calibrate-crowd bench-sim bench-active bench-edit bench-editor bench-kinematics bench-scale bench-load
+bench: bench-triangulation bench-detect bench-recall bench-reconstruct bench-bundle bench-calibrate bench-sync-board bench-calibrate-windows bench-calibrate-crowd bench-sim bench-active bench-active-shipped bench-edit bench-editor bench-kinematics bench-scale bench-load
 
 bench-triangulation: $(BENCH_STAMP)
 	$(BENCH_VENV)/bin/python bench/bench_triangulation.py --out bench/RESULTS.md
@@ -73,6 +73,10 @@ bench-calibrate-crowd: $(STAMP)
 
 bench-active: $(STAMP)
 	$(VENV)/bin/python bench/bench_active.py --out bench/RESULTS_active.md
+
+# the shipped agent (scripts/train_policy.py dome first: its seeds' runs under out/policies/dome)
+bench-active-shipped: $(STAMP)
+	$(VENV)/bin/python bench/bench_active_shipped.py --out bench/RESULTS_active.md
 
 bench-sim: $(STAMP)
 	$(VENV)/bin/python bench/bench_sim.py --out bench/RESULTS_sim.md

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -27,6 +28,9 @@ from polypose.active.evaluate import evaluate, plot_figures, table1
 from polypose.active.policy import PolicyNet, PolicySelector
 from polypose.active.train import TrainOptions, load_policy, plot_curve, train
 from polypose.datasets import find_data_dir
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sections import marked_sections
 
 
 def overheads(source: SceneSource, net: PolicyNet) -> list[str]:
@@ -124,8 +128,8 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     (args.work / "result.json").write_text(json.dumps({"test": result, "panoptic": real}, indent=1))
-    if args.out:
-        args.out.write_text(text)
+    if args.out:  # the sections other scripts own (bench_active_shipped.py) stay
+        args.out.write_text(text.rstrip("\n") + "\n" + marked_sections(args.out))
 
 
 if __name__ == "__main__":
