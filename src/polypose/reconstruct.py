@@ -286,7 +286,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
             X[frames, p], err[frames, p], nv[frames, p], conf[frames, p] = x, e, n, c
     acc.blocks.clear()
     status = np.where(np.isfinite(X).all(-1), JointStatus.TRIANGULATED, JointStatus.MISSING).astype(np.int8)
-    _temporal(X, status, conf, dets.skeleton, fps, opts.smoothing)
+    temporal_stage(X, status, conf, dets.skeleton, fps, opts.smoothing)
     measured = status == JointStatus.TRIANGULATED
     err[~measured] = np.nan
     nv[~measured] = 0
@@ -294,7 +294,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
                           status, err, nv, rig)
 
 
-def _temporal(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Skeleton, fps: float,
+def temporal_stage(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Skeleton, fps: float,
               opts: SmoothingOptions) -> None:
     """In place, per person: bone outliers out, short gaps filled and marked, zero-phase low-pass, rigid bones."""
     bones = skeleton.bone_indices

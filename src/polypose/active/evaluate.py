@@ -175,8 +175,9 @@ def shelf_oracle_truth(ep: Any, gt_points: FloatArray) -> Truth:
 
     start, _ = triangulate_view(ep, 0, list(range(ep.n_cameras)), "robust")
     for m in range(M):
-        with np.errstate(invalid="ignore"):
-            d = np.nanmean(np.linalg.norm(gt15[0] - start[m][None], axis=-1), axis=-1)  # (A,)
+        err = np.linalg.norm(gt15[0] - start[m][None], axis=-1)  # (A, J): NaN where an actor is absent
+        n = np.isfinite(err).sum(-1)
+        d = np.where(n > 0, np.where(np.isfinite(err), err, 0).sum(-1) / np.maximum(n, 1), np.nan)
         if np.isfinite(d).any():
             truth[:, m] = gt15[:, int(np.nanargmin(d))]
     return Truth(truth)

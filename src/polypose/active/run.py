@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..detections import Detections2D
-from ..reconstruction import Reconstruction
+from ..reconstruction import JointStatus, Reconstruction
 
 __all__ = ["ActiveRun", "run_on_detections", "run_on_session", "run_on_sim_session"]
 
@@ -57,10 +57,39 @@ class ActiveRun:
         rec = self.reconstruction
         T, C = len(self.cameras), self.all_views // max(len(self.cameras), 1)
         return (f"{len(rec.person_ids)} people over {T} time steps; {self.mean_cameras:.1f} of {C} cameras per step, "
-                f"{np.mean(self.completed) * 100:.0f}% complete; "
+                f"every body joint seen in two views in {np.mean(self.completed) * 100:.0f}% of the steps; "
                 + (f"detected {self.detector_views / max(T, 1):.1f} of {C} views per step: {self.saving:.1f}x fewer "
                    "detector calls than every view" if self.detector_ran else
                    f"read {self.detector_views / max(T, 1):.1f} of {C} views' detections per step"))
+
+    def report_section(self) -> str:
+        """HTML for the report: what the agent looked at (cameras x time steps) and what that saved."""
+        import html
+
+        import plotly.graph_objects as go
+
+        names = sorted({c for cams in self.cameras for c in cams} | set(self.reconstruction.rig.names
+                                                                          if self.reconstruction.rig else []))
+        used = np.array([[name in cams for cams in self.cameras] for name in names], float)
+        order = np.full(used.shape, np.nan)
+        for t, cams in enumerate(self.cameras):
+            for i, c in enumerate(cams):
+                order[names.index(c), t] = i + 1
+        fig = go.Figure(go.Heatmap(z=used, x=[int(f) for f in self.reconstruction.frames], y=names,
+                                   colorscale=[[0, "#f4f4f4"], [1, "#1f77b4"]], showscale=False,
+                                   customdata=order, hovertemplate="%{y}, frame %{x}: visited %{customdata}<extra>"
+                                                                   "</extra>"))
+        fig.update_layout(height=140 + 22 * len(names), margin={"l": 60, "r": 20, "t": 10, "b": 40},
+                          xaxis_title="frame (time step)")
+        per_cam = "".join(f"<tr><td>{html.escape(n)}</td><td>{int(used[i].sum())}</td>"
+                          f"<td>{used[i].mean() * 100:.0f}%</td></tr>" for i, n in enumerate(names))
+        status = self.reconstruction.status
+        shares = {s.name.lower(): (status == s).mean() * 100 for s in JointStatus if s != JointStatus.ESTIMATED}
+        return (f"<h2>Views the agent chose</h2><p>{html.escape(self.summary())}. Joints: "
+                + ", ".join(f"{v:.1f}% {k}" for k, v in shares.items())
+                + " (interpolated: carried over from an earlier time step or filled between two).</p>"
+                f"<table><tr><th>camera</th><th>time steps used</th><th>share</th></tr>{per_cam}</table>"
+                + fig.to_html(full_html=False, include_plotlyjs=False))
 
     def views_doc(self) -> dict[str, Any]:
         """``active/views.json``."""
@@ -82,6 +111,7 @@ def _run(ep: Any, net: Any, budget: int, fps: float, provenance: dict[str, Any],
     from .live import full_reconstruction
     from .policy import PolicySelector
 
+    det0 = detect_s() if detect_s is not None else 0.0  # the first time step's views, detected to find the people
     t0 = time.perf_counter()
     res = run_sequence(ep, PolicySelector(net), budget=min(budget, ep.n_cameras),
                        fixed_cameras=None if cameras is None else min(cameras, ep.n_cameras),
@@ -91,7 +121,7 @@ def _run(ep: Any, net: Any, budget: int, fps: float, provenance: dict[str, Any],
     det = detect_s() if detect_s is not None else 0.0
     return ActiveRun(rec, [[rig.names[c] for c in cams] for cams in res.cameras], res.completed.tolist(),
                      float(res.mean_cameras), ep.calls, int(ep.revealed.size),
-                     {"detector": det, "agent": total - det}, detect_s is not None)
+                     {"detector": det, "agent": max(total - (det - det0), 0.0)}, detect_s is not None)
 
 
 def run_on_detections(detections: Detections2D, rig: Rig, net: Any, budget: int = 10, fps: float = 25.0,
@@ -106,6 +136,8 @@ def run_on_detections(detections: Detections2D, rig: Rig, net: Any, budget: int 
 
     if list(detections.camera_names) != list(rig.names):
         rig = rig.subset(list(detections.camera_names))
+    if len(detections.frames) == 0:
+        raise ValueError("no frames to run on")
     ep = recorded_episode(detections, rig, first_camera)
     ep.revealed[:] = False  # count the views the agent reads
     ep.revealed[:, 0] = True
@@ -178,6 +210,11 @@ def run_on_session(session: Any, rig: Rig, net: Any, budget: int = 10, frames: A
         rig = rig.subset(names)
     n = min(s.n_frames for s in session.sources)
     idx = np.asarray((frames or FrameRange()).indices(n), np.int64)
+    if len(idx) == 0:
+        from ..errors import MissingInputError
+
+        raise MissingInputError(f"no frames in the range asked (the videos have {n} frames)", session.root,
+                                f"choose --frames inside 0:{n}")
     opts = detect_options or BlazePoseOptions()
     C, T, P = len(names), len(idx), opts.max_people
     dets = Detections2D(BLAZEPOSE33, tuple(names), idx, np.full((C, T, P, N_BODY, 2), np.nan),

@@ -99,6 +99,11 @@ def _agent(policy: Path | None, n_cameras: int) -> tuple[Any, str]:
     from ..active.train import load_policy
 
     if policy is not None:
+        if not policy.is_file():
+            from ..errors import MissingInputError
+
+            raise MissingInputError("no such policy file", policy, "pass a policy.pt written by polypose active "
+                                    "train, or leave --policy out for the shipped agent")
         return load_policy(policy), str(policy)
     name = policy_for_rig(n_cameras)
     info = manifest().get(name, {})
@@ -139,7 +144,8 @@ def active_eval(
                      ] = False,
     frames: Annotated[str | None, typer.Option(help="with --shelf: Shelf frames first:stop (default 300:450)")
                       ] = None,
-    gt: Annotated[Path | None, typer.Option(help="with --shelf: a ground truth starting at --frames' first")
+    gt: Annotated[Path | None, typer.Option(help="with --shelf: a ground-truth file whose first frame is "
+                                                 "--frames' first")
                   ] = None,
 ) -> None:
     """Table 1, Fig. 2 and Fig. 3 of the ACTOR paper on the test scenes (or on Panoptic ground truth, or Shelf)."""
@@ -169,7 +175,7 @@ def active_eval(
             print(json.dumps(doc))
         else:
             console.print(f"Shelf frames {doc['frames'][0]}-{doc['frames'][1] - 1}, {doc['people']} people, "
-                          f"{seeds} initial cameras; agent: {agent}")
+                          f"{seeds} seeds (seed s starts at camera s mod 5); agent: {agent}")
             console.print(shelf_table(doc))
         return
     if frames is not None or gt is not None:
@@ -231,9 +237,17 @@ def active_run(
 ) -> None:
     """Reconstruct a session looking at a few cameras per time step, chosen by the agent; only those are detected."""
     from ..active.run import run_on_detections, run_on_session, run_on_sim_session
+    from ..errors import MissingInputError
     from ..io.atomic import atomic_write_bytes
     from ..io.reconstruction import write_reconstruction
+    from ..io.video import FrameRange
 
+    if not session.is_dir():
+        raise MissingInputError("no such session folder", session, "check the path")
+    try:
+        FrameRange.parse(frames)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--frames") from None
     folder = out or session / "active"
     src: Any = None
     if (session / "scene.json").is_file() and (session / "ground_truth").is_dir():
@@ -245,6 +259,8 @@ def active_run(
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
         dets, rig, fps, src = _recorded_inputs(session, calibration, frames)
+        if cameras is not None and cameras > len(rig):
+            raise typer.BadParameter(f"the session has {len(rig)} cameras", param_hint="--cameras")
         net, agent = _agent(policy, len(rig))
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                       TimeRemainingColumn(), console=err_console) as bar:
@@ -271,7 +287,8 @@ def active_run(
     if report:
         from ..viz.report import write_report
 
-        page = write_report(run.reconstruction, folder / "report.html", src, title="polypose active run")
+        page = write_report(run.reconstruction, folder / "report.html", src, title="polypose active run",
+                            sections=[run.report_section()])
         console.print(f"report: {page}")
 
 
@@ -316,6 +333,12 @@ def _frames_of(dets: Any, frames: str | None) -> Any:
     fr = FrameRange.parse(frames)
     keep = (dets.frames >= fr.start) & ((dets.frames < fr.stop) if fr.stop is not None else True)
     keep &= (dets.frames - fr.start) % fr.step == 0
+    if not keep.any() or (fr.stop is not None and fr.stop > int(dets.frames[-1]) + 1):
+        from ..errors import MissingInputError
+
+        raise MissingInputError(f"--frames {frames} is not inside the detections' frames {int(dets.frames[0])}-"
+                                f"{int(dets.frames[-1])} (detection text files are numbered from 0)", None,
+                                f"choose --frames inside {int(dets.frames[0])}:{int(dets.frames[-1]) + 1}")
     return dets.select_frames(keep)
 
 

@@ -246,11 +246,13 @@ def _png(rgb: np.ndarray, max_side: int) -> bytes:
 
 
 def write_report(recon: Reconstruction, path: str | Path, session: Session | None = None,
-                 title: str = "polypose reconstruction", per_camera: int = 3, kinematics: list[Any] | None = None
-                 ) -> Path:
+                 title: str = "polypose reconstruction", per_camera: int = 3, kinematics: list[Any] | None = None,
+                 sections: list[str] | None = None) -> Path:
     """Write the self-contained HTML report; ``session`` (its videos) is needed for the reprojection images.
 
     ``kinematics``: :class:`~polypose.kinematics.PersonKinematics` of the people, for the kinematics section.
+    ``sections``: more HTML sections (e.g. ``polypose active run``'s views), after the 3D view (plotly figures in
+    them need no plotly.js of their own: the 3D view's is inlined before them).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -277,6 +279,7 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}} .row{{display:f
 img{{border:1px solid #ddd}}</style></head><body>
 <h1>{html.escape(title)}</h1><p>{html.escape(head)}</p>{table}
 <h2>3D</h2>{parts[0]}
+{"".join(sections or [])}
 <h2>Reprojected onto the images</h2><p>Solid joints triangulated, hollow interpolated.</p>
 {gallery or '<p>(no videos given)</p>'}
 {recovery_section(recon, session)}
