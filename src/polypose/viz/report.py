@@ -68,11 +68,12 @@ def figure_3d(recon: Reconstruction) -> go.Figure:
     if recon.rig is not None:  # the cameras belong in the picture: they show where the views come from
         pts = np.concatenate([pts, recon.rig.centers_world])
     lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.zeros(3) - 1, np.zeros(3) + 1)
-    pad = 0.3
+    pad = 0.3 if recon.rig is None else 0.6  # room for the cameras' names: the scene box clips text at its walls
     fig.update_layout(
         height=600, margin={"l": 0, "r": 0, "t": 30, "b": 0}, title="3D people (m, z up)",
         scene={"aspectmode": "data", "xaxis": {"range": [lo[0] - pad, hi[0] + pad]},
-               "yaxis": {"range": [lo[1] - pad, hi[1] + pad]}, "zaxis": {"range": [min(lo[2], 0) - 0.05, hi[2] + pad]}},
+               "yaxis": {"range": [lo[1] - pad, hi[1] + pad]},
+               "zaxis": {"range": [min(lo[2], 0) - 0.05, hi[2] + pad]}},
         updatemenus=[{"type": "buttons", "buttons": [
             {"label": "play", "method": "animate",
              "args": [None, {"frame": {"duration": 1000 / max(recon.fps, 1) * max(T / max(len(steps), 1), 1)},
