@@ -141,8 +141,18 @@ def main() -> None:
               "standard error over seeds, mean cameras in brackets); `actor` is the shipped agent (float16)\n",
               table1(base)]
     head = "| model | data | auto (cameras) | " + " | ".join(str(k) for k in FIXED) + " |"
+    figures = args.work
+    if args.out is not None:  # the figures go beside the results they belong to
+        import shutil
+
+        figures = args.out.parent / "figures"
+        figures.mkdir(exist_ok=True)
+        for name in ("fig2_error_vs_cameras.png", "fig3_error_vs_budget.png"):
+            shutil.copy(args.work / name, figures / f"active_shipped_{name}")
+    rel = "figures/active_shipped_" if args.out is not None else f"{args.work}/"
     lines += ["", "Every other training seed (same episodes):\n", head, "|" + "---|" * (3 + len(FIXED)), *seed_rows,
-              "", f"Figures: {args.work}/fig2_error_vs_cameras.png, fig3_error_vs_budget.png\n"]
+              "", f"Fig. 2 (error vs cameras) and Fig. 3 (error vs budget B) of the shipped agent:\n",
+              f"![Fig. 2]({rel}fig2_error_vs_cameras.png)", f"![Fig. 3]({rel}fig3_error_vs_budget.png)\n"]
     n, get = panoptic_episodes(data / "panoptic/160906_band1/hdPose3d_stage1_coco19",
                                data / "panoptic/calibration_160906.json")
     real = evaluate(source, {"actor": shipped}, ("panoptic",), n, args.seeds, ("actor", "random", "max_azim"),
