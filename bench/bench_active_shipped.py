@@ -151,7 +151,7 @@ def main() -> None:
             shutil.copy(args.work / name, figures / f"active_shipped_{name}")
     rel = "figures/active_shipped_" if args.out is not None else f"{args.work}/"
     lines += ["", "Every other training seed (same episodes):\n", head, "|" + "---|" * (3 + len(FIXED)), *seed_rows,
-              "", f"Fig. 2 (error vs cameras) and Fig. 3 (error vs budget B) of the shipped agent:\n",
+              "", "Fig. 2 (error vs cameras) and Fig. 3 (error vs budget B) of the shipped agent:\n",
               f"![Fig. 2]({rel}fig2_error_vs_cameras.png)", f"![Fig. 3]({rel}fig3_error_vs_budget.png)\n"]
     n, get = panoptic_episodes(data / "panoptic/160906_band1/hdPose3d_stage1_coco19",
                                data / "panoptic/calibration_160906.json")
