@@ -124,9 +124,9 @@ def test_active_eval_on_shelf_json_layout(data_dir):
         for k, v in res["fixed"].items():
             assert v["cameras"] == float(k) and 0 < v["error_mm"] < 500 and 0 <= v["pcp"] <= 100
         assert 2 <= res["auto"]["cameras"] <= 5
-    # more cameras, no worse (a property of triangulation and fusion, whatever the selector)
+    # more cameras, smaller error (a property of triangulation and fusion, whatever the selector)
     rnd = doc["methods"]["random"]["fixed"]
-    assert rnd["4"]["pcp"] >= rnd["2"]["pcp"]
+    assert rnd["4"]["error_mm"] < rnd["2"]["error_mm"]
     assert doc["agent"].startswith("shipped:")
     r = runner.invoke(app, ["active", "eval", "--shelf", "--frames", "450:500", "--data", str(data_dir)])
     assert r.exit_code != 0 and "no ground truth for frames 450-499" in str(r.exception)
