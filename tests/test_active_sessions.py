@@ -130,3 +130,20 @@ def test_active_eval_on_shelf_json_layout(data_dir):
     assert doc["agent"].startswith("shipped:")
     r = runner.invoke(app, ["active", "eval", "--shelf", "--frames", "450:500", "--data", str(data_dir)])
     assert r.exit_code != 0 and "no ground truth for frames 450-499" in str(r.exception)
+
+
+def test_active_run_on_a_still_image_session(data_dir, blazepose_models, tmp_path):
+    """The Panoptic pizza1 still as a user's image session (images/<camera>/, a calibration): the stills detector
+    finds the four people standing close around the table; one time step, every view detected (that is where the
+    people are found), nothing to save."""
+    from polypose.datasets.panoptic import pizza1_still_session
+    from polypose.io.reconstruction import read_reconstruction
+
+    session = pizza1_still_session(data_dir / "panoptic", tmp_path / "pizza")
+    r = runner.invoke(app, ["active", "run", str(session)])
+    assert r.exit_code == 0, r.output
+    rec = read_reconstruction(session / "active" / "reconstruction.json")
+    assert len(rec.person_ids) == 4 and len(rec.frames) == 1
+    views = json.loads((session / "active" / "views.json").read_text())
+    assert views["detector_views"] == views["all_views"] == 5 and 2 <= len(views["cameras"][0]) <= 5
+    assert (session / "active" / "report.html").stat().st_size > 10_000

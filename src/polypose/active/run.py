@@ -151,12 +151,19 @@ class _LazyDetector:
     One tracker per camera, restarted over gaps: a view is detected from its own image.
     """
 
-    def __init__(self, sources: list[Any], frames: NDArray[np.int64], dets: Detections2D, options: Any) -> None:
+    def __init__(self, sources: list[Any], frames: NDArray[np.int64], dets: Detections2D, options: Any,
+                 stills: bool = False) -> None:
+        from dataclasses import replace
+
         from ..detect.blazepose import BlazePoseModels, BlazePoseTracker
+        from ..detect.run import STILL_PASSES
 
         models = BlazePoseModels()
         self.sources, self.frames, self.dets = sources, frames, dets
-        self.trackers = [BlazePoseTracker(options, models) for _ in sources]
+        # stills: each image on its own, the detector then two landmark passes (as polypose detect does)
+        self.passes = STILL_PASSES if stills else 1
+        opts = replace(options, detect_interval=STILL_PASSES) if stills else options
+        self.trackers = [BlazePoseTracker(opts, models) for _ in sources]
         self.last = [-10] * len(sources)
         self.seconds = 0.0
 
@@ -168,10 +175,11 @@ class _LazyDetector:
         t0 = time.perf_counter()
         idx = int(self.frames[t])
         _, rgb = next(iter(self.sources[c].frames([idx])))
-        if self.last[c] != t - 1:
+        if self.last[c] != t - 1 or self.passes > 1:
             self.trackers[c].reset()
         self.last[c] = t
-        people = self.trackers[c].process(rgb)
+        for _ in range(self.passes):
+            people = self.trackers[c].process(rgb)
         if people.people:
             people.appearance = describe_people(rgb, np.array([q.keypoints for q in people.people]),
                                                 np.array([q.visibility for q in people.people]), BLAZEPOSE33)
@@ -215,12 +223,17 @@ def run_on_session(session: Any, rig: Rig, net: Any, budget: int = 10, frames: A
 
         raise MissingInputError(f"no frames in the range asked (the videos have {n} frames)", session.root,
                                 f"choose --frames inside 0:{n}")
-    opts = detect_options or BlazePoseOptions()
+    stills = bool(getattr(session, "stills", False))
+    if detect_options is None:
+        from ..reconstruct import STILLS_DETECTOR
+
+        detect_options = STILLS_DETECTOR if stills else BlazePoseOptions()  # (the pipeline's choice for stills)
+    opts = detect_options
     C, T, P = len(names), len(idx), opts.max_people
     dets = Detections2D(BLAZEPOSE33, tuple(names), idx, np.full((C, T, P, N_BODY, 2), np.nan),
                         np.zeros((C, T, P, N_BODY)), np.full((C, T, P), -1, np.int64),
                         np.full((C, T, P, len(PARTS), N_BINS), np.nan))
-    detector = _LazyDetector(list(session.sources), idx, dets, opts)
+    detector = _LazyDetector(list(session.sources), idx, dets, opts, stills)
     fps = float(getattr(session.sources[0], "fps", 25.0) or 25.0) / (frames.step if frames else 1)
     ep = recorded_episode(dets, rig, first_camera, reveal=detector, revealed=np.zeros((C, T), bool))
     return _run(ep, net, budget, fps, {"session": str(session.root), "budget": budget, "cameras": cameras,
