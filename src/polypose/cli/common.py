@@ -64,3 +64,17 @@ def print_warnings(lines: Sequence[str]) -> None:
     """Each line as a warning on stderr (stdout may hold JSON)."""
     for line in lines:
         err_console.print(f"[yellow]warning[/yellow] {line}")
+
+
+def shelf_frames(text: str, option: str = "--frames") -> tuple[int, int]:
+    """Shelf frames ``a:b`` (half-open, step 1, inside the detections' 300-600), or one clear error."""
+    from ..datasets.shelf import DETECTION_FRAMES
+    from ..io.video import FrameRange
+
+    rng = FrameRange.parse(text)
+    if rng.stop is None or rng.step != 1 or rng.stop <= rng.start:
+        raise ValueError(f"{option} must be a:b with a < b (half-open, step 1), got {text!r}")
+    if rng.start < DETECTION_FRAMES.start or rng.stop > DETECTION_FRAMES.stop:
+        raise ValueError(f"{option} {text}: the Shelf detections cover frames {DETECTION_FRAMES.start}-"
+                         f"{DETECTION_FRAMES.stop - 1}")
+    return rng.start, rng.stop

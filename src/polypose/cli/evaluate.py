@@ -10,11 +10,10 @@ import typer
 from rich.table import Table
 
 from ..errors import PolyposeError
-from ..io.video import FrameRange
 
 if TYPE_CHECKING:
     pass
-from .common import app, console
+from .common import app, console, shelf_frames
 
 
 @app.command()
@@ -82,25 +81,15 @@ def eval_shelf(
     no ground truth: any frames of 300-600 (e.g. --frames 450:600).
     """
     from ..datasets import find_data_dir
-    from ..datasets.shelf import DETECTION_FRAMES, evaluate_shelf
+    from ..datasets.shelf import evaluate_shelf
 
-    rng = FrameRange.parse(frames)
-    if rng.stop is None or rng.step != 1 or rng.stop <= rng.start:
-        raise ValueError(f"--frames must be a:b with a < b (half-open, step 1), got {frames!r}")
-    if rng.start < DETECTION_FRAMES.start or rng.stop > DETECTION_FRAMES.stop:
-        raise ValueError(f"--frames {frames}: the Shelf detections cover frames {DETECTION_FRAMES.start}-"
-                         f"{DETECTION_FRAMES.stop - 1}")
+    first, stop = shelf_frames(frames)
     if calibration_frames is not None and calibration != "auto":
         raise ValueError("--calibration-frames is for --calibration auto (the frames it calibrates from)")
     root = data if data is not None else find_data_dir(required=True)
     assert root is not None
-    calib_rng = None
-    if calibration_frames is not None:
-        c = FrameRange.parse(calibration_frames)
-        if c.stop is None or c.step != 1:
-            raise ValueError(f"--calibration-frames must be a:b (half-open, step 1), got {calibration_frames!r}")
-        calib_rng = (c.start, c.stop)
-    result = evaluate_shelf(root, gt, (rng.start, rng.stop),
+    calib_rng = shelf_frames(calibration_frames, "--calibration-frames") if calibration_frames is not None else None
+    result = evaluate_shelf(root, gt, (first, stop),
                             calibration if calibration in (None, "auto") else Path(calibration),
                             calibration_frames=calib_rng)
     if as_json:
@@ -108,7 +97,7 @@ def eval_shelf(
         return
     p = result["pcp"]
     if p is not None:
-        table = Table(title=f"Shelf frames {rng.start}-{rng.stop - 1}: PCP (%)")
+        table = Table(title=f"Shelf frames {first}-{stop - 1}: PCP (%)")
         for col in ("actor 1", "actor 2", "actor 3", "average", "MPJPE mm", "identity switches", "fps"):
             table.add_column(col, justify="right")
         table.add_row(*(f"{p[k]:.1f}" if p[k] is not None else "absent"
@@ -116,7 +105,7 @@ def eval_shelf(
                       f"{result['mpjpe_mm']:.1f}", str(result["identity_switches"]), f"{result['fps']:.0f}")
         console.print(table)
     else:
-        console.print(f"Shelf frames {rng.start}-{rng.stop - 1}: no ground truth for these frames (not scored)")
+        console.print(f"Shelf frames {first}-{stop - 1}: no ground truth for these frames (not scored)")
     if "agreement" in result:
         a = result["agreement"]
         worst = max(result["cameras"].values(), key=lambda c: c["rotation_error_deg"], default=None)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..camera import Rig
 from ..conventions import FloatArray
@@ -137,6 +138,53 @@ def select_actor_detections(
     return kp, conf
 
 
+SHELF_FIX = "pass --data the folder holding shelf/ (calibration_metres.json, detections/0.txt ... 4.txt)"
+
+
+def shelf_ground_truth(root: Path, frames: tuple[int, int], gt_file: str | Path | None = None
+                       ) -> ShelfGroundTruth | None:
+    """The ground truth of half-open ``frames``, or None where there is none.
+
+    ``gt_file``'s first entry is ``frames[0]``; without it, the default file's frames of the range (None when the
+    range is not inside its 300-449).
+    """
+    first, stop = frames
+    if gt_file is not None:
+        gt = read_shelf_ground_truth(gt_file, first_frame=first)
+        if len(gt.frames) != stop - first:
+            raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks "
+                                  f"for {stop - first}", gt_file, f"pass --frames {first}:{first + len(gt.frames)}")
+        return gt
+    if not (GROUND_TRUTH_FRAMES.start <= first and stop <= GROUND_TRUTH_FRAMES.stop):
+        return None
+    whole = read_shelf_ground_truth(root / "gt_frames_300_449.txt", first_frame=GROUND_TRUTH_FRAMES.start)
+    keep = (whole.frames >= first) & (whole.frames < stop)
+    return ShelfGroundTruth(np.arange(first, stop), whole.points_3d[keep])
+
+
+def no_ground_truth(root: Path, frames: tuple[int, int], fix: str) -> MissingInputError:
+    """The error for frames the default ground truth does not hold."""
+    return MissingInputError(f"no ground truth for frames {frames[0]}-{frames[1] - 1} (the default file holds "
+                             f"{GROUND_TRUTH_FRAMES.start}-{GROUND_TRUTH_FRAMES.stop - 1})",
+                             root / "gt_frames_300_449.txt", fix)
+
+
+def shelf_detections(root: Path, rig: Rig) -> Detections2D:
+    """The 5 cameras' OpenPose detections of frames 300-600 (``root`` is the ``shelf/`` folder)."""
+    cands = [read_shelf_candidates(_existing(root / "detections" / f"{c}.txt", SHELF_FIX), IMAGE_SIZE,
+                                   first_frame=300) for c in range(5)]
+    return candidates_to_detections(cands, rig.names)
+
+
+def select_shelf_frames(dets: Detections2D, frames: NDArray[np.int64], root: Path) -> Detections2D:
+    """``dets`` on exactly ``frames``, or one clear error naming the frames the detections cover."""
+    sel = np.isin(dets.frames, frames)
+    if sel.sum() != len(frames):
+        raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
+                                f"{frames[0]}-{frames[-1]}", root / "detections", "choose --frames inside that range")
+    return dets.select_frames(sel)
+
+
 def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tuple[int, int], root: Path
                                  ) -> tuple[Rig, str, dict[str, dict[str, float]]]:
     """The Shelf cameras calibrated from the people in detection ``frames`` (half-open).
@@ -195,39 +243,21 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     from ..skeleton import BODY25, SHELF14, convert_joints
 
     root = Path(data_dir) / "shelf"
-    gt_path = Path(gt_file) if gt_file is not None else root / "gt_frames_300_449.txt"
-    fix = "pass --data the folder holding shelf/ (calibration_metres.json, detections/0.txt ... 4.txt)"
     if not root.is_dir():
-        raise MissingInputError("no such folder", root, fix)
+        raise MissingInputError("no such folder", root, SHELF_FIX)
     first, stop = frames
     auto = calibration is not None and str(calibration) == "auto"
-    scored = gt_file is not None or (GROUND_TRUTH_FRAMES.start <= first and stop <= GROUND_TRUTH_FRAMES.stop)
-    if not scored and not auto:
-        raise MissingInputError(f"no ground truth for frames {first}-{stop - 1} (the default file holds "
-                                f"{GROUND_TRUTH_FRAMES.start}-{GROUND_TRUTH_FRAMES.stop - 1})", gt_path,
-                                "pass --gt a ground truth of those frames, or --calibration auto to compare the "
-                                "calibration from the people with the true rig there")
-    if gt_file is not None:
-        gt = read_shelf_ground_truth(gt_path, first_frame=first)
-        if len(gt.frames) != stop - first:
-            raise FileFormatError(f"the ground truth holds {len(gt.frames)} frames but --frames {first}:{stop} asks "
-                                  f"for {stop - first}", gt_path, f"pass --frames {first}:{first + len(gt.frames)}")
-    elif scored:  # the default ground truth's frames of the range
-        whole = read_shelf_ground_truth(gt_path, first_frame=GROUND_TRUTH_FRAMES.start)
-        keep = (whole.frames >= first) & (whole.frames < stop)
-        gt = ShelfGroundTruth(np.arange(first, stop), whole.points_3d[keep])
-    else:  # nothing to score against (only the agreement of --calibration auto)
-        gt = ShelfGroundTruth(np.arange(first, stop), np.full((stop - first, N_ACTORS, 14, 3), np.nan))
+    found = shelf_ground_truth(root, frames, gt_file)
+    scored = found is not None
+    if found is None and not auto:
+        raise no_ground_truth(root, frames, "pass --gt a ground truth of those frames, or --calibration auto to "
+                                            "compare the calibration from the people with the true rig there")
+    # without a ground truth (--calibration auto only): nothing to score, the agreement with the true rig still is
+    gt = found or ShelfGroundTruth(np.arange(first, stop), np.full((stop - first, N_ACTORS, 14, 3), np.nan))
     rig = read_calibration(calibration) if calibration is not None and not auto else read_shelf_calibration(
-        _existing(root / "calibration_metres.json", fix))
-    cands = [read_shelf_candidates(_existing(root / "detections" / f"{c}.txt", fix), IMAGE_SIZE, first_frame=300)
-             for c in range(5)]
-    dets = candidates_to_detections(cands, rig.names)
-    sel = np.isin(dets.frames, gt.frames)
-    if sel.sum() != len(gt.frames):
-        raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
-                                f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
-    all_dets, dets = dets, dets.select_frames(sel)
+        _existing(root / "calibration_metres.json", SHELF_FIX))
+    all_dets = shelf_detections(root, rig)
+    dets = select_shelf_frames(all_dets, gt.frames, root)
     cameras: dict[str, dict[str, float]] = {}
     sim, status, reference = None, "", rig
     if auto:  # extrinsics from the people (intrinsics from the file), scored after one similarity of the whole rig
