@@ -134,9 +134,9 @@ class _TrackRows:
                                         NDArray[np.bool_]]:
         """The track's rows as one block (frames increasing)."""
         parts = self.blocks[tid]
-        out = tuple(np.concatenate([b[i] for b in parts]) for i in range(6))
-        self.blocks[tid] = [out]  # type: ignore[list-item]
-        return out  # type: ignore[return-value]
+        if len(parts) > 1:  # once: later calls get the one block without a copy
+            self.blocks[tid] = [tuple(np.concatenate([b[i] for b in parts]) for i in range(6))]  # type: ignore[list-item]
+        return self.blocks[tid][0]
 
     def merge_doubles(self, tids: list[int], max_m: float, min_disjoint: float = 0.9) -> list[int]:
         """``tids`` without the doubles (``ReconstructOptions.double_m``), their frames given to the longer track.
@@ -295,7 +295,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
 
 
 def temporal_stage(X: FloatArray, status: np.ndarray, conf: FloatArray, skeleton: Skeleton, fps: float,
-              opts: SmoothingOptions) -> None:
+                   opts: SmoothingOptions) -> None:
     """In place, per person: bone outliers out, short gaps filled and marked, zero-phase low-pass, rigid bones."""
     bones = skeleton.bone_indices
     for p in range(X.shape[1]):

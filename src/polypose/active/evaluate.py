@@ -151,12 +151,14 @@ SHELF_METHODS = ("actor", "random", "max_azim", "oracle")
 
 
 def paper_fill(points: FloatArray) -> FloatArray:
-    """(T, P, J, 3) with each missing joint of a present person at the mean of its joints (the paper's rule)."""
-    finite = np.asarray(np.isfinite(points).all(-1))
-    n = finite.sum(-1, keepdims=True)  # (T, P, 1)
-    mean = np.where(finite[..., None], points, 0).sum(-2) / np.maximum(n, 1)  # (T, P, 3)
-    fill = np.where((n > 0)[..., None], mean[:, :, None], np.nan)
-    return np.where(finite[..., None], points, fill)
+    """(T, P, J, 3) with each missing joint of a present person at the mean of its joints (the paper's rule).
+
+    ``env.fuse`` without a previous estimate; an absent person stays NaN.
+    """
+    from .env import fuse
+
+    nowhere = np.full(3, np.nan)
+    return np.stack([fuse(p, np.isfinite(p).all(-1), None, nowhere) for p in points])
 
 
 def shelf_oracle_truth(ep: Any, gt_points: FloatArray) -> Truth:
@@ -195,41 +197,31 @@ def evaluate_shelf_active(data_dir: str | Path, nets: dict[str, PolicyNet], fram
     s mod 5). Scores: Shelf PCP of actors 1-3 on the written reconstruction (BODY25 → SHELF14, never-triangulated
     joints missing), MPJPE (mm) of the nearest person with missing joints filled by the paper's rule.
 
-    Returns ``{"methods": {m: {"auto": {error_mm, pcp, cameras, seconds_per_view}, "fixed": {"2".."4": {...}}}},
-    "frames": [a, b], "seeds", "people", "detector_views"}``.
+    Returns ``{"methods": {m: {"auto": {error_mm, error_se, pcp, cameras, seconds_per_view}, "fixed": {"2".."4":
+    {...}}}}, "frames": [a, b], "seeds", "people", "data": "shelf"}``.
     """
-    from ..datasets.shelf import GROUND_TRUTH_FRAMES, IMAGE_SIZE, ShelfGroundTruth, read_shelf_ground_truth
+    from ..datasets.shelf import (
+        SHELF_FIX,
+        no_ground_truth,
+        select_shelf_frames,
+        shelf_detections,
+        shelf_ground_truth,
+    )
     from ..errors import MissingInputError
     from ..io.calibration import read_shelf_calibration
-    from ..io.detections import read_shelf_candidates
-    from ..match.paf import candidates_to_detections
     from ..metrics import mpjpe, nearest_people, pcp
     from ..skeleton import BODY25, SHELF14, convert_joints
     from .live import full_reconstruction, recorded_episode
 
     root = Path(data_dir) / "shelf"
     first, stop = frames
-    fix = "pass --data the folder holding shelf/ (calibration_metres.json, detections/0.txt ... 4.txt)"
     if not root.is_dir():
-        raise MissingInputError("no such folder", root, fix)
-    if gt_file is None:
-        if not (GROUND_TRUTH_FRAMES.start <= first < stop <= GROUND_TRUTH_FRAMES.stop):
-            raise MissingInputError(f"no ground truth for frames {first}-{stop - 1} (the default file holds "
-                                    f"{GROUND_TRUTH_FRAMES.start}-{GROUND_TRUTH_FRAMES.stop - 1})",
-                                    root / "gt_frames_300_449.txt", "pass --gt a ground truth of those frames")
-        whole = read_shelf_ground_truth(root / "gt_frames_300_449.txt", GROUND_TRUTH_FRAMES.start)
-        keep = (whole.frames >= first) & (whole.frames < stop)
-        gt = ShelfGroundTruth(whole.frames[keep], whole.points_3d[keep])
-    else:
-        gt = read_shelf_ground_truth(gt_file, first_frame=first)
+        raise MissingInputError("no such folder", root, SHELF_FIX)
+    gt = shelf_ground_truth(root, frames, gt_file)
+    if gt is None:
+        raise no_ground_truth(root, frames, "pass --gt a ground truth of those frames")
     rig = read_shelf_calibration(root / "calibration_metres.json")
-    cands = [read_shelf_candidates(root / "detections" / f"{c}.txt", IMAGE_SIZE, first_frame=300) for c in range(5)]
-    dets = candidates_to_detections(cands, rig.names)
-    sel = np.isin(dets.frames, gt.frames)
-    if sel.sum() != len(gt.frames):
-        raise MissingInputError(f"detections cover frames {dets.frames[0]}-{dets.frames[-1]}, not all of "
-                                f"{first}-{stop - 1}", root / "detections", "choose --frames inside that range")
-    dets = dets.select_frames(sel)
+    dets = select_shelf_frames(shelf_detections(root, rig), gt.frames, root)
     methods = [m for m in methods if m != "actor" or "actor" in nets]
     C = len(rig)
     rows: dict[str, dict[str, list[tuple[float, float, float, float]]]] = {m: {} for m in methods}
@@ -239,8 +231,8 @@ def evaluate_shelf_active(data_dir: str | Path, nets: dict[str, PolicyNet], fram
         people = ep.n_people
         truth = shelf_oracle_truth(ep, gt.points_3d)
         for m in methods:
-            sel_rng = np.random.default_rng([seed, 3])
             for key, k in [("auto", None), *((str(k), k) for k in SHELF_FIXED)]:
+                sel_rng = np.random.default_rng([seed, 3])  # each run its own stream, as ``_score`` gives
                 selector = (PolicySelector(nets["actor"]) if m == "actor" else RandomSelector(sel_rng)
                             if m == "random" else MaxAzimSelector(sel_rng) if m == "max_azim"
                             else OracleSelector(truth))

@@ -203,7 +203,7 @@ def recorded_episode(detections: Detections2D, rig: Rig, first_camera: int = 0, 
 
 def _build(detections: Detections2D, rig: Rig, identity: NDArray[np.int64], n_people: int, first_camera: int,
            reveal: Reveal | None, shown: NDArray[np.bool_]) -> RecordedEpisode:
-    """The episode's arrays: views (not yet revealed ones are converted when revealed, see ``_converting``)."""
+    """The episode's arrays: the revealed views converted now, the others when ``reveal`` fills them."""
     C = len(rig)
     ep_kp = np.full((*detections.confidence.shape[:3], len(SKELETON), 2), np.nan)
     ep_conf = np.zeros((*detections.confidence.shape[:3], len(SKELETON)))
@@ -242,7 +242,8 @@ def full_reconstruction(ep: RecordedEpisode, res: SequenceResult, fps: float, pr
     stage (``polypose.reconstruct.temporal_stage``: bone outliers out, gaps up to 0.25 s interpolated between the
     triangulations either side, zero-phase low-pass, rigid bones) on the triangulated joints; a joint still missing
     after it keeps its carried-over value (INTERPOLATED). On the Pose2Sim demo's videos at 2 views per frame it
-    brings the joints from 57.7 to 44.8 mm (median) of the full pipeline's on every view.
+    brings the joints from 57.7 to 51.9 mm (median, after one similarity) of ``polypose reconstruct``'s on every
+    view, 3.3% of them MISSING (leaving the unfilled gaps MISSING instead gave 44.8 mm with 16.5% MISSING).
     """
     opts = triangulation or TriangulationOptions(method="robust", max_reproj_error_px=20.0, min_confidence=0.3)
     T, M, Jf = ep.n_steps, ep.n_people, len(ep.full_skeleton)

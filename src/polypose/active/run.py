@@ -121,7 +121,7 @@ def _run(ep: Any, net: Any, budget: int, fps: float, provenance: dict[str, Any],
     det = detect_s() if detect_s is not None else 0.0
     return ActiveRun(rec, [[rig.names[c] for c in cams] for cams in res.cameras], res.completed.tolist(),
                      float(res.mean_cameras), ep.calls, int(ep.revealed.size),
-                     {"detector": det, "agent": max(total - (det - det0), 0.0)}, detect_s is not None)
+                     {"detector": det, "agent": total - (det - det0)}, detect_s is not None)
 
 
 def run_on_detections(detections: Detections2D, rig: Rig, net: Any, budget: int = 10, fps: float = 25.0,

@@ -10,7 +10,7 @@ import typer
 
 if TYPE_CHECKING:
     pass
-from .common import app, console, err_console
+from .common import app, console, err_console, shelf_frames
 
 active_app = typer.Typer(no_args_is_help=True, help="Active view selection (ACTOR): train, evaluate, demo.")
 
@@ -110,18 +110,6 @@ def _agent(policy: Path | None, n_cameras: int) -> tuple[Any, str]:
     return load_shipped(name), f"shipped:{name} (seed {info.get('picked_seed')}, sha256 {info.get('sha256', '')[:12]})"
 
 
-def _frames(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
-    if text is None:
-        return default
-    try:
-        a, b = (int(x) for x in text.split(":"))
-    except ValueError:
-        raise typer.BadParameter(f"expected first:stop (e.g. 300:450), got {text!r}", param_hint="--frames") from None
-    if not a < b:
-        raise typer.BadParameter(f"first must be below stop, got {text!r}", param_hint="--frames")
-    return a, b
-
-
 @active_app.command("eval")
 def active_eval(
     policy: Annotated[Path | None, typer.Option(help="policy.pt of ACTOR (default: the agent shipped for the rig)")
@@ -163,7 +151,7 @@ def active_eval(
         if "actor" in wanted:
             nets["actor"], agent = _agent(policy, 5)
         doc = evaluate_shelf_active(data or find_data_dir(required=True) or Path("."), nets,
-                                    _frames(frames, (300, 450)), gt, seeds,
+                                    shelf_frames(frames) if frames is not None else (300, 450), gt, seeds,
                                     [m for m in wanted if m in SHELF_METHODS],
                                     progress=None if as_json else lambda msg: err_console.print(f"  {msg}"))
         doc["agent"] = agent
@@ -233,6 +221,8 @@ def active_run(
                                                     "frame)")] = None,
     out: Annotated[Path | None, typer.Option(help="output folder (default <session>/active)")] = None,
     seed: Annotated[int, typer.Option(help="the initial camera (index, modulo the cameras)")] = 0,
+    fps: Annotated[float, typer.Option(min=0.1, help="frame rate of detection files (videos: their own); the "
+                                                     "smoothing's gaps and cut-off are in seconds")] = 25.0,
     report: Annotated[bool, typer.Option(help="also write report.html")] = True,
 ) -> None:
     """Reconstruct a session looking at a few cameras per time step, chosen by the agent; only those are detected."""
@@ -258,7 +248,7 @@ def active_run(
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-        dets, rig, fps, src = _recorded_inputs(session, calibration, frames)
+        dets, rig, src = _recorded_inputs(session, calibration, frames)
         if cameras is not None and cameras > len(rig):
             raise typer.BadParameter(f"the session has {len(rig)} cameras", param_hint="--cameras")
         net, agent = _agent(policy, len(rig))
@@ -276,7 +266,8 @@ def active_run(
                 run = run_on_session(src, rig, net, budget, FrameRange.parse(frames), seed, progress=tick,
                                      cameras=cameras)
             else:
-                run = run_on_detections(dets, rig, net, budget, fps, seed, {"session": str(session)}, tick, cameras)
+                run = run_on_detections(dets, rig, net, budget, fps, seed, {"session": str(session)}, tick,
+                                        cameras)
     run.reconstruction.provenance["agent"] = agent
     path = write_reconstruction(run.reconstruction, folder / "reconstruction.json")
     atomic_write_bytes(folder / "views.json", json.dumps(run.views_doc(), indent=1).encode())
@@ -292,8 +283,8 @@ def active_run(
         console.print(f"report: {page}")
 
 
-def _recorded_inputs(session: Path, calibration: Path | None, frames: str | None) -> tuple[Any, Any, float, Any]:
-    """(detections or None, rig, fps, video session or None) of a session folder."""
+def _recorded_inputs(session: Path, calibration: Path | None, frames: str | None) -> tuple[Any, Any, Any]:
+    """(detections or None, rig, video session or None) of a session folder."""
     from ..errors import MissingInputError
     from ..io.calibration import read_calibration
     from ..io.video import find_calibration
@@ -308,7 +299,7 @@ def _recorded_inputs(session: Path, calibration: Path | None, frames: str | None
 
         folders = sorted(p for p in (session / "openpose").iterdir() if p.is_dir())
         dets = read_openpose_cameras(folders, [p.name for p in folders])
-        return _frames_of(dets, frames), rig, 25.0, None
+        return _frames_of(dets, frames), rig, None
     texts = sorted((session / "detections").glob("*.txt")) if (session / "detections").is_dir() else []
     if texts:
         from ..io.detections import read_shelf_candidates
@@ -319,10 +310,10 @@ def _recorded_inputs(session: Path, calibration: Path | None, frames: str | None
                                     "one <camera index>.txt per camera of the calibration")
         # the files do not say where they start: their first frame is frame 0 (Shelf's are its frames 300-600)
         cands = [read_shelf_candidates(p, rig[i].image_size) for i, p in enumerate(texts)]
-        return _frames_of(candidates_to_detections(cands, rig.names), frames), rig, 25.0, None
+        return _frames_of(candidates_to_detections(cands, rig.names), frames), rig, None
     from ..io.video import open_session
 
-    return None, rig, 0.0, open_session([session])
+    return None, rig, open_session([session])
 
 
 def _frames_of(dets: Any, frames: str | None) -> Any:
