@@ -22,7 +22,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -51,53 +50,44 @@ def _row(result: dict, kind: str, label: str) -> str:  # type: ignore[type-arg]
 
 
 def video_saving(data_root: Path, net: object) -> list[str]:
-    """The agent on the demo's videos against every view through the same detector and fusion."""
-    from polypose.active.env import run_sequence
-    from polypose.active.live import full_reconstruction, recorded_episode
-    from polypose.active.policy import PolicySelector
-    from polypose.active.run import _LazyDetector, run_on_session
-    from polypose.detect.blazepose import N_BODY, BlazePoseOptions
-    from polypose.detections import Detections2D
+    """The agent on the demo's videos against every view through the same detector, matching and fusion."""
+    from polypose.active.run import run_on_session
     from polypose.io.calibration import read_calibration
     from polypose.io.video import open_session
-    from polypose.match.appearance import N_BINS, PARTS
     from polypose.metrics import reconstruction_agreement
-    from polypose.skeleton import BLAZEPOSE33
-
-    class _All:  # every view, in order: the baseline the agent saves against
-        def next_camera(self, view):  # type: ignore[no-untyped-def]
-            return next(c for c in range(view.episode.n_cameras) if c not in view.path)
+    from polypose.reconstruct import reconstruct
+    from polypose.reconstruction import JointStatus
 
     session = open_session([data_root])
     rig = read_calibration(session.calibration)  # type: ignore[arg-type]
     t0 = time.perf_counter()
     run = run_on_session(session, rig, net)
     agent_s = time.perf_counter() - t0
-    names = list(session.camera_names)
-    rig = rig.subset(names)
-    n = min(s.n_frames for s in session.sources)
-    idx = np.arange(n)
-    C, P = len(names), BlazePoseOptions().max_people
-    dets = Detections2D(BLAZEPOSE33, tuple(names), idx, np.full((C, n, P, N_BODY, 2), np.nan),
-                        np.zeros((C, n, P, N_BODY)), np.full((C, n, P), -1, np.int64),
-                        np.full((C, n, P, len(PARTS), N_BINS), np.nan))
     t0 = time.perf_counter()
-    det = _LazyDetector(list(session.sources), idx, dets, BlazePoseOptions())
-    ep = recorded_episode(dets, rig, 0, reveal=det, revealed=np.zeros((C, n), bool))
-    res = run_sequence(ep, _All(), fixed_cameras=C)
-    everything = full_reconstruction(ep, res, run.reconstruction.fps, {})
+    every = run_on_session(session, rig, net, cameras=len(session.camera_names))  # every camera, every step
     all_s = time.perf_counter() - t0
-    _ = PolicySelector
-    agree = reconstruction_agreement(everything, run.reconstruction)
-    return ["### The Pose2Sim two-person demo's videos (4 cameras, 100 frames): the detector on the agent's views\n",
-            "| | detector calls | wall time (s) | of which detector (s) | people | joints vs every view |",
-            "|---|---|---|---|---|---|",
-            f"| every view (same detector, matching, fusion) | {ep.calls} | {all_s:.1f} | {det.seconds:.1f} | "
-            f"{len(everything.person_ids)} | — |",
-            f"| ACTOR (`polypose active run`) | {run.detector_views} ({run.detector_views / n:.2f} per frame, "
-            f"{run.saving:.2f}x fewer) | {agent_s:.1f} | {run.seconds['detector']:.1f} | "
-            f"{len(run.reconstruction.person_ids)} | median {agree.median_joint_mm:.1f} mm after one similarity, "
-            f"identities {agree.identity_agreement * 100:.1f}% |", ""]
+    full = reconstruct(session)  # the calibrated pipeline on every view (detection cached in the session)
+    n, C = len(run.cameras), len(session.camera_names)
+
+    def apart(rec: object) -> str:
+        a, b = reconstruction_agreement(every.reconstruction, rec), reconstruction_agreement(full, rec)
+        return (f"{a.median_joint_mm:.1f} mm (identities {a.identity_agreement * 100:.1f}%) | {b.median_joint_mm:.1f} "
+                f"mm (identities {b.identity_agreement * 100:.1f}%)")
+
+    missing = float((run.reconstruction.status == JointStatus.MISSING).mean() * 100)
+    return [f"### The Pose2Sim two-person demo's videos ({C} cameras, {n} frames): the detector on the agent's "
+            "views\n",
+            "Joints apart: median after one similarity, against the same fusion on every view and against "
+            "`polypose reconstruct` (every view, recovery, tracking).\n",
+            "| | detector calls | wall time (s) | of which detector (s) | people | joints vs every view | "
+            "vs `polypose reconstruct` |", "|---|---|---|---|---|---|---|",
+            f"| every view (`--cameras {C}`: same detector, matching, fusion) | {every.detector_views} | "
+            f"{all_s:.1f} | {every.seconds['detector']:.1f} | {len(every.reconstruction.person_ids)} | — | "
+            f"{reconstruction_agreement(full, every.reconstruction).median_joint_mm:.1f} mm |",
+            f"| ACTOR (`polypose active run`; {missing:.1f}% of its joints never seen) | {run.detector_views} "
+            f"({run.detector_views / n:.2f} per frame, {run.saving:.2f}x fewer) | {agent_s:.1f} | "
+            f"{run.seconds['detector']:.1f} | {len(run.reconstruction.person_ids)} | {apart(run.reconstruction)} |",
+            ""]
 
 
 def main() -> None:

@@ -67,12 +67,14 @@ def test_active_run_on_shelf_detections(data_dir, tmp_path):
     views = json.loads((tmp_path / "views.json").read_text())
     assert len(views["cameras"]) == 40 and views["all_views"] == 200 and not views["detector_ran"]
     assert 2 <= views["mean_cameras"] <= 5 and views["provenance"]["agent"].startswith("shipped:")
+    # the views read: all 5 of the first frame (where the people are found), then the ones the agent visits
+    assert views["detector_views"] == 5 + sum(len(c) for c in views["cameras"][1:]) < views["all_views"]
     rec = read_reconstruction(tmp_path / "reconstruction.json")
     assert len(rec.person_ids) == 2  # actors 1 and 3 are in the first frame
     st = rec.status
     assert set(np.unique(st)) <= {JointStatus.MISSING, JointStatus.TRIANGULATED, JointStatus.INTERPOLATED}
     tri = st == JointStatus.TRIANGULATED
-    assert tri.mean() > 0.6
+    assert tri.mean() > 0.85  # measured 0.947
     assert (rec.n_views[tri] >= 2).all() and (rec.n_views[~tri] == 0).all()
     assert np.isnan(rec.points_3d[st == JointStatus.MISSING]).all()
     assert np.isfinite(rec.points_3d[st != JointStatus.MISSING]).all()
@@ -102,7 +104,7 @@ def test_active_run_on_videos_detects_only_the_views_it_visits(pose2sim_multi, b
     per_step = [len(c) for c in views["cameras"]]
     # every view of the first frame finds the people; after it only the visited ones are detected
     assert views["detector_views"] == 4 + sum(per_step[1:])
-    assert views["detector_views"] < views["all_views"] and views["saving"] > 1.2
+    assert views["detector_views"] < views["all_views"] and views["saving"] > 1.5  # measured 1.94
     from polypose.io.reconstruction import read_reconstruction
 
     rec = read_reconstruction(out / "reconstruction.json")
