@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from polypose.calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
+from polypose.calibrate.from_people import SelfCalibration, SelfCalibrationOptions, calibrate_from_people
 from polypose.camera import Rig
 from polypose.datasets import find_data_dir
 from polypose.datasets.pose2sim_demo import demo_dir
@@ -52,7 +52,16 @@ from polypose.match.constrained import constrained_kmeans
 from polypose.metrics import camera_pose_errors, clustering_scores
 from sections import marked_sections  # bench/sections.py (the script's folder is on sys.path)
 
-STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "check", "rematch")
+
+def _sigma(cal: SelfCalibration) -> str:
+    """The largest σ of the cameras (rotation °, centre cm): how far the calibration says a camera could be off."""
+    deg, m = cal.sigma_rotation_deg, cal.sigma_center_m
+    if not np.isfinite(deg).any():
+        return "-"
+    return f"{np.nanmax(deg):.2f} / {np.nanmax(m) * 100:.1f}"
+
+
+STAGES = ("matching", "pairs", "placement", "bundle", "refine", "world", "check", "rematch", "uncertainty")
 
 
 def _window(dets: Detections2D, a: int, b: int) -> Detections2D:
@@ -196,7 +205,8 @@ def shelf_section(rows: list[str], match_rows: list[str], root: Path) -> None:
 
         scored = evaluate_shelf(root, calibration="auto", calibration_frames=(a, b))  # calibrates again, then scores
         rows.append(f"| Shelf {a}-{b - 1} ({b - a} frames, {_people(cal.n_people)}; PCP on 300-449: "
-                    f"{scored['pcp']['average']:.2f}) | {cal.status.name} | {_errors(cal.rig, ref)} | {total:.1f} | "
+                    f"{scored['pcp']['average']:.2f}) | {cal.status.name} | {_sigma(cal)} | {_errors(cal.rig, ref)} | "
+                    f"{total:.1f} | "
                     f"{stages} |")
         print(rows[-1], flush=True)
         if (a, b) == (300, 450):
@@ -275,7 +285,7 @@ def demo_section(rows: list[str], e2e_rows: list[str], match_rows: list[str], ba
         total = time.perf_counter() - t0
         stages = " | ".join(f"{cal.seconds.get(s, float('nan')):.1f}" for s in STAGES)
         rows.append(f"| {demo} ({len(dets.frames)} frames, {_people(cal.n_people)}) | {cal.status.name} | "
-                    f"{_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
+                    f"{_sigma(cal)} | {_errors(cal.rig, ref)} | {total:.1f} | {stages} |")
         print(rows[-1], flush=True)
         joint_rows.append(f"| {demo} | {_joints_against(dets, cal.rig, ref, session.sources[0].fps)} |")
         print(joint_rows[-1], flush=True)
@@ -357,7 +367,7 @@ def main() -> None:
              "(detection: 2 workers). Camera errors are against the dataset's own calibration (Shelf's file, "
              "Pose2Sim's Qualisys) after one similarity for the whole rig.", "",
              "## Calibration (detections in memory)", "",
-             f"| session | status | {head} |", "|" + "---|" * (5 + len(STAGES)),
+             f"| session | status | largest σ ° / cm | {head} |", "|" + "---|" * (6 + len(STAGES)),
              *rows, "",
              "## Pose2Sim demos end to end (`polypose calibrate SESSION --workers 2`, a fresh process)", "",
              "| demo | s, no detection cache | s, detections cached | status | rotation error ° | centre error cm |",

@@ -8,8 +8,8 @@
    (:func:`polypose.datasets.shelf.evaluate_shelf`): the cameras against Shelf's file, and the reconstruction
    against the same pipeline with the file's rig (``agreement``: joints after one similarity, identities, people
    per frame); PCP where the ground truth covers the window, beside the true rig's.
-2. **50-frame windows** (300-349 ... 550-599): the status and the cameras' errors: each window must be within
-   2° / 10 cm of the file's rig, or flagged (status other than OK).
+2. **50-frame windows** (300-349 ... 550-599): the status, the cameras' errors and their σ: each window must be
+   within 2° / 10 cm of the file's rig, or flagged (status other than OK).
 The crowd (8 people in the simulated dome) is bench/bench_calibrate_crowd.py's section.
 
 Needs ../shared/data (Shelf). Run alone: the timings are wall clock on a quiet machine.
@@ -57,7 +57,9 @@ def long_windows(root: Path) -> list[str]:
         centre = np.array([c["center_error_m"] for c in cams.values()])
         agree = doc["agreement"]
         pcp = (f"{doc['pcp']['average']:.2f} vs {true_pcp:.2f}" if true_pcp is not None else "no ground truth")
+        sigma = np.array([[c["sigma_rotation_deg"], c["sigma_center_m"]] for c in cams.values()])
         rows.append(f"| {a}-{b - 1} | {doc['calibration_status']} | {_cells(rot, centre)} | "
+                    f"{sigma[:, 0].max():.2f} / {sigma[:, 1].max() * 100:.1f} | "
                     f"{agree['median_joint_mm']:.1f} | {agree['identity_agreement']:.3f} | "
                     f"{agree['identity_switches']} | {agree['people_per_frame_auto']:.2f} vs "
                     f"{agree['people_per_frame_true']:.2f} | {pcp} | {seconds:.0f} |")
@@ -79,8 +81,8 @@ def short_windows(root: Path) -> list[str]:
         err = camera_pose_errors(cal.rig, ref.subset(cal.rig.names))
         within = err.rotation_deg.max() <= ROTATION_DEG and err.center_m.max() <= CENTRE_M
         verdict = "within" if within else ("flagged" if cal.status.name != "OK" else "**OK but off**")
-        rows.append(f"| {a}-{a + 49} | {cal.status.name} | {_cells(err.rotation_deg, err.center_m)} | {verdict} | "
-                    f"{seconds:.1f} |")
+        rows.append(f"| {a}-{a + 49} | {cal.status.name} | {_cells(err.rotation_deg, err.center_m)} | "
+                    f"{_cells(cal.sigma_rotation_deg, cal.sigma_center_m)} | {verdict} | {seconds:.1f} |")
         print(rows[-1], flush=True)
     return rows
 
@@ -100,12 +102,16 @@ def main() -> None:
              "### 150-frame windows: the reconstruction with the rig from the people vs with the file's rig", "",
              "`polypose eval shelf --frames a:b --calibration auto --json` (`agreement`). Check: median ≤ 15 mm, "
              "0 extra identity switches, PCP(auto) ≥ PCP(true) − 0.5 on 300-449.", "",
-             "| frames | status | rotation ° per camera | centre cm per camera | joints apart, median mm | "
+             "| frames | status | rotation ° per camera | centre cm per camera | largest σ ° / cm | "
+             "joints apart, median mm | "
              "identity agreement | extra switches | people per frame, auto vs true | PCP auto vs true | s |",
-             "|---|---|---|---|---|---|---|---|---|---|", *long, "",
+             "|---|---|---|---|---|---|---|---|---|---|---|", *long, "",
              "### 50-frame windows: within 2° / 10 cm, or flagged", "",
-             "| frames | status | rotation ° per camera | centre cm per camera | verdict | s |",
-             "|---|---|---|---|---|---|", *short, ""]
+             "The status is UNCERTAIN where a camera's σ (jackknifes of the bundle adjustment over time blocks and "
+             "over joint definitions, `polypose.calibrate.checks.pose_uncertainty`) puts 2σ beyond 2° or 10 cm.", "",
+             "| frames | status | rotation ° per camera | centre cm per camera | σ rotation ° | σ centre cm | verdict "
+             "| s |",
+             "|---|---|---|---|---|---|---|---|", *short, ""]
     publish("\n".join(lines), MARKER, args.out)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from polypose.calibrate.from_people import CalibrationStatus, calibrate_from_people
+from polypose.calibrate.from_people import CalibrationStatus, SelfCalibrationOptions, calibrate_from_people
 from polypose.calibrate.placement import intrinsics_only
 from polypose.detections import Detections2D
 from polypose.match.appearance import N_BINS, PARTS
@@ -145,6 +145,50 @@ def test_a_short_clip_is_warned_about_whatever_the_status(rng):
     assert calibration_warnings(cal, seconds=SHORT_CLIP_S + 1) == []
     (short,) = calibration_warnings(cal, seconds=2.0)
     assert short.startswith(f"calibrated from 2.0 s of video (under {SHORT_CLIP_S:g} s)")
+
+
+def test_how_far_each_camera_could_be_off(rng):
+    """The σ of each camera (jackknifes over time blocks and joint definitions) follows the evidence: a clip of two
+    people walking, 1 px noise, gives σ of a few hundredths of a degree and OK; 12 frames of one person barely
+    moving, 8 px noise, give σ in degrees and UNCERTAIN — and there the cameras are off by more than the tolerance
+    allows to call them OK (measured: 1.4-5.1° over 4 seeds, σ 2.0-4.3°; the good clip 0.02-0.04°, σ 0.03-0.05°)."""
+    from polypose.calibrate.session import calibration_summary, calibration_warnings
+
+    rig, dets = _scene(rng)
+    good = calibrate_from_people(dets, intrinsics_only(rig))
+    err = camera_pose_errors(good.rig, rig)
+    assert good.status == CalibrationStatus.OK and np.isfinite(good.sigma_rotation_deg).all()
+    assert good.sigma_rotation_deg.max() < 0.2 and good.sigma_center_m.max() < 0.01
+    assert err.rotation_deg.max() < 4 * good.sigma_rotation_deg.max() + 0.02  # σ is of the right size
+    rig, dets = _scene(rng, noise_px=8.0, T=12, n_people=1, speed_m_s=0.1)
+    poor = calibrate_from_people(dets, intrinsics_only(rig))
+    err = camera_pose_errors(poor.rig, rig)
+    print("σ °", poor.sigma_rotation_deg, "error °", err.rotation_deg, "σ cm", poor.sigma_center_m * 100)
+    assert poor.status == CalibrationStatus.UNCERTAIN and poor.sigma_rotation_deg.max() > 1.0
+    assert err.rotation_deg.max() > 1.0  # the clip really cannot place them
+    (warning,) = calibration_warnings(poor)
+    assert warning.startswith("the clip says too little to place") and "within 2° and 10 cm" in warning
+    doc = calibration_summary(poor)
+    assert set(doc["sigma_rotation_deg"]) == set(rig.names) and doc["status"] == "UNCERTAIN"
+    # off by default: the σ is not estimated, the status is what the other checks say
+    quick = calibrate_from_people(dets, intrinsics_only(rig), SelfCalibrationOptions(uncertainty=False))
+    assert quick.sigma_rotation_deg.shape == (len(rig),) and np.isnan(quick.sigma_rotation_deg).all()
+    assert quick.status != CalibrationStatus.UNCERTAIN
+
+
+def test_confidence_weights_survive_a_left_right_exchange(rng):
+    """``confidence_weights=True`` stopped with "Residuals are not finite in the initial point" (Shelf 300-349)
+    when the refinement exchanged a person's left and right joints in a view where one side's joint was below
+    ``min_confidence``: the scores stayed where they were, NaN under a finite joint. They follow the exchange."""
+    rig, dets = _scene(rng)
+    kp, conf = dets.keypoints.copy(), dets.confidence.copy()
+    flip = COCO17.flip_permutation
+    kp[0, :, 0] = kp[0, :, 0][:, flip]  # camera 0 sees its first person mirrored (seen from behind) ...
+    conf[0, :, 0, COCO17.index("left_wrist")] = 0.1  # ... and misses one wrist
+    mirrored = Detections2D(COCO17, dets.camera_names, dets.frames, kp, conf, dets.track_id, dets.appearance)
+    cal = calibrate_from_people(mirrored, intrinsics_only(rig), SelfCalibrationOptions(confidence_weights=True))
+    assert cal.status == CalibrationStatus.OK
+    assert camera_pose_errors(cal.rig, rig).rotation_deg.max() < 0.5
 
 
 def test_no_scale_without_any_segment_of_the_stature_chain(rng):
@@ -291,7 +335,13 @@ def test_cli_calibrate_and_reconstruct_auto(pose2sim_multi, pose2sim_demo, blaze
     assert guess.returncode == 0, guess.stderr
     gdoc = json.loads(guess.stdout)
     qualisys = read_calibration(tmp_path / "calibration.toml")
-    assert gdoc["status"] == "OK" and set(gdoc["focal_px"]) == set(qualisys.names)
+    assert set(gdoc["focal_px"]) == set(qualisys.names) and set(gdoc["sigma_rotation_deg"]) == set(qualisys.names)
+    # never OK and wrong (issue 26): a camera over 2° or 10 cm from Qualisys' must not be OK (measured with the
+    # guessed lens: 1.4-2.9° and 5-19 cm off, σ 0.66-0.74° and 4.9-6.7 cm: UNCERTAIN); with the real lens, OK
+    off = [n for n, v in gdoc["cameras"].items() if v["rotation_error_deg"] > 2.0 or v["center_error_m"] > 0.10]
+    print("guessed lens:", gdoc["status"], gdoc["cameras"], gdoc["sigma_rotation_deg"], gdoc["sigma_center_m"])
+    assert gdoc["status"] in ("OK", "UNCERTAIN") and not (off and gdoc["status"] == "OK"), (off, gdoc)
+    assert gdoc["status"] == "OK" or "the clip says too little to place" in guess.stderr
     # refinement must do the work: every focal starts at 1507 px (65° on the long side), 10.0-10.4% under
     # Qualisys' 1674-1682; measured after refinement: +9.3 / +3.3 / -1.8 / -3.0% (mean 4.4%)
     start = {n: max(qualisys[n].image_size) / 2 / np.tan(np.radians(65) / 2) for n in gdoc["focal_px"]}

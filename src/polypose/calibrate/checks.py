@@ -1,7 +1,8 @@
 """Checks of a self-calibrated rig (steps 5-6 of :mod:`polypose.calibrate.from_people`).
 
 Who is who against the cameras found (:func:`rematch_tracks`), each camera against a PnP pose on the other
-cameras' joints (:func:`other_pose_gain`), and the status (:func:`calibration_status`).
+cameras' joints (:func:`other_pose_gain`), how far each camera could be off (:func:`pose_uncertainty`), and the
+status (:func:`calibration_status`).
 """
 
 from __future__ import annotations
@@ -17,24 +18,92 @@ from ..camera import Camera, Rig
 from ..conventions import FloatArray
 from ..detections import Detections2D
 from ..geometry import triangulate_rig
+from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult, bundle_adjust, robust_weights
 from .observations import observation_grid
 from .placement import ROBUST, pnp, pnp_ransac
 from .types import CalibrationStatus, SelfCalibrationOptions
 
 
 def calibration_status(placed: NDArray[np.bool_], gain: FloatArray, median_error_px: FloatArray,
-                       opts: SelfCalibrationOptions) -> CalibrationStatus:
+                       opts: SelfCalibrationOptions, sigma_deg: FloatArray | None = None,
+                       sigma_m: FloatArray | None = None) -> CalibrationStatus:
     """The status of a placed and adjusted rig, worst first.
 
     ``POOR_FIT`` when a camera's median reprojection error exceeds ``max_median_error_px`` (or nothing was
     fitted), ``INCONSISTENT`` when a camera's :func:`other_pose_gain` exceeds ``max_other_pose_gain``,
-    ``PARTIAL`` when some camera was not placed, else ``OK``.
+    ``UNCERTAIN`` when a camera's :func:`pose_uncertainty` (``sigma_deg``, ``sigma_m``) exceeds
+    ``max_sigma_deg`` or ``max_sigma_m``, ``PARTIAL`` when some camera was not placed, else ``OK``.
     """
     if not (np.nanmax(median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
         return CalibrationStatus.POOR_FIT
     if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
         return CalibrationStatus.INCONSISTENT
+    if sigma_deg is not None and np.nanmax(sigma_deg, initial=0.0) > opts.max_sigma_deg:
+        return CalibrationStatus.UNCERTAIN
+    if sigma_m is not None and np.nanmax(sigma_m, initial=0.0) > opts.max_sigma_m:
+        return CalibrationStatus.UNCERTAIN
     return CalibrationStatus.OK if placed.all() else CalibrationStatus.PARTIAL
+
+
+def pose_uncertainty(ba: BundleAdjustResult, obs: FloatArray, keys: NDArray[np.int64], shape: tuple[int, int, int],
+                     flip: NDArray[np.intp], options: BundleAdjustOptions, time_blocks: int = 10
+                     ) -> tuple[FloatArray, FloatArray]:
+    """How far each camera of a bundle adjustment could be off: (C,) rotation σ (degrees), (C,) centre σ (units).
+
+    Two delete-a-group jackknifes of the adjustment, one per source of error, their variances added:
+
+    - **time**: the frames cut into ``time_blocks`` consecutive blocks, each left out in turn — the detector's noise,
+      and how much of the volume the people's moves sweep;
+    - **joint definitions**: each joint (with its left/right twin) left out in turn — a detector's joint is not the
+      same anatomical point from every side (OpenPose's hips on Shelf), a bias that no number of frames of the
+      same poses averages out, and that the time jackknife cannot see.
+
+    Each replicate is the bundle adjustment of the remaining observations started from the solution: a weighted
+    least-squares solve with the robust loss's weights there (:func:`~polypose.geometry.bundle.robust_weights`),
+    then as many reweighted rounds as the adjustment has (``options.irls_rounds``: which joints the loss
+    discounts is part of what a replicate varies — a single solve at the solution's weights gave σ 30-40% smaller);
+    its cameras are compared with the solution's after one similarity of the camera centres, and
+    σ² = (n - 1) / n Σ (replicate - solution)² over the n replicates of a jackknife. Measured on Shelf (OpenPose
+    joints over 0.8, bench/RESULTS_calibrate.md): the time jackknife alone 0.2-0.7° where 50-frame windows were
+    1.5-3.1° off the file's rig; both together 1.3-7.5° on those windows, 0.4-0.8° on 150-frame windows 0.9-1.1°
+    off.
+
+    ``obs`` (C, N, 2) and ``keys`` (N,) are the adjustment's observations and their flat (frame, person, joint)
+    indices into ``shape`` (T, P, J); ``flip`` the skeleton's left/right permutation. NaN with fewer than three
+    cameras (no similarity to compare them by).
+    """
+    from ..metrics import camera_pose_errors
+
+    C = len(ba.rig)
+    nan = np.full(C, np.nan)
+    if C < 3 or not len(keys):
+        return nan, nan.copy()
+    T, P, J = shape
+    frame, joint = keys // (P * J), keys % J
+    blocks = [b for b in np.array_split(np.arange(T), min(time_blocks, T)) if len(b)]
+    twins = sorted({tuple(sorted({j, int(flip[j])})) for j in range(J)})
+    weights = robust_weights(ba, obs, options)
+    linear = replace(options, loss="linear")
+    rounds = 1 if options.loss == "linear" else options.irls_rounds
+    variance_deg, variance_units = np.zeros(C), np.zeros(C)
+    for labels, groups in ((frame, blocks), (joint, [np.asarray(g) for g in twins])):
+        dev_deg, dev_units = [], []
+        for group in groups:
+            keep = ~np.isin(labels, group)
+            if keep.all() or keep.sum() < 12:
+                continue
+            rep = bundle_adjust(ba.rig, ba.points_3d[keep], obs[:, keep], linear, weights=weights[:, keep])
+            for _ in range(rounds - 1):  # the reweighted rounds go on from there, as many as the adjustment's
+                rep = bundle_adjust(rep.rig, rep.points_3d, obs[:, keep], linear,
+                                    weights=robust_weights(rep, obs[:, keep], options))
+            err = camera_pose_errors(rep.rig, ba.rig)
+            dev_deg.append(err.rotation_deg)
+            dev_units.append(err.center_m)
+        n = len(dev_deg)
+        if n >= 2:
+            variance_deg += (n - 1) / n * np.sum(np.square(dev_deg), axis=0)
+            variance_units += (n - 1) / n * np.sum(np.square(dev_units), axis=0)
+    return np.sqrt(variance_deg), np.sqrt(variance_units)
 
 
 def other_pose_gain(rig: Rig, obs: FloatArray, max_error_px: float = 12.0) -> FloatArray:

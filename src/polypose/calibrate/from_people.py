@@ -25,11 +25,14 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    changed the matching (kept if more observations then agree);
 6. **each camera, checked by the others** — a camera whose observations a PnP pose on the other cameras' joints
    explains better than its own pose (:func:`other_pose_gain`) makes the status ``INCONSISTENT``: the reprojection
-   error alone cannot tell (Shelf frames 300-349: camera 0 126° off at 1.2 px).
+   error alone cannot tell (Shelf frames 300-349: camera 0 126° off at 1.2 px);
+7. **how far each camera could be off** — jackknifes of the last bundle adjustment over time blocks and over joint
+   definitions (:func:`pose_uncertainty`): a σ per camera, and the status ``UNCERTAIN`` when 2σ exceeds 2° or
+   10 cm (a short clip: every 2 s window of Shelf 300-600 was 1.5-3.1° off with a good fit).
 
 This module runs the steps in order; each lives in its own room: 1 in :mod:`polypose.match.tracks` (with the
 pairs' correspondences of step 2), the observations the bundle adjustment uses in :mod:`.observations`, 3 in
-:mod:`.placement`, the metric world of 4 in :mod:`.metric`, 5 and 6 in :mod:`.checks`; the options, the status and
+:mod:`.placement`, the metric world of 4 in :mod:`.metric`, 5, 6 and 7 in :mod:`.checks`; the options, the status and
 the result in :mod:`.types`.
 """
 
@@ -51,7 +54,7 @@ from ..geometry.bundle import BundleAdjustResult, bundle_adjust
 from ..geometry.epipolar import RelativePose, relative_pose
 from ..match.tracking import track_2d
 from ..match.tracks import correspondences, match_tracks, match_tracks_geometric, relabel_consistently
-from .checks import calibration_status, other_pose_gain, rematch_tracks
+from .checks import calibration_status, other_pose_gain, pose_uncertainty, rematch_tracks
 from .metric import metric_world
 from .observations import body_terms, observation_grid, refine_observations, shared_observations
 from .placement import ROBUST, chain_consistency, intrinsics_only, place_cameras, triangulate_placed
@@ -113,6 +116,9 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
             if second.bundle is None or _n_observations(second) <= _n_observations(cal):
                 break
             cal = second
+    if opts.uncertainty:
+        cal = _with_uncertainty(cal, dets, opts)
+        lap("uncertainty")
     return replace(cal, seconds=seconds)
 
 
@@ -164,7 +170,8 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     lap("bundle")
     flip = dets.skeleton.flip_permutation
     for _ in range(opts.refine_rounds):
-        grid = refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px)
+        grid, conf_grid = refine_observations(grid, ba.rig, sub, ba.points_3d, keys, flip, opts.outlier_px,
+                                              conf_grid)
         obs, keys = shared_observations(grid)
         X = triangulate_rig(ba.rig, obs[sub], None, ROBUST).points_3d
         ba = adjust(ba.rig, X, obs[sub], keys)
@@ -180,7 +187,24 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     lap("check")
     status = calibration_status(placed, gain, ba.median_error_px, opts)
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
+                           max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain,
+                           sigma_rotation_deg=np.full(C, np.nan), sigma_center_m=np.full(C, np.nan))
+
+
+def _with_uncertainty(cal: SelfCalibration, dets: Detections2D, opts: SelfCalibrationOptions) -> SelfCalibration:
+    """``cal`` with each camera's σ (:func:`~.checks.pose_uncertainty`) and the status that takes it into account."""
+    if cal.bundle is None:
+        return cal
+    C = len(cal.rig)
+    sub = np.flatnonzero(cal.placed)
+    sigma_deg, sigma_m = np.full(C, np.nan), np.full(C, np.nan)
+    shape = (len(dets.frames), cal.n_people, dets.confidence.shape[-1])
+    sigma_deg[sub], units = pose_uncertainty(cal.bundle, cal.observations[sub], cal.point_keys, shape,
+                                             dets.skeleton.flip_permutation, opts.bundle, opts.uncertainty_blocks)
+    sigma_m[sub] = units * (cal.scale_m if np.isfinite(cal.scale_m) else 1.0)
+    status = calibration_status(cal.placed, cal.other_pose_gain, cal.bundle.median_error_px, opts, sigma_deg,
+                                sigma_m)
+    return replace(cal, status=status, sigma_rotation_deg=sigma_deg, sigma_center_m=sigma_m)
 
 
 def default_intrinsics(names: list[str] | tuple[str, ...], sizes: list[tuple[int, int]], focal_px: float | None = None,

@@ -42,17 +42,20 @@ def shared_observations(grid: FloatArray) -> tuple[FloatArray, NDArray[np.int64]
 
 
 def refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatArray, keys: NDArray[np.int64],
-                         flip: NDArray[np.intp], outlier_px: float) -> FloatArray:
+                         flip: NDArray[np.intp], outlier_px: float, confidence: FloatArray | None = None
+                         ) -> tuple[FloatArray, FloatArray | None]:
     """Left/right exchanges and outliers out of ``grid`` (C, T, P, J, 2).
 
     Judged against the points ``X`` (N, 3) at ``keys`` seen by ``rig`` (the cameras ``cams`` of the grid).
-    Returns the cleaned grid.
+    Returns the cleaned grid and ``confidence`` (C, T, P, J; the detector's scores of the grid's joints, or None)
+    with the same exchanges, so that a joint keeps its own score when its side changes.
     """
     T, P, J = grid.shape[1:4]
     pts = np.full((T * P * J, 3), np.nan)
     pts[keys] = X
     pts = pts.reshape(T, P, J, 3)
     out = grid.copy()
+    scores = confidence.copy() if confidence is not None else None
     lr = flip != np.arange(J)
     for i, c in enumerate(cams):
         cam = rig[i]
@@ -67,12 +70,14 @@ def refine_observations(grid: FloatArray, rig: Rig, cams: list[int], X: FloatArr
         swap = np.where(both, e_flip, 0.0).sum(-1)
         do = (n >= 4) & (swap < 0.5 * keep)
         out[c][do] = out[c][do][:, flip]
+        if scores is not None:
+            scores[c][do] = scores[c][do][:, flip]
         with np.errstate(invalid="ignore"):
             err = np.linalg.norm(proj - out[c], axis=-1)
             limit = max(outlier_px, 3.0 * float(np.nanmedian(err))) if np.isfinite(err).any() else outlier_px
             bad = err > limit
         out[c][bad] = np.nan
-    return out
+    return out, scores
 
 
 def body_terms(keys: NDArray[np.int64], shape: tuple[int, int, int], skeleton: Skeleton, frames: ArrayLike

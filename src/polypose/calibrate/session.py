@@ -83,17 +83,18 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
                          seconds: float | None = None) -> list[str]:
     """What a user must know about ``cal`` before trusting it, one sentence each (empty: nothing to say).
 
-    A poor fit (``POOR_FIT``), no metric scale (no body chain seen), a camera the others put elsewhere
+    A poor fit (``POOR_FIT``), no metric scale (no body chain seen), a camera the clip cannot place within the
+    tolerance (``UNCERTAIN``, σ over ``options.max_sigma_deg`` / ``max_sigma_m``), a camera the others put elsewhere
     (``INCONSISTENT``, :func:`~.checks.other_pose_gain` over ``options.max_other_pose_gain``), and, given the
     ``seconds`` of video it was calibrated from, a clip shorter than :data:`SHORT_CLIP_S` (whatever the status:
-    the fit cannot tell a rig 3° off from the right one there).
+    the σ is an estimate, and a short clip is where it matters).
     """
     opts = options or SelfCalibrationOptions()
     out = []
     if seconds is not None and seconds < SHORT_CLIP_S and cal.bundle is not None:
         out.append(f"calibrated from {seconds:.1f} s of video (under {SHORT_CLIP_S:g} s): calibrations from 2 s "
-                   "clips came out up to 2.2-3.4° and 10-14 cm off with the status OK, 6 s clips within 1.1° and "
-                   f"5.4 cm (bench/RESULTS_calibrate.md) — calibrate from {SHORT_CLIP_S:g} s or more of "
+                   "clips came out 2.2-3.1° and 10-13 cm off (Shelf; their σ says so: UNCERTAIN), 6 s clips within "
+                   f"1.1° and 5.4 cm (bench/RESULTS_calibrate.md) — calibrate from {SHORT_CLIP_S:g} s or more of "
                    "the people walking through the whole capture volume")
     if cal.status == CalibrationStatus.POOR_FIT and cal.bundle is not None:
         errors = ", ".join(f"{e:.1f}" for e in cal.bundle.median_error_px)
@@ -102,6 +103,13 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
     if cal.bundle is not None and not np.isfinite(cal.scale_m):
         out.append("no ankle, knee, hip, shoulder or eye chain was seen: the calibration is not metric (its unit is "
                    "the first camera pair's baseline)")
+    if cal.status == CalibrationStatus.UNCERTAIN:
+        names = ", ".join(f"{cam.name} (σ {d:.1f}°, {m * 100:.0f} cm)" for cam, d, m in
+                          zip(cal.rig, cal.sigma_rotation_deg, cal.sigma_center_m, strict=True)
+                          if d > opts.max_sigma_deg or m > opts.max_sigma_m)
+        out.append(f"the clip says too little to place {names} within {2 * opts.max_sigma_deg:g}° and "
+                   f"{2 * opts.max_sigma_m * 100:g} cm (two standard deviations): calibrate from more frames, with "
+                   "the people walking through the whole capture volume")
     if cal.status == CalibrationStatus.INCONSISTENT:
         names = ", ".join(f"{cam.name} ({g:.1f}x)" for cam, g in zip(cal.rig, cal.other_pose_gain, strict=True)
                           if g > opts.max_other_pose_gain)
@@ -116,7 +124,8 @@ def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> d
 
     ``status``; ``median_reprojection_px`` per placed camera, by name (when the bundle adjustment ran); ``focal_px`` per
     camera; ``cameras``: per camera its ``rotation_error_deg`` and ``center_error_m`` from ``reference`` after one
-    similarity (empty without a reference or with fewer than 3 cameras placed).
+    similarity (empty without a reference or with fewer than 3 cameras placed); ``sigma_rotation_deg`` and
+    ``sigma_center_m`` per camera where estimated (:func:`~.checks.pose_uncertainty`).
     """
     from ..metrics import camera_pose_errors
 
@@ -129,6 +138,11 @@ def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> d
         err = camera_pose_errors(cal.rig, reference.subset(cal.rig.names))
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
                           for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+    if np.isfinite(cal.sigma_rotation_deg).any():
+        doc["sigma_rotation_deg"] = {n: round(float(v), 3) for n, v in zip(cal.rig.names, cal.sigma_rotation_deg,
+                                                                            strict=True) if np.isfinite(v)}
+        doc["sigma_center_m"] = {n: round(float(v), 4) for n, v in zip(cal.rig.names, cal.sigma_center_m,
+                                                                        strict=True) if np.isfinite(v)}
     return doc
 
 

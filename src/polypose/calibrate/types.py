@@ -29,6 +29,7 @@ class CalibrationStatus(IntEnum):
     PARTIAL = 3  # some cameras could not be placed (their poses are the identity, flagged in ``placed``)
     POOR_FIT = 4  # a camera's median reprojection error exceeds ``max_median_error_px``: do not trust the rig
     INCONSISTENT = 5  # the other cameras' joints put a camera elsewhere (``other_pose_gain``): do not trust the rig
+    UNCERTAIN = 6  # a camera could be off by more than the tolerance (``pose_uncertainty``): the clip says too little
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,16 @@ class SelfCalibrationOptions:
         A camera whose median reprojection error after the bundle adjustment exceeds this makes the status
         ``POOR_FIT``. Measured: good calibrations 1.1-2.0 px (Shelf), 2.8-6.3 px (the Pose2Sim demos); the second
         half of Demo_SinglePerson alone (50 frames) converges to a wrong rig (110-124° off) at 12-34 px.
+    uncertainty : bool
+        Estimate how far each camera could be off (:func:`~.checks.pose_uncertainty`: jackknifes of the last
+        bundle adjustment over time blocks and over joint definitions; ~25 more adjustments, started from the
+        solution).
+    max_sigma_deg, max_sigma_m : float
+        A camera whose rotation σ (degrees) or centre σ (metres; units of the rig when not metric) exceeds these
+        makes the status ``UNCERTAIN``: by default 2σ beyond 2° or 10 cm, the tolerance a reconstruction as good as
+        with the true rig needs (Shelf: 150-frame windows 0.6-1.1° and 2-5 cm off gave the true rig's PCP).
+    uncertainty_blocks : int
+        Time blocks of the jackknife over frames.
 
     The bundle adjustments' optional body terms are ``bundle.bone_weight_px_per_m`` (a person's bone keeps one
     length over the video) and ``bundle.smooth_weight_px_per_m`` (a joint's acceleration between consecutive
@@ -109,12 +120,17 @@ class SelfCalibrationOptions:
     max_other_pose_gain: float = 1.2
     relabel: bool = True
     rematch: bool = True
+    uncertainty: bool = True
+    max_sigma_deg: float = 1.0
+    max_sigma_m: float = 0.05
+    uncertainty_blocks: int = 10
 
     def __post_init__(self) -> None:
         check_options(self, fractions=("min_confidence",),
                       positive=("person_height_m", "max_error_px", "match_error_px", "outlier_px", "max_chain_deg",
-                                "max_median_error_px", "max_other_pose_gain"),
-                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "n_people": 1})
+                                "max_median_error_px", "max_other_pose_gain", "max_sigma_deg", "max_sigma_m"),
+                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "n_people": 1,
+                                "uncertainty_blocks": 2})
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +171,9 @@ class SelfCalibration:
         stages of the calibration redone add to the first's).
     other_pose_gain : (C,)
         Per camera, :func:`other_pose_gain` of the final rig (NaN: not placed, or too few shared joints).
+    sigma_rotation_deg, sigma_center_m : (C,)
+        Per camera, how far it could be off (:func:`~.checks.pose_uncertainty`: one standard deviation, degrees
+        and metres — units of the rig when not metric; NaN: not placed, not estimated, or fewer than 3 cameras).
     """
 
     rig: Rig
@@ -171,3 +190,5 @@ class SelfCalibration:
     chain_deg: dict[tuple[int, int], float] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     other_pose_gain: FloatArray = field(default_factory=lambda: np.zeros(0))
+    sigma_rotation_deg: FloatArray = field(default_factory=lambda: np.zeros(0))
+    sigma_center_m: FloatArray = field(default_factory=lambda: np.zeros(0))

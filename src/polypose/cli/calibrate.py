@@ -90,9 +90,16 @@ def calibrate(
     console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
     if refine:
         console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
-    for name, e in doc["cameras"].items():
-        console.print(f"  {name}: {e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
-                      f"{session.calibration.name if session.calibration else ''} (after one similarity)")
+    sigma_deg, sigma_m = doc.get("sigma_rotation_deg", {}), doc.get("sigma_center_m", {})
+    for name in cal.rig.names:
+        said = [f"could be off by {sigma_deg[name]:.2f}° and {sigma_m[name] * 100:.1f} cm (σ)"] if name in sigma_deg \
+            else []
+        if name in doc["cameras"]:
+            e = doc["cameras"][name]
+            said.append(f"{e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
+                        f"{session.calibration.name if session.calibration else ''} (after one similarity)")
+        if said:
+            console.print(f"  {name}: " + "; ".join(said))
 
 
 def lenses_from_board(session: Any, spec: str, folder: Path | None, out: Path) -> tuple[Any, dict[str, Any]]:

@@ -189,7 +189,8 @@ def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tup
                                  ) -> tuple[Rig, str, dict[str, dict[str, float]]]:
     """The Shelf cameras calibrated from the people in detection ``frames`` (half-open).
 
-    Intrinsics from ``reference``; returns the rig, its status's name and each camera's error against ``reference``.
+    Intrinsics from ``reference``; returns the rig, its status's name and each camera's error against ``reference``
+    with its σ (``sigma_rotation_deg``, ``sigma_center_m``).
     """
     from ..calibrate.from_people import SelfCalibrationOptions, calibrate_from_people
     from ..calibrate.session import calibration_summary
@@ -202,7 +203,11 @@ def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tup
         raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
                                 f"choose frames inside {dets.frames[0]}-{dets.frames[-1]}")
     cal = calibrate_from_people(dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
-    return cal.rig, cal.status.name, calibration_summary(cal, reference)["cameras"]
+    doc = calibration_summary(cal, reference)
+    cameras = {name: {**e, "sigma_rotation_deg": doc.get("sigma_rotation_deg", {}).get(name, float("nan")),
+                      "sigma_center_m": doc.get("sigma_center_m", {}).get(name, float("nan"))}
+               for name, e in doc["cameras"].items()}
+    return cal.rig, cal.status.name, cameras
 
 
 def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, frames: tuple[int, int] = (300, 450),
@@ -218,8 +223,9 @@ def evaluate_shelf(data_dir: str | Path, gt_file: str | Path | None = None, fram
     calibration : another calibration of the same 5 cameras (default ``shelf/calibration_metres.json``), or
         ``"auto"``: extrinsics calibrated from the people (intrinsics from the default file); the reconstruction
         is then brought into the ground truth's frame by one similarity for the whole sequence (from the camera
-        centres), ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m``, and
-        ``calibration_status`` the calibration's status name (``OK``, ``INCONSISTENT``, ...)
+        centres), ``cameras`` gives each camera's ``rotation_error_deg`` and ``center_error_m`` and how far it
+        could be off (``sigma_rotation_deg``, ``sigma_center_m``), and ``calibration_status`` the calibration's
+        status name (``OK``, ``UNCERTAIN``, ``INCONSISTENT``, ...)
     calibration_frames : with ``"auto"``, the half-open range of detection frames the cameras are calibrated from
         (default: ``frames``; the detections cover 300-600, the ground truth is only needed for scoring)
 

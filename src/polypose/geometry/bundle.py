@@ -328,6 +328,20 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
                      str(res.message))
 
 
+def robust_weights(result: BundleAdjustResult, observations: ArrayLike, options: BundleAdjustOptions | None = None
+                   ) -> FloatArray:
+    """(C, N) the robust loss's weights of ``observations`` at a solution (0 where unobserved).
+
+    The bundle adjustment of a subset of the observations with these weights and ``loss="linear"`` is the last
+    reweighted round of the robust adjustment: one solve, for resampling a solution (a jackknife) from where it is.
+    """
+    opts = options or BundleAdjustOptions()
+    obs = check_shape("observations", observations, (len(result.rig), result.points_3d.shape[0], 2))
+    with np.errstate(invalid="ignore"):
+        r = np.linalg.norm(result.rig.project(result.points_3d) - obs, axis=-1)
+    return np.where(np.isfinite(r), _robust_weight(np.nan_to_num(r), opts), 0.0)
+
+
 def _weighted(f: Callable[[FloatArray], FloatArray], w: FloatArray) -> Callable[[FloatArray], FloatArray]:
     return lambda x: f(x) * w
 
@@ -358,4 +372,4 @@ def _robust(r: FloatArray, opts: BundleAdjustOptions) -> FloatArray:
     return opts.f_scale_px**2 * rho
 
 
-__all__ = ["BundleAdjustOptions", "BundleAdjustResult", "bundle_adjust"]
+__all__ = ["BundleAdjustOptions", "BundleAdjustResult", "bundle_adjust", "robust_weights"]

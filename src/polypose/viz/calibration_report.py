@@ -143,6 +143,9 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
                f"{cam.K[0, 0]:.0f}"]
         gain = cal.other_pose_gain[c] if c < len(cal.other_pose_gain) else np.nan
         row.append(f"{gain:.2f}" if np.isfinite(gain) else "-")
+        s_deg = cal.sigma_rotation_deg[c] if c < len(cal.sigma_rotation_deg) else np.nan
+        s_m = cal.sigma_center_m[c] if c < len(cal.sigma_center_m) else np.nan
+        row += [f"{s_deg:.2f}" if np.isfinite(s_deg) else "-", f"{s_m * 100:.1f}" if np.isfinite(s_m) else "-"]
         if err is not None:
             row += [f"{err.rotation_deg[c]:.2f}", f"{err.center_m[c] * 100:.1f}"]
         rows.append(row)
@@ -217,7 +220,7 @@ def write_calibration_report(cal: SelfCalibration, dets: Detections2D, path: str
                else "; scale unknown (no ankle-to-eye chain seen): units are the first camera pair's baseline")
             + ("; seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in cal.seconds.items()) if cal.seconds else ""))
     cam_head = ["camera", "placed", "points seen", "median error px", "90% error px", "focal px",
-                "other cameras' pose gain"]
+                "other cameras' pose gain", "could be off: σ rotation °", "σ centre cm"]
     if reference is not None and cal.placed.sum() >= 3:
         cam_head += ["rotation error °", "centre error cm"]
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
@@ -228,7 +231,9 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}}</style></head><
 <h2>Cameras</h2>{_table(cam_head, camera_rows(cal, reference))}
 <p>Other cameras' pose gain: how many times more of the camera's observations a pose found on the joints the other
 cameras triangulate explains than its own pose; over {MAX_GAIN:g} the camera disagrees with the others (status
-INCONSISTENT). Errors against the reference are after one similarity alignment of the whole rig (camera centres).</p>
+INCONSISTENT). σ: how far the camera could be off, one standard deviation (jackknifes of the bundle adjustment over
+time blocks and over joint definitions); 2σ beyond 2° or 10 cm makes the status UNCERTAIN (by default). Errors
+against the reference are after one similarity alignment of the whole rig (camera centres).</p>
 <h2>Layout</h2>{parts[0]}
 <h2>Reprojection error after bundle adjustment</h2>{parts[1]}
 <h2>Camera pairs (essential matrix from the matched joints)</h2>
