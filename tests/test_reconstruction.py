@@ -317,12 +317,15 @@ def test_shelf_calibrated_from_frames_375_to_449(data_dir):
 
 def test_shelf_calibrated_from_frames_400_to_449(data_dir):
     """50 frames: PnP's SQPnP raised on a degenerate sample (now EPnP takes over), and the pair with the most
-    inliers (cameras 2-3, 20° off) could not place cameras 1 and 4; the next pair places all five."""
+    inliers (cameras 2-3, 20° off) could not place cameras 1 and 4; the next pair places all five. Camera 1 comes
+    out 2.2° off: 2 s say too little, and the status says so (UNCERTAIN, never OK with a camera over 2° or 10 cm)."""
     from polypose.datasets.shelf import evaluate_shelf
 
     result = evaluate_shelf(data_dir, calibration="auto", calibration_frames=(400, 450))
     print(json.dumps(result))
-    assert result["calibration_status"] == "OK"
+    assert result["calibration_status"] in ("OK", "UNCERTAIN")  # every camera placed, none contradicted
+    off = [n for n, c in result["cameras"].items() if c["rotation_error_deg"] > 2.0 or c["center_error_m"] > 0.10]
+    assert not (off and result["calibration_status"] == "OK"), off
     _within(result, REGRESSION_BOUND_SHELF_400_450)
 
 
