@@ -1,4 +1,4 @@
-"""Checks of a self-calibrated rig (steps 5-6 of :mod:`polypose.calibrate.from_people`).
+"""Checks of a self-calibrated rig (steps 5-7 of :mod:`polypose.calibrate.from_people`).
 
 Who is who against the cameras found (:func:`rematch_tracks`), each camera against a PnP pose on the other
 cameras' joints (:func:`other_pose_gain`), how far each camera could be off (:func:`pose_uncertainty`), and the
@@ -65,7 +65,7 @@ def pose_uncertainty(ba: BundleAdjustResult, obs: FloatArray, keys: NDArray[np.i
     its cameras are compared with the solution's after one similarity of the camera centres, and
     σ² = (n - 1) / n Σ (replicate - solution)² over the n replicates of a jackknife. Measured on Shelf (OpenPose
     joints over 0.8, bench/RESULTS_calibrate.md): the time jackknife alone 0.2-0.7° where 50-frame windows were
-    1.5-3.1° off the file's rig; both together 1.3-7.5° on those windows, 0.4-0.8° on 150-frame windows 0.9-1.1°
+    1.5-3.1° off the file's rig; both together 1.3-7.5° on those windows, 0.4-0.8° on 150-frame windows 0.85-1.06°
     off.
 
     ``obs`` (C, N, 2) and ``keys`` (N,) are the adjustment's observations and their flat (frame, person, joint)

@@ -104,7 +104,7 @@ def calibration_warnings(cal: SelfCalibration, options: SelfCalibrationOptions |
         out.append("no ankle, knee, hip, shoulder or eye chain was seen: the calibration is not metric (its unit is "
                    "the first camera pair's baseline)")
     if cal.status == CalibrationStatus.UNCERTAIN:
-        names = ", ".join(f"{cam.name} (σ {d:.1f}°, {m * 100:.0f} cm)" for cam, d, m in
+        names = ", ".join(f"{cam.name} (σ {d:.1f}°, {m * 100:.1f} cm)" for cam, d, m in
                           zip(cal.rig, cal.sigma_rotation_deg, cal.sigma_center_m, strict=True)
                           if d > opts.max_sigma_deg or m > opts.max_sigma_m)
         out.append(f"the clip says too little to place {names} within {2 * opts.max_sigma_deg:g}° and "
