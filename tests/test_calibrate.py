@@ -250,6 +250,7 @@ def test_one_camera_or_no_appearance_fail_clearly(rng, tmp_path):
                        dets.track_id[:1], dets.appearance[:1])
     cal = calibrate_from_people(one, intrinsics_only(rig))
     assert cal.status == CalibrationStatus.NO_MATCHES and not cal.placed.any()
+    assert cal.sigma_rotation_deg.shape == (1,) and np.isnan(cal.sigma_rotation_deg).all()  # σ: not estimated
     page = write_calibration_report(cal, one, tmp_path / "r.html", rig).read_text()  # a report says so too
     assert "status NO_MATCHES: 0 of 1 cameras placed" in page and "<td>NO</td>" in page
     bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)

@@ -61,12 +61,12 @@ def pose_uncertainty(ba: BundleAdjustResult, obs: FloatArray, keys: NDArray[np.i
     Each replicate is the bundle adjustment of the remaining observations started from the solution: a weighted
     least-squares solve with the robust loss's weights there (:func:`~polypose.geometry.bundle.robust_weights`),
     then as many reweighted rounds as the adjustment has (``options.irls_rounds``: which joints the loss
-    discounts is part of what a replicate varies — a single solve at the solution's weights gave σ 30-40% smaller);
+    discounts is part of what a replicate varies — a single solve at the solution's weights gave σ 23-33% smaller);
     its cameras are compared with the solution's after one similarity of the camera centres, and
     σ² = (n - 1) / n Σ (replicate - solution)² over the n replicates of a jackknife. Measured on Shelf (OpenPose
-    joints over 0.8, bench/RESULTS_calibrate.md): the time jackknife alone 0.2-0.7° where 50-frame windows were
-    1.5-3.1° off the file's rig; both together 1.3-7.5° on those windows, 0.4-0.8° on 150-frame windows 0.85-1.06°
-    off.
+    joints over 0.8, bench/RESULTS_calibrate.md): on the five 50-frame windows that fit, 2.2-3.1° off the file's rig,
+    the time jackknife alone gave a largest σ of 0.54-1.79° (three windows under 1°), the joints' 1.20-7.31°, both
+    together 1.31-7.52°; on the 150-frame windows, 0.85-1.06° off, 0.27-0.59°, 0.34-0.64° and 0.38-0.77°.
 
     ``obs`` (C, N, 2) and ``keys`` (N,) are the adjustment's observations and their flat (frame, person, joint)
     indices into ``shape`` (T, P, J); ``flip`` the skeleton's left/right permutation. NaN with fewer than three

@@ -28,7 +28,7 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    error alone cannot tell (Shelf frames 300-349: camera 0 126° off at 1.2 px);
 7. **how far each camera could be off** — jackknifes of the last bundle adjustment over time blocks and over joint
    definitions (:func:`pose_uncertainty`): a σ per camera, and the status ``UNCERTAIN`` when 2σ exceeds 2° or
-   10 cm (a short clip: every 2 s window of Shelf 300-600 was 1.5-3.1° off with a good fit).
+   10 cm (a short clip: the five 2 s windows of Shelf 300-600 that fit well were 2.2-3.1° off).
 
 This module runs the steps in order; each lives in its own room: 1 in :mod:`polypose.match.tracks` (with the
 pairs' correspondences of step 2), the observations the bundle adjustment uses in :mod:`.observations`, 3 in
@@ -116,8 +116,8 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
             if second.bundle is None or _n_observations(second) <= _n_observations(cal):
                 break
             cal = second
+    cal = _with_uncertainty(cal, dets, opts)
     if opts.uncertainty:
-        cal = _with_uncertainty(cal, dets, opts)
         lap("uncertainty")
     return replace(cal, seconds=seconds)
 
@@ -187,17 +187,19 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     lap("check")
     status = calibration_status(placed, gain, ba.median_error_px, opts)
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
-                           max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain,
-                           sigma_rotation_deg=np.full(C, np.nan), sigma_center_m=np.full(C, np.nan))
+                           max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
 
 
 def _with_uncertainty(cal: SelfCalibration, dets: Detections2D, opts: SelfCalibrationOptions) -> SelfCalibration:
-    """``cal`` with each camera's σ (:func:`~.checks.pose_uncertainty`) and the status that takes it into account."""
-    if cal.bundle is None:
-        return cal
+    """``cal`` with each camera's σ (:func:`~.checks.pose_uncertainty`) and the status that takes it into account.
+
+    NaN per camera where not estimated (``options.uncertainty`` off, nothing adjusted, a camera not placed).
+    """
     C = len(cal.rig)
-    sub = np.flatnonzero(cal.placed)
     sigma_deg, sigma_m = np.full(C, np.nan), np.full(C, np.nan)
+    if cal.bundle is None or not opts.uncertainty:
+        return replace(cal, sigma_rotation_deg=sigma_deg, sigma_center_m=sigma_m)
+    sub = np.flatnonzero(cal.placed)
     shape = (len(dets.frames), cal.n_people, dets.confidence.shape[-1])
     sigma_deg[sub], units = pose_uncertainty(cal.bundle, cal.observations[sub], cal.point_keys, shape,
                                              dets.skeleton.flip_permutation, opts.bundle, opts.uncertainty_blocks)

@@ -93,8 +93,8 @@ class SelfCalibrationOptions:
         solution).
     max_sigma_deg, max_sigma_m : float
         A camera whose rotation σ (degrees) or centre σ (metres; units of the rig when not metric) exceeds these
-        makes the status ``UNCERTAIN``: by default 2σ beyond 2° or 10 cm, the tolerance a reconstruction as good as
-        with the true rig needs (Shelf: 150-frame windows 0.6-1.1° and 2-5 cm off gave the true rig's PCP).
+        makes the status ``UNCERTAIN``: by default 2σ beyond 2° or 10 cm, issue 26's tolerance (Shelf 300-449,
+        1.06° and 4.4 cm off at worst, reconstructs at PCP 98.17 against 98.53 with the file's rig).
     uncertainty_blocks : int
         Time blocks of the jackknife over frames.
 

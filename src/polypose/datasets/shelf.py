@@ -203,10 +203,10 @@ def _calibrate_from_shelf_people(dets: Detections2D, reference: Rig, frames: tup
         raise MissingInputError(f"no detections in calibration frames {a}-{b - 1}", root / "detections",
                                 f"choose frames inside {dets.frames[0]}-{dets.frames[-1]}")
     cal = calibrate_from_people(dets.select_frames(use), reference, SelfCalibrationOptions(min_confidence=0.8))
-    doc = calibration_summary(cal, reference)
-    cameras = {name: {**e, "sigma_rotation_deg": doc.get("sigma_rotation_deg", {}).get(name, float("nan")),
-                      "sigma_center_m": doc.get("sigma_center_m", {}).get(name, float("nan"))}
-               for name, e in doc["cameras"].items()}
+    sigma = dict(zip(cal.rig.names, zip(cal.sigma_rotation_deg, cal.sigma_center_m, strict=True), strict=True))
+    cameras = {name: {**e, "sigma_rotation_deg": round(float(sigma[name][0]), 3),
+                      "sigma_center_m": round(float(sigma[name][1]), 4)}
+               for name, e in calibration_summary(cal, reference)["cameras"].items()}
     return cal.rig, cal.status.name, cameras
 
 
