@@ -171,3 +171,39 @@ def test_smoothness_term_smooths_a_trajectory(rng):
 
     # the scale is held (shrinking the scene would shrink every acceleration at no reprojection cost)
     assert abs(spread(smooth.rig) / spread(rig) - 1) < 1e-3
+
+
+def test_bundle_jacobian_is_the_derivative_of_its_residuals(rng):
+    """The analytic Jacobian against central differences of the residuals: lens distortion, skew, focal scales
+    (free and held cameras), bone and smoothness terms and the rig-spread gauge, with per-row weights."""
+    from polypose.camera import Camera, look_at
+    from polypose.geometry.bundle import _Problem
+
+    cams = []
+    for i in range(4):
+        centre = np.array([3 * np.cos(i), 3 * np.sin(i), 1.5])
+        R = look_at(centre, np.zeros(3))
+        K = np.array([[800.0, 0.5, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
+        dist = np.array([-0.2, 0.05, 0.001, -0.002, 0.01]) if i % 2 else np.zeros(5)
+        cams.append(Camera(f"c{i}", K, dist, R, -R @ centre, (640, 480)))
+    rig = Rig(tuple(cams))
+    X = rng.normal(size=(30, 3)) * 0.5
+    obs = rig.project(X) + rng.normal(size=(4, 30, 2))
+    obs[0, :5] = np.nan
+    bones, groups, smooth = np.array([[0, 1], [2, 3], [4, 5]]), np.array([0, 0, 1]), np.array([[6, 7, 8], [9, 10, 11]])
+    for refine in (False, True):
+        for fix in (True, False):
+            opts = BundleAdjustOptions(refine_focal=refine, fix_first_camera=fix, bone_weight_px_per_m=300.0,
+                                       smooth_weight_px_per_m=100.0)
+            pb = _Problem(rig, X + 0.01, obs, opts, bones, groups, smooth)
+            pb.lengths[:] = [0.5, 0.7]
+            x = pb.pack() + rng.normal(size=len(pb.pack())) * 1e-2
+            w = rng.uniform(0.5, 1.5, size=len(pb.residuals(x)))
+            J = pb.jacobian(x, w).toarray()
+            numeric = np.zeros_like(J)
+            for k in range(len(x)):
+                step = np.zeros(len(x))
+                step[k] = 1e-6
+                numeric[:, k] = (pb.residuals(x + step) - pb.residuals(x - step)) * w / 2e-6
+            assert pb.gauge and J.shape == numeric.shape
+            assert np.abs(J - numeric).max() < 1e-6 * np.abs(numeric).max(), (refine, fix)

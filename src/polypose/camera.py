@@ -50,6 +50,26 @@ def distort_normalized(xy: ArrayLike, dist: ArrayLike) -> FloatArray:
     return np.stack([xd, yd], axis=-1)
 
 
+def distortion_jacobian(xy: ArrayLike, dist: ArrayLike) -> FloatArray:
+    """(..., 2, 2) the derivatives of :func:`distort_normalized` at ``xy`` (..., 2): d(xd, yd) / d(x, y)."""
+    xy = check_shape("xy", xy, ("...", 2))
+    j_xx, j_xy, j_yy = _distortion_jacobian(xy[..., 0], xy[..., 1], tuple(check_shape("dist", dist, (5,))))
+    return np.stack([np.stack([j_xx, j_xy], -1), np.stack([j_xy, j_yy], -1)], -2)
+
+
+def _distortion_jacobian(x: FloatArray, y: FloatArray, dist: tuple[float, ...]
+                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The derivatives d xd/dx, d xd/dy (= d yd/dx: symmetric) and d yd/dy of OpenCV's 5-parameter model."""
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+    j_xx = radial + 2.0 * g * x * x + 2.0 * p1 * y + 6.0 * p2 * x
+    j_xy = 2.0 * g * x * y + 2.0 * p1 * x + 2.0 * p2 * y
+    j_yy = radial + 2.0 * g * y * y + 6.0 * p1 * y + 2.0 * p2 * x
+    return j_xx, j_xy, j_yy
+
+
 def undistort_normalized(xy_distorted: ArrayLike, dist: ArrayLike) -> FloatArray:
     """Invert :func:`distort_normalized` by Newton's method (analytic 2x2 Jacobian).
 
@@ -75,12 +95,9 @@ def undistort_normalized(xy_distorted: ArrayLike, dist: ArrayLike) -> FloatArray
     for _ in range(_UNDISTORT_ITERATIONS):
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        g = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
         fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - target[..., 0]
         fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - target[..., 1]
-        j_xx = radial + 2.0 * g * x * x + 2.0 * p1 * y + 6.0 * p2 * x
-        j_xy = 2.0 * g * x * y + 2.0 * p1 * x + 2.0 * p2 * y
-        j_yy = radial + 2.0 * g * y * y + 6.0 * p1 * y + 2.0 * p2 * x
+        j_xx, j_xy, j_yy = _distortion_jacobian(x, y, (k1, k2, p1, p2, k3))
         det = j_xx * j_yy - j_xy * j_xy
         with np.errstate(divide="ignore", invalid="ignore"):
             dx = (j_yy * fx - j_xy * fy) / det

@@ -2,9 +2,10 @@
 
 Minimises the robust (Huber by default) reprojection error in pixels over every observation (the per-joint
 visibility of the uncalibrated paper's Eq. 6 is the observation mask), with ``scipy.optimize.least_squares``
-(trust-region reflective; plain least squares first, then the robust loss by reweighting) and the Jacobian's
-sparsity given, so finite differences need ~6 evaluations per camera plus 3 for all points together
-(RESEARCH.md §2: ~1 s on a 5-camera, 47k-observation problem where aniposelib takes 11-16 s). The gauge: the
+(trust-region reflective; plain least squares first, then the robust loss by reweighting) and an analytic sparse
+Jacobian (RESEARCH.md §2: ~1 s on a 5-camera, 47k-observation problem where aniposelib takes 11-16 s, with the
+Jacobian's sparsity given to finite differences, which cost ~6 residual evaluations per camera; analytic, about
+two whatever the number of cameras). The gauge: the
 first camera's pose is held fixed; the overall scale stays free (callers fix it afterwards from a metric prior),
 except with the optional body terms (bone lengths, temporal smoothness), which would shrink the scene: then the
 rig's spread is held at the start's.
@@ -17,12 +18,12 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
-from ..camera import Rig, distort_normalized
+from ..camera import Rig, distort_normalized, distortion_jacobian
 from ..conventions import FloatArray, check_shape
 from ..options import check_options
 
@@ -113,7 +114,7 @@ class _Problem:
 
     The layout of the parameter vector (the free cameras' rotation vectors, translations and log focal scales, the
     held cameras' focal scales, then the points), the reprojection, bone and smoothness residuals, the gauge
-    term, and the Jacobian's sparsity.
+    term, and their Jacobian.
     """
 
     def __init__(self, rig: Rig, X0: FloatArray, obs: FloatArray, opts: BundleAdjustOptions,
@@ -224,29 +225,110 @@ class _Problem:
                 out[sel] = _project(r, t, cam.K, cam.dist, s, X[self.pt_local[sel]]) - self.obs[c, self.pt_idx[sel]]
         return out.ravel()
 
-    def sparsity(self) -> lil_matrix:
-        n_obs, B, S, n_cam, per_cam = len(self.cam_idx), self.B, self.S, self.n_cam, self.per_cam
-        sparsity = lil_matrix((2 * n_obs + len(B) + 3 * len(S) + self.gauge, n_cam + 3 * self.N), dtype=np.int8)
+    def jacobian(self, x: FloatArray, w: FloatArray) -> csr_matrix:
+        """The Jacobian of ``residuals * w`` at ``x``, analytic and sparse.
+
+        An observation's pixel depends on its camera (rotation vector ω, translation t, log focal scale) and its
+        point X: with Xc = R(ω) X + t, dpx/dXc from the pinhole, the lens distortion's 2x2 Jacobian and K;
+        d(RX)/dω = -[RX]x J_l(ω) (J_l: SO(3)'s left Jacobian). The rig-spread gauge row, a function of the cameras
+        only, is differenced numerically. Finite differences cost ~6 residual evaluations per camera and 3 for
+        the points; this costs about two (a 31-camera dome: ~190 evaluations per Jacobian otherwise).
+        """
+        params, X = self.unpack(x)
+        n_obs, per_cam, n_free = len(self.cam_idx), self.per_cam, len(self.free)
+        rot = np.stack([Rotation.from_rotvec(r).as_matrix() for r, _, _ in params])
+        trans = np.stack([np.asarray(t, float) for _, t, _ in params])
+        scale = np.array([s for _, _, s in params])
+        ci, pts = self.cam_idx, X[self.pt_local]
+        Rw = np.einsum("nij,nj->ni", rot[ci], pts)  # R X
+        Xc = Rw + trans[ci]
+        z = Xc[:, 2]
+        xy = Xc[:, :2] / z[:, None]
+        d_proj = np.zeros((n_obs, 2, 3))
+        d_proj[:, 0, 0] = d_proj[:, 1, 1] = 1.0 / z
+        d_proj[:, :, 2] = -xy / z[:, None]
+        d_lens = np.broadcast_to(np.eye(2), (n_obs, 2, 2)).copy()
+        xd = xy.copy()
+        for c in range(self.C):
+            cam = self.rig[c]
+            sel = ci == c
+            if np.any(cam.dist) and sel.any():
+                d_lens[sel] = distortion_jacobian(xy[sel], cam.dist)
+                xd[sel] = distort_normalized(xy[sel], cam.dist)
+        K = np.stack([cam.K for cam in self.rig])[ci]
+        s = scale[ci]
+        d_pix = np.zeros((n_obs, 2, 2))
+        d_pix[:, 0, 0], d_pix[:, 0, 1], d_pix[:, 1, 1] = s * K[:, 0, 0], K[:, 0, 1], s * K[:, 1, 1]
+        A = d_pix @ d_lens @ d_proj  # (n, 2, 3): dpx / dXc
+        rows2 = np.stack([2 * np.arange(n_obs), 2 * np.arange(n_obs) + 1], -1)  # (n, 2)
+        blocks_r, blocks_c, blocks_v = [], [], []
+
+        def put(cols: NDArray[np.int64], vals: FloatArray, sel: NDArray[np.bool_] | slice = slice(None)) -> None:
+            """Put ``vals`` (m, 2, k) at the rows of the observations ``sel`` and the columns ``cols`` (m, k)."""
+            r = np.broadcast_to(rows2[sel][:, :, None], vals.shape)
+            c = np.broadcast_to(cols[:, None, :], vals.shape)
+            blocks_r.append(r.ravel())
+            blocks_c.append(c.ravel())
+            blocks_v.append(vals.ravel())
+
+        put(self.n_cam + 3 * self.pt_local[:, None] + np.arange(3), A @ rot[ci])
+        jl = np.stack([_left_jacobian(r) for r, _, _ in params])
+        d_rot = -A @ _skew(Rw) @ jl[ci]
+        refine = self.opts.refine_focal
+        log_s = np.log(np.maximum(s, 1e-300))
+        d_logs = (xd * np.stack([s * K[:, 0, 0], s * K[:, 1, 1]], -1)) * (np.abs(log_s) < 5)[:, None]
+        for c in range(self.C):
+            sel = ci == c
+            if not sel.any():
+                continue
+            if c in self.slot:
+                base = self.slot[c] * per_cam
+                cols = np.broadcast_to(base + np.arange(6), (int(sel.sum()), 6))
+                put(cols, np.concatenate([d_rot[sel], A[sel]], -1), sel)
+                if refine:
+                    put(np.full((int(sel.sum()), 1), base + 6), d_logs[sel][:, :, None], sel)
+            elif c in self.held:
+                put(np.full((int(sel.sum()), 1), n_free * per_cam + self.held[c]), d_logs[sel][:, :, None], sel)
+        r_all, c_all, v_all = (np.concatenate(b) for b in (blocks_r, blocks_c, blocks_v))
+        v_all = v_all * w[r_all]
+        n_rows = 2 * n_obs
+        extra_r, extra_c, extra_v = [], [], []
+        if len(self.B):
+            wb = self.opts.bone_weight_px_per_m
+            diff = X[self.B[:, 0]] - X[self.B[:, 1]]
+            unit = diff / np.maximum(np.linalg.norm(diff, axis=-1, keepdims=True), 1e-12)
+            rows = n_rows + np.arange(len(self.B))
+            for end, sign in ((0, 1.0), (1, -1.0)):
+                extra_r.append(np.repeat(rows, 3))
+                extra_c.append((self.n_cam + 3 * self.B[:, end][:, None] + np.arange(3)).ravel())
+                extra_v.append((sign * wb * unit).ravel())
+            n_rows += len(self.B)
+        if len(self.S):
+            ws = self.opts.smooth_weight_px_per_m
+            rows = n_rows + 3 * np.arange(len(self.S))[:, None] + np.arange(3)  # (M, 3): x, y, z rows
+            for end, coeff in ((0, 1.0), (1, -2.0), (2, 1.0)):
+                extra_r.append(rows.ravel())
+                extra_c.append((self.n_cam + 3 * self.S[:, end][:, None] + np.arange(3)).ravel())
+                extra_v.append(np.full(rows.size, coeff * ws))
+            n_rows += 3 * len(self.S)
         if self.gauge:
-            sparsity[-1, :n_cam] = 1
-        rows = np.arange(n_obs)
-        for k in range(per_cam):
-            for c in self.free:
-                sel = rows[self.cam_idx == c]
-                sparsity[2 * sel, self.slot[c] * per_cam + k] = 1
-                sparsity[2 * sel + 1, self.slot[c] * per_cam + k] = 1
-        for c, i in self.held.items():
-            sel = rows[self.cam_idx == c]
-            sparsity[2 * sel, len(self.free) * per_cam + i] = 1
-            sparsity[2 * sel + 1, len(self.free) * per_cam + i] = 1
-        for k in range(3):
-            sparsity[2 * rows, n_cam + 3 * self.pt_local + k] = 1
-            sparsity[2 * rows + 1, n_cam + 3 * self.pt_local + k] = 1
-            for end in (0, 1):
-                sparsity[2 * n_obs + np.arange(len(B)), n_cam + 3 * B[:, end] + k] = 1
-            for end in (0, 1, 2):  # the x, y, z rows of a triple's second difference: only that coordinate
-                sparsity[2 * n_obs + len(B) + 3 * np.arange(len(S)) + k, n_cam + 3 * S[:, end] + k] = 1
-        return sparsity
+            cams = x[:n_free * per_cam]
+            f0 = self.spread(self.unpack(x)[0])
+            for k in range(n_free * per_cam):
+                h = 1e-7 * max(1.0, abs(cams[k]))
+                xk = x.copy()
+                xk[k] += h
+                extra_r.append(np.array([n_rows]))
+                extra_c.append(np.array([k]))
+                extra_v.append(np.array([self.gauge_weight / self.spread0 * (self.spread(self.unpack(xk)[0]) - f0)
+                                         / h]))
+            n_rows += 1
+        if extra_r:
+            er = np.concatenate(extra_r)
+            r_all = np.concatenate([r_all, er])
+            c_all = np.concatenate([c_all, np.concatenate(extra_c)])
+            v_all = np.concatenate([v_all, np.concatenate(extra_v) * w[er]])
+        return csr_matrix((v_all, (r_all, c_all)), shape=(n_rows, self.n_cam + 3 * self.N))
 
     def result(self, x: FloatArray, reprojection: FloatArray, initial: float, cost: float, nfev: int, success: bool,
                message: str) -> BundleAdjustResult:
@@ -266,6 +348,25 @@ class _Problem:
         med = np.array([np.median(err[self.cam_idx == c]) if (self.cam_idx == c).any() else np.nan
                         for c in range(self.C)])
         return BundleAdjustResult(Rig(tuple(cams)), out_pts, initial, cost, nfev, med, success, message)
+
+
+def _skew(v: FloatArray) -> FloatArray:
+    """(..., 3, 3) the cross-product matrices [v]x of v (..., 3)."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def _left_jacobian(rvec: FloatArray) -> FloatArray:
+    """SO(3)'s left Jacobian J_l(ω): exp(ω + δ) ≈ exp(J_l(ω) δ) exp(ω) (series below 1e-4 rad)."""
+    theta = float(np.linalg.norm(rvec))
+    W = _skew(np.asarray(rvec, float))
+    if theta < 1e-4:
+        a, b = 0.5 - theta**2 / 24, 1 / 6 - theta**2 / 120
+    else:
+        a, b = (1 - np.cos(theta)) / theta**2, (theta - np.sin(theta)) / theta**3
+    return np.eye(3) + a * W + b * (W @ W)
 
 
 def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, options: BundleAdjustOptions | None = None,
@@ -293,7 +394,6 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
     X0 = check_shape("points_3d", points_3d, (None, 3))
     obs = check_shape("observations", observations, (len(rig), X0.shape[0], 2))
     pb = _Problem(rig, X0, obs, opts, bones, bone_groups, smooth)
-    sparsity = pb.sparsity()
     x0 = pb.pack()
     if not len(pb.cam_idx):
         return BundleAdjustResult(rig, np.full_like(X0, np.nan), 0.0, 0.0, 0, np.full(len(rig), np.nan), False,
@@ -316,7 +416,7 @@ def bundle_adjust(rig: Rig, points_3d: ArrayLike, observations: ArrayLike, optio
         if len(pb.B):
             pb.lengths[:] = pb.group_medians(pb.unpack(x0)[1])
         w = np.concatenate([np.repeat(weight * prior, 2), np.ones(len(pb.B) + 3 * len(pb.S) + pb.gauge)])
-        res = least_squares(_weighted(pb.residuals, w), x0, jac_sparsity=sparsity, method="trf",
+        res = least_squares(_weighted(pb.residuals, w), x0, jac=_weighted_jacobian(pb, w), method="trf",
                             x_scale="jac", max_nfev=opts.max_nfev, tr_options=tr_options)
         nfev += res.nfev
         x0 = res.x
@@ -340,6 +440,10 @@ def robust_weights(result: BundleAdjustResult, observations: ArrayLike, options:
     with np.errstate(invalid="ignore"):
         r = np.linalg.norm(result.rig.project(result.points_3d) - obs, axis=-1)
     return np.where(np.isfinite(r), _robust_weight(np.nan_to_num(r), opts), 0.0)
+
+
+def _weighted_jacobian(pb: _Problem, w: FloatArray) -> Callable[[FloatArray], csr_matrix]:
+    return lambda x: pb.jacobian(x, w)
 
 
 def _weighted(f: Callable[[FloatArray], FloatArray], w: FloatArray) -> Callable[[FloatArray], FloatArray]:
