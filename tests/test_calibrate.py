@@ -544,3 +544,63 @@ def test_calibration_is_bit_identical_whatever_the_thread_counts(data_dir):
         assert run.returncode == 0, run.stderr[-2000:]
         out.append(run.stdout.split())
     assert out[0][0] == "OK" and out[0] == out[1]
+
+
+def test_correspondences_are_the_same_joint_of_the_same_person_in_the_same_frame(rng):
+    """The vectorised correspondences against a loop over frames, detections and joints written out here."""
+    from polypose.match.tracks import correspondences, joint_pairs
+
+    _, dets = _scene(rng, n_cameras=3, n_people=3, T=12)
+    conf = dets.confidence.copy()
+    conf[rng.random(conf.shape) < 0.3] = 0.1  # some joints below the threshold in one view
+    ids = dets.track_id.copy()
+    ids[1, 5:, :] = -1  # camera 1 loses everybody after frame 5
+    dets = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, conf, ids)
+    mapping = {(c, 10 * c + k): k for c in range(3) for k in range(3) if (c, k) != (2, 1)}  # one track unmatched
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        want_a, want_b, cross = [], [], 0
+        for t in range(12):
+            for pa in range(3):
+                for pb in range(3):
+                    ka, kb = mapping.get((a, int(ids[a, t, pa]))), mapping.get((b, int(ids[b, t, pb])))
+                    if ka is None or kb is None:
+                        continue
+                    for j in range(17):
+                        if conf[a, t, pa, j] >= 0.5 and conf[b, t, pb, j] >= 0.5:
+                            cross += 1
+                            if ka == kb:
+                                want_a.append(dets.keypoints[a, t, pa, j])
+                                want_b.append(dets.keypoints[b, t, pb, j])
+        xa, xb = correspondences(dets, mapping, a, b, 0.5)
+        assert len(xa) == len(want_a) > 0
+        assert np.array_equal(xa, np.array(want_a)) and np.array_equal(xb, np.array(want_b))
+        assert len(joint_pairs(dets, mapping, a, b, 0.5)[0]) == cross  # every pair of people, for the re-labelling
+
+
+def test_partner_pairs_keep_each_cameras_best_connected_pairs():
+    from polypose.match.tracks import partner_pairs
+
+    counts = {(a, b): 0 for a in range(6) for b in range(a + 1, 6)}
+    for a, b in ((0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (0, 5)):
+        counts[(a, b)] = 100 + a  # a ring of strong pairs
+    counts[(0, 3)] = 50
+    chosen = partner_pairs(counts, 6, 2)
+    assert set(chosen) == {(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (0, 5)}  # each camera's two ring neighbours
+    assert set(partner_pairs(counts, 6, 3)) == set(chosen) | {(0, 3)}  # a third partner: only where one is seen
+    assert partner_pairs(counts, 5 + 1, 5) == sorted(counts)  # no camera has more others: every pair
+
+
+def test_a_budget_of_observations_keeps_evenly_spaced_frames(rng):
+    """A calibration with fewer observations allowed than the clip holds: every k-th frame, and the same rig."""
+    rig, dets = _scene(rng, n_cameras=4, n_people=2, T=60)
+    full = calibrate_from_people(dets, intrinsics_only(rig), SelfCalibrationOptions(uncertainty=False))
+    n = int(np.isfinite(full.observations).all(-1).sum())
+    thin = calibrate_from_people(dets, intrinsics_only(rig), SelfCalibrationOptions(uncertainty=False,
+                                                                                    max_observations=n // 3))
+    frames = np.unique(np.unravel_index(thin.point_keys, (60, thin.n_people, 17))[0])
+    step = int(frames[1])
+    assert step >= 3 and frames.tolist() == list(range(0, 60, step))  # (n: after the outliers went, hence >= 3)
+    assert np.isfinite(thin.observations).all(-1).sum() <= n // 3
+    for cal in (full, thin):
+        err = camera_pose_errors(cal.rig, rig)
+        assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01

@@ -9,13 +9,15 @@ Intrinsics are known (``intrinsics``: a Rig whose poses are ignored); the extrin
    a reference camera's by epipolar consistency (:func:`match_tracks_geometric`); either way each camera's people
    are then re-labelled where that makes all camera pairs together more consistent (:func:`relabel_consistently`);
 2. **relative poses** — every camera pair gets 2D-2D correspondences from the matched people's confident joints
-   over all frames, and an essential matrix with known intrinsics (``polypose.geometry.epipolar``);
+   over all frames, and each camera's best-connected pairs (``pair_partners``; all of them up to 5 cameras) an
+   essential matrix with known intrinsics (``polypose.geometry.epipolar``);
 3. **one rig** — incremental: a pair defines the frame (its baseline = 1), its correspondences are triangulated,
    and the other cameras are added best-connected first by PnP (RANSAC) on the triangulated joints,
    re-triangulating after each; this is the paper's self-validation in spirit (every new camera is checked against
    all cameras placed so far, not against one pair). It starts from the pair with the most inliers, or from the
    next pairs while some camera cannot be placed;
-4. **bundle adjustment** (Eq. 6) of all cameras and joints, then metric scale from a body-size prior (the
+4. **bundle adjustment** (Eq. 6) of all cameras and joints (every k-th frame when a crowd in many cameras holds more
+   than ``max_observations``), then metric scale from a body-size prior (the
    ankle-knee-hip-shoulder-eye chain is 0.897 of the stature: shank 0.246 + thigh 0.245 + hip-shoulder 0.288 +
    shoulder-eye 0.118 in Drillis-Contini proportions; each segment's median over the frames and sides it is seen
    in; stature 1.70 m unless given; no scale, NaN, when a segment is never seen) and a world frame with z up
@@ -53,7 +55,13 @@ from ..geometry import triangulate_rig
 from ..geometry.bundle import BundleAdjustResult, bundle_adjust
 from ..geometry.epipolar import RelativePose, relative_pose
 from ..match.tracking import track_2d
-from ..match.tracks import correspondences, match_tracks, match_tracks_geometric, relabel_consistently
+from ..match.tracks import (
+    correspondences,
+    match_tracks,
+    match_tracks_geometric,
+    partner_pairs,
+    relabel_consistently,
+)
 from .checks import calibration_status, other_pose_gain, pose_uncertainty, rematch_tracks
 from .metric import metric_world
 from .observations import body_terms, observation_grid, refine_observations, shared_observations
@@ -99,7 +107,8 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px, n_people=opts.n_people)
     if opts.relabel:
-        person_of_track = relabel_consistently(dets, rig, person_of_track, opts.min_confidence, opts.max_error_px)
+        person_of_track = relabel_consistently(dets, rig, person_of_track, opts.min_confidence, opts.max_error_px,
+                                               partners=opts.pair_partners)
     lap("matching")
     cal = _calibrate_matched(dets, rig, person_of_track, opts, lap)
     if opts.rematch and cal.bundle is not None:
@@ -107,8 +116,10 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
         # (Shelf frames 300-374: camera 0's two actors exchanged, the rig 129° off at 1.1 px) is re-matched to
         # the people triangulated by the other cameras, and the calibration redone when that changed anything.
         for _ in range(3):
+            stride = _frame_stride(observation_grid(dets, cal.person_of_track, opts.min_confidence),
+                                   opts.max_observations)
             again = rematch_tracks(dets, cal.rig, cal.person_of_track, opts.min_confidence, opts.match_error_px,
-                                   cal.placed)
+                                   cal.placed, frame_stride=stride)
             lap("rematch")
             if again == cal.person_of_track:
                 break
@@ -134,11 +145,11 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     if len({c for c, _ in person_of_track}) < 2:
         return SelfCalibration(identity, CalibrationStatus.NO_MATCHES, np.zeros(C, bool), person_of_track, {}, None,
                                float("nan"))
+    shared = {(a, b): correspondences(dets, person_of_track, a, b, opts.min_confidence)
+              for a in range(C) for b in range(a + 1, C)}
     pairs: dict[tuple[int, int], RelativePose] = {}
-    for a in range(C):
-        for b in range(a + 1, C):
-            xa, xb = correspondences(dets, person_of_track, a, b, opts.min_confidence)
-            pairs[(a, b)] = relative_pose(xa, xb, rig[a], rig[b], opts.max_error_px)
+    for a, b in partner_pairs({k: len(v[0]) for k, v in shared.items()}, C, opts.pair_partners):
+        pairs[(a, b)] = relative_pose(*shared[(a, b)], rig[a], rig[b], opts.max_error_px)
     good = {k: v for k, v in pairs.items() if v.ok}
     if not good:
         return SelfCalibration(identity, CalibrationStatus.NO_PAIR, np.zeros(C, bool), person_of_track, pairs, None,
@@ -150,6 +161,11 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     grid = observation_grid(dets, person_of_track, opts.min_confidence)
     conf_grid = (observation_grid(dets, person_of_track, opts.min_confidence, confidence=True)[..., 0]
                  if opts.confidence_weights else None)
+    stride = _frame_stride(grid, opts.max_observations)
+    if stride > 1:  # a crowd in many cameras: evenly spaced frames, as many observations as the budget
+        grid[:, np.arange(grid.shape[1]) % stride != 0] = np.nan
+        if conf_grid is not None:
+            conf_grid[:, np.arange(grid.shape[1]) % stride != 0] = np.nan
     obs, keys = shared_observations(grid)
     placed_rig, placed, seed = place_cameras(rig, good, obs, opts)
     X = triangulate_placed(placed_rig, obs, placed)
@@ -188,6 +204,13 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     status = calibration_status(placed, gain, ba.median_error_px, opts)
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
+
+
+def _frame_stride(grid: FloatArray, max_observations: int) -> int:
+    """Every how many frames the bundle adjustments keep: 1 while ``grid``'s shared observations fit the budget."""
+    seen = np.isfinite(grid).all(-1)  # (C, T, P, J)
+    n = int((seen * (seen.sum(0, keepdims=True) >= 2)).sum())
+    return max(1, int(np.ceil(n / max_observations)))
 
 
 def _with_uncertainty(cal: SelfCalibration, dets: Detections2D, opts: SelfCalibrationOptions) -> SelfCalibration:

@@ -67,6 +67,17 @@ class SelfCalibrationOptions:
         instead of 0.71-1.68°.
     n_people : int or None
         How many people to match across views (K of §3.1); default: the most long tracks any camera holds at once.
+    pair_partners : int
+        Step 2 estimates the relative pose of each camera with the ``pair_partners`` cameras it shares the most
+        correspondences with (every pair when a camera has no more others: Shelf's 5 cameras, the demos' 4): the
+        placement needs a few good seed pairs and the chains through third cameras, not all C (C - 1) / 2 pairs
+        (the 31-camera dome: 465 pairs, 62 s). The all-pairs re-labelling (``relabel``) judges each camera by the
+        same pairs.
+    max_observations : int
+        The bundle adjustments (and the checks on their observations) use every k-th frame, k the smallest that
+        leaves at most this many observations of joints seen twice or more: a crowd in many cameras holds far more
+        than a rig needs (the 8-person dome's 100 frames: ~130,000), and every adjustment's cost, the jackknife's
+        ~25 included, grows with them. Shelf 300-599 (5 cameras, 300 frames) holds 22,347: all are kept.
     seed_pairs : int
         Step 3 starts from the pair with the most inliers; while some camera cannot be placed, from the next
         pairs, up to this many.
@@ -117,6 +128,8 @@ class SelfCalibrationOptions:
     n_people: int | None = None
     max_median_error_px: float = 10.0
     seed_pairs: int = 4
+    pair_partners: int = 4
+    max_observations: int = 40_000
     max_other_pose_gain: float = 1.2
     relabel: bool = True
     rematch: bool = True
@@ -129,8 +142,8 @@ class SelfCalibrationOptions:
         check_options(self, fractions=("min_confidence",),
                       positive=("person_height_m", "max_error_px", "match_error_px", "outlier_px", "max_chain_deg",
                                 "max_median_error_px", "max_other_pose_gain", "max_sigma_deg", "max_sigma_m"),
-                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "n_people": 1,
-                                "uncertainty_blocks": 2})
+                      at_least={"min_track_frames": 2, "refine_rounds": 0, "seed_pairs": 1, "pair_partners": 2,
+                                "max_observations": 100, "n_people": 1, "uncertainty_blocks": 2})
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,7 +11,6 @@ pair's 2D-2D joint correspondences under a matching.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -20,7 +19,11 @@ from numpy.typing import NDArray
 from ..camera import Camera, Rig
 from ..conventions import FloatArray
 from ..detections import Detections2D
+from ..geometry.epipolar import _sampson
 from .constrained import constrained_kmeans
+
+FIT_ROWS = 600
+"""The most correspondences an essential matrix judging a track assignment is fitted to."""
 
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10, n_people: int | None = None
@@ -168,8 +171,8 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
 
 
 def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],
-                         min_confidence: float = 0.5, max_error_px: float = 4.0, max_rounds: int = 20
-                         ) -> dict[tuple[int, int], int]:
+                         min_confidence: float = 0.5, max_error_px: float = 4.0, max_rounds: int = 20,
+                         partners: int | None = None) -> dict[tuple[int, int], int]:
     """Who is who, judged by every camera pair at once: each camera's people re-labelled by steepest ascent.
 
     Matching each camera to one reference camera judges it by one pair; two people moving alike can fit that
@@ -179,6 +182,10 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one). A move
     exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
     cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
+
+    With ``partners``, the pairs are those of :func:`partner_pairs` (each camera with the cameras it shares the most
+    correspondences with): a move then costs ``partners`` fits instead of C - 1 (the 31-camera dome: 465 pairs, ~870
+    moves a round).
     """
     C = len(dets.camera_names)
     labels = sorted(set(person_of_track.values()))
@@ -187,6 +194,10 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     K = max(labels) + 1
     blocks = {(a, b): _label_blocks(dets, person_of_track, a, b, min_confidence)
               for a in range(C) for b in range(a + 1, C)}
+    if partners is not None:
+        counts = {k: sum(len(x[0]) for (i, j), x in v.items() if i == j) for k, v in blocks.items()}
+        blocks = {k: blocks[k] for k in partner_pairs(counts, C, partners)}
+    others = [[d for d in range(C) if (min(c, d), max(c, d)) in blocks] for c in range(C)]
     sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
 
     memo: dict[tuple[int, int, frozenset[tuple[int, int]]], int] = {}
@@ -201,7 +212,7 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
 
     def camera_score(c: int, s: NDArray[np.int64]) -> int:
         return sum(pair_score(min(c, d), max(c, d), *((s, sigma[d]) if c < d else (sigma[d], s)))
-                   for d in range(C) if d != c)
+                   for d in others[c])
 
     own = [sorted({k for (cam, _), k in person_of_track.items() if cam == c}) for c in range(C)]
     current = [camera_score(c, sigma[c]) for c in range(C)]
@@ -224,15 +235,26 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     return {key: int(sigma[key[0], k]) for key, k in person_of_track.items()}
 
 
+def partner_pairs(counts: dict[tuple[int, int], int], n_cameras: int, partners: int) -> list[tuple[int, int]]:
+    """A sparse set of camera pairs (a < b), in order: each camera's ``partners`` pairs with the largest ``counts``.
+
+    A pair is in if either camera picks it; every pair of ``counts`` when no camera has more others than that.
+    """
+    if n_cameras - 1 <= partners:
+        return sorted(counts)
+    chosen = set()
+    for c in range(n_cameras):
+        mine = sorted((k for k in counts if c in k and counts[k] > 0), key=lambda k: (-counts[k], k))
+        chosen.update(mine[:partners])
+    return sorted(chosen)
+
+
 def _label_blocks(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
                   min_conf: float) -> dict[tuple[int, int], tuple[FloatArray, FloatArray]]:
     """(person in a, person in b) → pixels (M, 2) in a and b of confident joints seen in the same frame."""
-    out: dict[tuple[int, int], tuple[list[FloatArray], list[FloatArray]]] = {}
-    for ka, kb, xa, xb in joint_pairs(dets, person_of_track, a, b, min_conf):
-        rows = out.setdefault((ka, kb), ([], []))
-        rows[0].append(xa)
-        rows[1].append(xb)
-    return {k: (np.concatenate(xa), np.concatenate(xb)) for k, (xa, xb) in out.items()}
+    ka, kb, xa, xb = joint_pairs(dets, person_of_track, a, b, min_conf)
+    return {(int(i), int(j)): (xa[(ka == i) & (kb == j)], xb[(ka == i) & (kb == j)])
+            for i, j in sorted(set(zip(ka.tolist(), kb.tolist(), strict=True)))}
 
 
 def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[tuple[int, int], NDArray[np.bool_]]
@@ -246,15 +268,28 @@ def _overlapping(hyp: tuple[int, ...], tracks: list[int], c: int, frames: dict[t
 
 def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
                       ) -> NDArray[np.bool_] | None:
-    """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose)."""
+    """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose).
+
+    The matrix is fitted by OpenCV's MAGSAC++ to at most ``FIT_ROWS`` of the rows, evenly spaced in their order
+    (frame order), and every row is judged by its Sampson distance to it. Measured against plain RANSAC (300
+    iterations, all rows): 27.6 ms vs 3-7 ms a fit on the 8-person dome's pooled rows (its matching 90 s → 21 s),
+    and on Shelf's nine windows of 300-600 (judged by the file's rig after the re-labelling) no track matched to the
+    wrong person where RANSAC left one (450-599), 12-22 tracks matched where RANSAC matched 12-20, one fewer on
+    400-449 and 500-549; OpenCV's USAC default and USAC_FAST were as fast but put 4 of 7 tracks of 350-399 with the
+    wrong person, RANSAC at 50 iterations matched 145 of the dome's tracks where MAGSAC matches 200.
+    """
     if len(xa) < 8:
         return None
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
     nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
+    threshold = max_error_px / float(cam_b.K[0, 0])
+    pick = np.linspace(0, len(na) - 1, FIT_ROWS).astype(int) if len(na) > FIT_ROWS else slice(None)
     cv2.setRNGSeed(0)
-    E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999,
-                                   threshold=max_error_px / float(cam_b.K[0, 0]), maxIters=300)
-    return None if E is None else mask.ravel() > 0
+    E, _ = cv2.findEssentialMat(na[pick], nb[pick], np.eye(3), method=cv2.USAC_MAGSAC, prob=0.999,
+                                   threshold=threshold, maxIters=300)
+    if E is None:
+        return None
+    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) < threshold
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
@@ -265,29 +300,52 @@ def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera
     return 2 * int(inl.sum()) - len(xa)
 
 
-def joint_pairs(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int, min_conf: float
-                 ) -> Iterator[tuple[int, int, FloatArray, FloatArray]]:
-    """Every pair of matched detections in cameras a and b of one frame, in frame order.
+def _labels(dets: Detections2D, person_of_track: dict[tuple[int, int], int], c: int) -> NDArray[np.int64]:
+    """(T, P) the person of each of camera c's detections under ``person_of_track``, -1 where none."""
+    tids = dets.track_id[c]
+    out = np.full(tids.shape, -1)
+    for (cam, tid), k in person_of_track.items():
+        if cam == c:
+            out[tids == tid] = k
+    return out
 
-    Yields (person in a, person in b, pixels (M, 2) in a, pixels (M, 2) in b) of the joints confident in both.
+
+def _detection_pairs(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int
+                     ) -> tuple[NDArray[np.intp], ...]:
+    """Every pair of matched detections of cameras a and b in one frame, in frame order (then a's, b's slots).
+
+    (t, slot in a, slot in b, person in a, person in b), each (M,).
     """
-    for t in range(dets.confidence.shape[1]):
-        for pa in np.nonzero(dets.track_id[a, t] >= 0)[0]:
-            ka = person_of_track.get((a, int(dets.track_id[a, t, pa])))
-            if ka is None:
-                continue
-            for pb in np.nonzero(dets.track_id[b, t] >= 0)[0]:
-                kb = person_of_track.get((b, int(dets.track_id[b, t, pb])))
-                if kb is None:
-                    continue
-                ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)
-                yield ka, kb, dets.keypoints[a, t, pa, ok], dets.keypoints[b, t, pb, ok]
+    la, lb = _labels(dets, person_of_track, a), _labels(dets, person_of_track, b)
+    ta, pa = np.nonzero(la >= 0)
+    tb, pb = np.nonzero(lb >= 0)
+    if not len(ta) or not len(tb):
+        empty = np.zeros(0, np.intp)
+        return empty, empty, empty, empty, empty
+    # a join on the frame: for each of a's detections, the range of b's in the same frame
+    start, stop = np.searchsorted(tb, ta, "left"), np.searchsorted(tb, ta, "right")
+    n = stop - start
+    i = np.repeat(np.arange(len(ta)), n)
+    j = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + np.repeat(start, n)
+    return ta[i], pa[i], pb[j], la[ta[i], pa[i]], lb[tb[j], pb[j]]
+
+
+def joint_pairs(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int, min_conf: float
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], FloatArray, FloatArray]:
+    """The joints confident in both of every pair of matched detections of cameras a and b in one frame.
+
+    (person in a, person in b, pixels in a, pixels in b), each row one joint (M,), (M,), (M, 2), (M, 2); in frame
+    order, then a's and b's detection slots, then the joint.
+    """
+    t, pa, pb, ka, kb = _detection_pairs(dets, person_of_track, a, b)
+    ok = (dets.confidence[a, t, pa] >= min_conf) & (dets.confidence[b, t, pb] >= min_conf)  # (M, J)
+    row, joint = np.nonzero(ok)
+    return (ka[row], kb[row], dets.keypoints[a, t[row], pa[row], joint], dets.keypoints[b, t[row], pb[row], joint])
 
 
 def correspondences(dets: Detections2D, person_of_track: dict[tuple[int, int], int], a: int, b: int,
-                     min_conf: float) -> tuple[FloatArray, FloatArray]:
+                    min_conf: float) -> tuple[FloatArray, FloatArray]:
     """Pixels (M, 2) in a and b of the same person's same joint in the same frame."""
-    pairs = [(xa, xb) for ka, kb, xa, xb in joint_pairs(dets, person_of_track, a, b, min_conf) if ka == kb]
-    if not pairs:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
+    ka, kb, xa, xb = joint_pairs(dets, person_of_track, a, b, min_conf)
+    same = ka == kb
+    return xa[same], xb[same]
