@@ -179,7 +179,10 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     pair's essential matrix exchanged (Shelf frames 375-449: camera 4's two actors exchanged). Here the objective
     is the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
     correspondences (``max_error_px``: strict, since with a loose threshold a freely fitted matrix accepts wrong
-    pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one). A move
+    pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one), or twice the
+    detections' epipolar noise where that is larger (:func:`_best_pair_noise_px`: 1.0-2.0 px on Shelf's windows of
+    300-600, so 4 px there; 7.8 px in the simulated 8-person dome, whose right matching 4 px re-labelled into 7 wrong
+    tracks of 200 and 16 px left alone). A move
     exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
     cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
 
@@ -198,6 +201,7 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
         counts = {k: sum(len(x[0]) for (i, j), x in v.items() if i == j) for k, v in blocks.items()}
         blocks = {k: blocks[k] for k in partner_pairs(counts, C, partners)}
     others = [[d for d in range(C) if (min(c, d), max(c, d)) in blocks] for c in range(C)]
+    max_error_px = max(max_error_px, 2.0 * _best_pair_noise_px(blocks, intrinsics, max_error_px))
     sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
 
     memo: dict[tuple[int, int, frozenset[tuple[int, int]]], int] = {}
@@ -233,6 +237,25 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
         sigma[c] = s
         current = [camera_score(c, sigma[c]) for c in range(C)]
     return {key: int(sigma[key[0], k]) for key, k in person_of_track.items()}
+
+
+def _best_pair_noise_px(blocks: dict[tuple[int, int], dict[tuple[int, int], tuple[FloatArray, FloatArray]]],
+                        intrinsics: Rig, max_error_px: float) -> float:
+    """The detections' epipolar noise (px): the smallest median Sampson distance of a camera pair's correspondences.
+
+    Each pair's correspondences are its labels' joints with themselves, judged against their essential matrix; 0
+    when no pair has 30 of them.
+    """
+    best = np.inf
+    for (a, b), pair in blocks.items():
+        same = [x for (i, j), x in pair.items() if i == j]
+        if sum(len(x[0]) for x in same) < 30:
+            continue
+        d = _epipolar_distances_px(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
+                                   intrinsics[a], intrinsics[b], max_error_px)
+        if d is not None:
+            best = min(best, float(np.median(d)))
+    return best if np.isfinite(best) else 0.0
 
 
 def partner_pairs(counts: dict[tuple[int, int], int], n_cameras: int, partners: int) -> list[tuple[int, int]]:
@@ -278,18 +301,25 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
     400-449 and 500-549; OpenCV's USAC default and USAC_FAST were as fast but put 4 of 7 tracks of 350-399 with the
     wrong person, RANSAC at 50 iterations matched 145 of the dome's tracks where MAGSAC matches 200.
     """
+    distance = _epipolar_distances_px(xa, xb, cam_a, cam_b, max_error_px)
+    return None if distance is None else distance < max_error_px
+
+
+def _epipolar_distances_px(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
+                           ) -> FloatArray | None:
+    """Each row's Sampson distance (px of camera b) to the essential matrix of :func:`_epipolar_inliers`, or None."""
     if len(xa) < 8:
         return None
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
     nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
-    threshold = max_error_px / float(cam_b.K[0, 0])
+    f = float(cam_b.K[0, 0])
     pick = np.linspace(0, len(na) - 1, FIT_ROWS).astype(int) if len(na) > FIT_ROWS else slice(None)
     cv2.setRNGSeed(0)
     E, _ = cv2.findEssentialMat(na[pick], nb[pick], np.eye(3), method=cv2.USAC_MAGSAC, prob=0.999,
-                                   threshold=threshold, maxIters=300)
+                                threshold=max_error_px / f, maxIters=300)
     if E is None:
         return None
-    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) < threshold
+    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
