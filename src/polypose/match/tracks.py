@@ -22,9 +22,6 @@ from ..detections import Detections2D
 from ..geometry.epipolar import _sampson
 from .constrained import constrained_kmeans
 
-FIT_ROWS = 600
-"""The most correspondences an essential matrix judging a track assignment is fitted to."""
-
 
 def match_tracks(dets: Detections2D, min_track_frames: int = 10, n_people: int | None = None
                  ) -> dict[tuple[int, int], int]:
@@ -293,13 +290,12 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
                       ) -> NDArray[np.bool_] | None:
     """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose).
 
-    The matrix is fitted by OpenCV's MAGSAC++ to at most ``FIT_ROWS`` of the rows, evenly spaced in their order
-    (frame order), and every row is judged by its Sampson distance to it. Measured against plain RANSAC (300
-    iterations, all rows): 27.6 ms vs 3-7 ms a fit on the 8-person dome's pooled rows (its matching 90 s → 21 s),
-    and on Shelf's nine windows of 300-600 (judged by the file's rig after the re-labelling) no track matched to the
-    wrong person where RANSAC left one (450-599), 12-22 tracks matched where RANSAC matched 12-20, one fewer on
-    400-449 and 500-549; OpenCV's USAC default and USAC_FAST were as fast but put 4 of 7 tracks of 350-399 with the
-    wrong person, RANSAC at 50 iterations matched 145 of the dome's tracks where MAGSAC matches 200.
+    OpenCV's RANSAC, 300 iterations on every row: 27.6 ms a fit on the 8-person dome's pooled rows, most of the
+    crowd's matching and re-labelling time. Tried and measured: MAGSAC++ on at most 600 rows (3-7 ms, and on Shelf's
+    9 windows of 300-600 no track left with the wrong person) calibrated Shelf 375-449 3.2° off (PCP 73.8 where
+    RANSAC's matching gives 96) and 400-449 3.8° off (PCP 28.5): fewer tracks matched on short clips of two people;
+    OpenCV's USAC default and USAC_FAST put 4 of 7 tracks of 350-399 with the wrong person; RANSAC at 50 iterations
+    matched 145 of the dome's 200 tracks.
     """
     distance = _epipolar_distances_px(xa, xb, cam_a, cam_b, max_error_px)
     return None if distance is None else distance < max_error_px
@@ -307,19 +303,25 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
 
 def _epipolar_distances_px(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
                            ) -> FloatArray | None:
-    """Each row's Sampson distance (px of camera b) to the essential matrix of :func:`_epipolar_inliers`, or None."""
+    """Each row's Sampson distance (px of camera b) to the essential matrix of :func:`_epipolar_inliers`, or None.
+
+    Rows OpenCV's RANSAC counts as inliers are given as under ``max_error_px`` whatever the rounding of the distance.
+    """
     if len(xa) < 8:
         return None
     na = cam_a.pixels_to_normalized(cam_a.undistort_points(xa))
     nb = cam_b.pixels_to_normalized(cam_b.undistort_points(xb))
     f = float(cam_b.K[0, 0])
-    pick = np.linspace(0, len(na) - 1, FIT_ROWS).astype(int) if len(na) > FIT_ROWS else slice(None)
     cv2.setRNGSeed(0)
-    E, _ = cv2.findEssentialMat(na[pick], nb[pick], np.eye(3), method=cv2.USAC_MAGSAC, prob=0.999,
-                                threshold=max_error_px / f, maxIters=300)
+    E, mask = cv2.findEssentialMat(na, nb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=max_error_px / f,
+                                   maxIters=300)
     if E is None:
         return None
-    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f
+    distance = np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f
+    inlier = mask.ravel() > 0
+    distance[inlier] = np.minimum(distance[inlier], np.nextafter(max_error_px, 0))  # OpenCV's verdict, exactly
+    distance[~inlier] = np.maximum(distance[~inlier], max_error_px)
+    return distance
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
