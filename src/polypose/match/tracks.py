@@ -177,9 +177,10 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     is the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
     correspondences (``max_error_px``: strict, since with a loose threshold a freely fitted matrix accepts wrong
     pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one), or twice the
-    detections' epipolar noise where that is larger (:func:`_best_pair_noise_px`: 1.0-2.0 px on Shelf's windows of
-    300-600, so 4 px there; 7.8 px in the simulated 8-person dome, whose right matching 4 px re-labelled into 7 wrong
-    tracks of 200 and 16 px left alone). A move
+    detections' epipolar noise where that is larger (:func:`_best_pair_noise_px`: 0.6-2.5 px on Shelf's windows of
+    300-600, so 4-5 px there — 550-599 at 5.0 px, its rig within 0.03° of the one re-labelled at 4 px; ~8 px in the
+    simulated 8-person dome, whose right matching 4 px re-labelled into 7 wrong tracks of 200 and 16 px left
+    alone). A move
     exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
     cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
 
