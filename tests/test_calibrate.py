@@ -604,3 +604,16 @@ def test_a_budget_of_observations_keeps_evenly_spaced_frames(rng):
     for cal in (full, thin):
         err = camera_pose_errors(cal.rig, rig)
         assert cal.status == CalibrationStatus.OK and err.rotation_deg.max() < 0.2 and err.center_m.max() < 0.01
+
+
+def test_a_camera_with_nothing_fitted_is_a_poor_fit():
+    """A NaN median reprojection error (no observation left to the adjustment) is POOR_FIT, never OK: numpy's
+    nanmax skips NaN, and an adjustment that had lost every point once came out OK with the rig 34° off."""
+    from polypose.calibrate.checks import calibration_status
+
+    opts = SelfCalibrationOptions()
+    placed, gain = np.ones(3, bool), np.ones(3)
+    assert calibration_status(placed, gain, np.array([1.0, 2.0, 1.5]), opts) == CalibrationStatus.OK
+    assert calibration_status(placed, gain, np.full(3, np.nan), opts) == CalibrationStatus.POOR_FIT
+    assert calibration_status(placed, gain, np.array([1.0, np.nan, 1.5]), opts) == CalibrationStatus.POOR_FIT
+    assert calibration_status(placed, gain, np.array([1.0, 12.0, 1.5]), opts) == CalibrationStatus.POOR_FIT

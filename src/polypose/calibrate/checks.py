@@ -29,12 +29,15 @@ def calibration_status(placed: NDArray[np.bool_], gain: FloatArray, median_error
                        sigma_m: FloatArray | None = None) -> CalibrationStatus:
     """The status of a placed and adjusted rig, worst first.
 
-    ``POOR_FIT`` when a camera's median reprojection error exceeds ``max_median_error_px`` (or nothing was
+    ``POOR_FIT`` when a camera's median reprojection error exceeds ``max_median_error_px`` or is NaN (nothing
     fitted), ``INCONSISTENT`` when a camera's :func:`other_pose_gain` exceeds ``max_other_pose_gain``,
     ``UNCERTAIN`` when a camera's :func:`pose_uncertainty` (``sigma_deg``, ``sigma_m``) exceeds
     ``max_sigma_deg`` or ``max_sigma_m``, ``PARTIAL`` when some camera was not placed, else ``OK``.
     """
-    if not (np.nanmax(median_error_px, initial=0.0) <= opts.max_median_error_px):  # NaN (nothing fitted) too
+    # A NaN median (a camera left without an observation the adjustment could use) is no fit either: np.nanmax would
+    # skip it, and an adjustment that lost every point (cost 0, every median NaN) came out OK with the rig 34° off.
+    med = np.asarray(median_error_px, float)
+    if not len(med) or np.isnan(med).any() or not (med.max() <= opts.max_median_error_px):
         return CalibrationStatus.POOR_FIT
     if np.nanmax(gain, initial=0.0) > opts.max_other_pose_gain:
         return CalibrationStatus.INCONSISTENT
