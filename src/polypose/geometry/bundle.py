@@ -4,8 +4,9 @@ Minimises the robust (Huber by default) reprojection error in pixels over every 
 visibility of the uncalibrated paper's Eq. 6 is the observation mask), with ``scipy.optimize.least_squares``
 (trust-region reflective; plain least squares first, then the robust loss by reweighting) and an analytic sparse
 Jacobian (RESEARCH.md §2: ~1 s on a 5-camera, 47k-observation problem where aniposelib takes 11-16 s, with the
-Jacobian's sparsity given to finite differences, which cost ~6 residual evaluations per camera; analytic, about
-two whatever the number of cameras). The gauge: the
+Jacobian's sparsity given to finite differences, which cost ~6 residual evaluations per camera; analytic, the
+time of ~6 evaluations whatever the number of cameras: 30 ms against 5 ms an evaluation, profiled on the
+31-camera dome). The gauge: the
 first camera's pose is held fixed; the overall scale stays free (callers fix it afterwards from a metric prior),
 except with the optional body terms (bone lengths, temporal smoothness), which would shrink the scene: then the
 rig's spread is held at the start's.
@@ -232,7 +233,8 @@ class _Problem:
         point X: with Xc = R(ω) X + t, dpx/dXc from the pinhole, the lens distortion's 2x2 Jacobian and K;
         d(RX)/dω = -[RX]x J_l(ω) (J_l: SO(3)'s left Jacobian). The rig-spread gauge row, a function of the cameras
         only, is differenced numerically. Finite differences cost ~6 residual evaluations per camera and 3 for
-        the points; this costs about two (a 31-camera dome: ~190 evaluations per Jacobian otherwise).
+        the points (a 31-camera dome: ~190 per Jacobian); this one takes the time of ~6 whatever the number of cameras
+        (profiled on that dome: 30 ms a Jacobian, 5 ms an evaluation).
         """
         params, X = self.unpack(x)
         n_obs, per_cam, n_free = len(self.cam_idx), self.per_cam, len(self.free)

@@ -292,11 +292,11 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
     """Inlier mask of the best essential matrix (fast RANSAC: for comparing track assignments, not a pose).
 
     OpenCV's RANSAC, 300 iterations on every row: 27.6 ms a fit on the 8-person dome's pooled rows, most of the
-    crowd's matching and re-labelling time. Tried and measured: MAGSAC++ on at most 600 rows (3-7 ms, and on Shelf's
-    9 windows of 300-600 no track left with the wrong person) calibrated Shelf 375-449 3.2° off (PCP 73.8 where
-    RANSAC's matching gives 96) and 400-449 3.8° off (PCP 28.5): fewer tracks matched on short clips of two people;
-    OpenCV's USAC default and USAC_FAST put 4 of 7 tracks of 350-399 with the wrong person; RANSAC at 50 iterations
-    matched 145 of the dome's 200 tracks.
+    crowd's matching and re-labelling time. Tried and measured: MAGSAC++ on at most 600 rows (the dome's matching
+    90 s → 21 s, ≤ 7 ms a fit; on Shelf's 9 windows of 300-600 no track left with the wrong person) calibrated
+    Shelf 375-449 3.2° off (PCP 73.8 where RANSAC's matching gives 96) and 400-449 3.8° off (PCP 28.5): fewer tracks
+    matched on short clips of two people; OpenCV's USAC default and USAC_FAST put 4 of 7 tracks of 350-399 with the
+    wrong person; RANSAC at 50 iterations matched 145 of the dome's 200 tracks.
     """
     distance = _epipolar_distances_px(xa, xb, cam_a, cam_b, max_error_px)
     return None if distance is None else distance < max_error_px
