@@ -154,6 +154,23 @@ def test_tracker_reidentifies_after_a_gap_and_starts_new_far_away():
     assert tracker.update(21, person + [3.0, 0, 0]).tolist() == [1]  # 2.5 m in one frame: somebody else
 
 
+def test_a_track_kept_alive_by_a_few_joints_gates_its_other_joints_by_their_age():
+    """Shelf 375-524 with a self-calibrated rig: a person walking at the edge was triangulated from their feet
+    alone for 10 frames; the tracker kept the track alive with them, and the whole body, 0.5 m from where its
+    other joints were last seen, then failed the one-frame gate and became a new person."""
+    tracker = PersonTracker(fps=25.0)
+    person = random_people(np.random.default_rng(1), 1)[0]  # (J, 3)
+    walk = np.array([1.2, 0.0, 0.0]) / 25  # m per frame
+    for t in range(5):
+        assert tracker.update(t, (person + walk * t)[None]).tolist() == [0]
+    feet = np.full_like(person, np.nan)
+    feet[-2:] = person[-2:]
+    for t in range(5, 15):
+        assert tracker.update(t, (feet + walk * t)[None]).tolist() == [0]
+    assert tracker.update(15, (person + walk * 15)[None]).tolist() == [0]  # the whole body again: same person
+    assert tracker.update(16, (person + walk * 16 + [2.0, 0, 0])[None]).tolist() == [1]  # 2 m off: somebody else
+
+
 def test_appearance_descriptor_properties():
     from polypose.match.appearance import PARTS, appearance_distance, describe_people
 

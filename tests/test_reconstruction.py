@@ -411,3 +411,26 @@ def test_a_double_from_disjoint_views_is_merged_and_two_people_are_not(rng):
         two.add(1, t, 1, a)
     two.flush()
     assert two.merge_doubles([0, 1], 0.6) == [0, 1]
+
+
+def test_fragments_of_one_person_are_joined_and_others_are_not(rng):
+    """Shelf 375-524, true rig: a person left the views at the edge for 3 frames and came back 0.45 m from where
+    they were (0.75 m from the tracker's prediction): two tracks, joined over the sequence. A track starting far
+    away, or one that overlaps in time, is somebody else."""
+    from polypose.match.tracking import TrackingOptions
+    from polypose.reconstruct import _TrackRows
+
+    one = rng.normal(size=(1, 12, 3)) * 0.2
+    acc = _TrackRows()
+    for t in range(20):
+        acc.add(0, t, 0, _association(one, [[0, 1]]))
+    for t in range(24, 40):
+        acc.add(1, t, 0, _association(one + [0.45, 0, 0], [[0, 1]]))  # 4 frames later, 0.45 m off: the same
+        acc.add(2, t, 0, _association(one + [3.0, 0, 0], [[2, 3]]))  # 3 m off: somebody else
+    for t in range(15, 40):
+        acc.add(3, t, 0, _association(one + [0.1, 0, 0], [[2, 3]]))  # overlaps track 0: somebody else
+    acc.flush()
+    assert acc.link_fragments([0, 1, 2, 3], 25.0, TrackingOptions()) == [0, 2, 3]
+    assert acc.merged(0)[0].tolist() == list(range(20)) + list(range(24, 40))
+    np.testing.assert_allclose(acc.merged(0)[1][20:], np.broadcast_to(one + [0.45, 0, 0], (16, 12, 3)))
+    assert 1 not in acc.blocks

@@ -2,9 +2,10 @@
 
 ``reconstruct(session)`` detects (through the cache), then ``reconstruct_detections`` does, per frame, the
 cross-view association (``polypose.match.calibrated``, with the tracker's predictions as candidates), the robust
-triangulation of each person, the tracking (``polypose.match.tracking``); then over the sequence, per person:
-bone-length outliers dropped, short gaps filled (marked ``INTERPOLATED``), a zero-phase low-pass, then every bone
-at the person's median length (one skeleton per person, as exports need).
+triangulation of each person, the tracking (``polypose.match.tracking``); then over the sequence, the fragments
+of one person's track joined, and per person: bone-length outliers dropped, short gaps filled (marked
+``INTERPOLATED``), a zero-phase low-pass, then every bone at the person's median length (one skeleton per
+person, as exports need).
 """
 
 from __future__ import annotations
@@ -172,6 +173,56 @@ class _TrackRows:
             del self.blocks[tid]
         return sorted(keep)
 
+    def link_fragments(self, tids: list[int], fps: float, options: TrackingOptions) -> list[int]:
+        """``tids`` with the fragments of one person joined: a track that starts after another ended.
+
+        The online tracker gates each frame's people on the tracks' predictions; a person seen with a few joints
+        for a few frames at the edge of the views is dropped, then comes back as a new track beyond the gate. Over
+        the whole sequence each ending track is paired (Hungarian) with a track starting within ``max_gap_s`` after
+        it, at a :func:`~polypose.match.tracking.fragment_link_cost` within ``max_distance_m``; chains of links
+        become one track, with the first one's id.
+        """
+        from scipy.optimize import linear_sum_assignment
+
+        from .match.tracking import fragment_link_cost
+
+        if len(tids) < 2:
+            return list(tids)
+        ends, starts = {}, {}
+        for tid in tids:
+            f, x = self.merged(tid)[:2]
+            seen: NDArray[np.bool_] = np.asarray(np.isfinite(x).all(-1))  # (n, J)
+            J = x.shape[1]
+            last = np.where(seen.any(0), len(f) - 1 - np.argmax(seen[::-1], axis=0), -1)
+            first = np.where(seen.any(0), np.argmax(seen, axis=0), -1)
+            ends[tid] = (np.where((last >= 0)[:, None], x[last, np.arange(J)], np.nan), f[last], int(f[-1]))
+            starts[tid] = (np.where((first >= 0)[:, None], x[first, np.arange(J)], np.nan), f[first], int(f[0]))
+        big = 1e6
+        cost = np.full((len(tids), len(tids)), big)
+        for i, e in enumerate(tids):
+            for j, s in enumerate(tids):
+                gap = starts[s][2] - ends[e][2]
+                if gap <= 0 or gap / fps > options.max_gap_s:
+                    continue
+                c = fragment_link_cost(ends[e][0], ends[e][1], starts[s][0], starts[s][1], fps, options)
+                if c <= options.max_distance_m:
+                    cost[i, j] = c
+        rows, cols = linear_sum_assignment(cost)
+        following = {tids[r]: tids[c] for r, c in zip(rows, cols, strict=True) if cost[r, c] < big}
+        if not following:
+            return list(tids)
+        joined = set(following.values())
+        for head in (t for t in tids if t not in joined):
+            chain = [head]
+            while chain[-1] in following:
+                chain.append(following[chain[-1]])
+            if len(chain) > 1:
+                parts = [self.merged(t) for t in chain]
+                self.blocks[head] = [tuple(np.concatenate([p[i] for p in parts]) for i in range(6))]  # type: ignore[list-item]
+                for t in chain[1:]:
+                    del self.blocks[t]
+        return [t for t in tids if t not in joined]
+
     def n_frames(self, tid: int) -> int:
         return sum(len(b[0]) for b in self.blocks[tid])
 
@@ -267,7 +318,7 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
         ghost = n < opts.short_track_s * fps and n < opts.min_track_density * acc.span(tid)
         return n >= opts.min_track_frames and not ghost
 
-    ids = [tid for tid in sorted(acc.blocks) if kept(tid)]
+    ids = [tid for tid in acc.link_fragments(sorted(acc.blocks), fps, opts.tracking) if kept(tid)]
     if opts.double_m > 0 and len(ids) > 1:
         ids = acc.merge_doubles(ids, opts.double_m)
     if not ids and acc.blocks:

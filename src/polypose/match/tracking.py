@@ -2,10 +2,11 @@
 
 Each track predicts where its person is (last position plus its velocity, damped); the cost of a person in a
 track is their median joint distance (robust to a few badly triangulated joints). The assignment is solved
-exactly (Hungarian) under a gate that grows with the time since the track was last seen
-(``max_distance_m + max_speed_m_s * gap``), so a person who leaves the views and comes back near where they
-were is re-identified; a person further away starts a new track. Tracks unseen
-for more than ``max_gap_s`` are closed.
+exactly (Hungarian) under a gate that grows with the time since each joint was last seen (the median over the
+shared joints of their distance less ``max_speed_m_s * age`` within ``max_distance_m``), so a person who leaves
+the views and comes back near where they were is re-identified; a person further away starts a new track.
+Tracks unseen for more than ``max_gap_s`` are closed. Over a whole sequence, :func:`fragment_link_cost` judges
+whether a track that started after another ended continues it (``reconstruct`` joins such fragments).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class _Track:
     last: FloatArray  # (J, 3)
     velocity: FloatArray  # (J, 3) per frame
     last_frame: int
+    joint_frame: NDArray[np.int64]  # (J,) the frame each joint was last seen in
 
 
 @dataclass
@@ -89,11 +91,13 @@ class PersonTracker:
         ids = np.full(len(people), -1, np.int64)
         if self._tracks and len(people):
             _, pred = self.predict(frame)
-            cost = _median_distance(pred, people)  # (tracks, people)
-            gaps = np.array([(frame - t.last_frame) / self.fps for t in self._tracks])
-            gate = self.options.max_distance_m + self.options.max_speed_m_s * np.maximum(gaps - 1 / self.fps, 0)
+            # each joint's gate widens with the time since that joint was seen (a track kept alive by a few
+            # joints still predicts its other joints from where they were last seen)
+            ages = np.array([(frame - t.joint_frame) / self.fps for t in self._tracks])  # (tracks, J)
+            allowance = self.options.max_speed_m_s * np.maximum(ages - 1 / self.fps, 0)
+            within = _median_distance(pred, people, allowance) <= self.options.max_distance_m  # (tracks, people)
             big = 1e6
-            c = np.where(cost <= gate[:, None], cost, big)
+            c = np.where(within, _median_distance(pred, people), big)
             rows, cols = linear_sum_assignment(c)
             for r, k in zip(rows, cols, strict=True):
                 if c[r, k] < big:
@@ -102,7 +106,9 @@ class PersonTracker:
         for k in np.nonzero(ids < 0)[0]:
             if not np.isfinite(people[k]).any():
                 continue
-            self._tracks.append(_Track(self._next_id, people[k].copy(), np.zeros_like(people[k]), frame))
+            seen = np.isfinite(people[k]).all(-1)
+            self._tracks.append(_Track(self._next_id, people[k].copy(), np.zeros_like(people[k]), frame,
+                                       np.where(seen, frame, -(10**9))))
             ids[k] = self._next_id
             self._next_id += 1
         return ids
@@ -114,16 +120,41 @@ class PersonTracker:
         vel = np.where((seen & known)[:, None], (person - tr.last) / gap, tr.velocity)
         tr.velocity = np.where(np.isfinite(vel), vel, 0.0)
         tr.last = np.where(seen[:, None], person, tr.last)
+        tr.joint_frame = np.where(seen, frame, tr.joint_frame)
         tr.last_frame = frame
 
 
-def _median_distance(A: FloatArray, B: FloatArray) -> FloatArray:
-    """(K, M) median joint distance (robust to a few wrongly triangulated joints); inf when nothing is shared."""
+def _median_distance(A: FloatArray, B: FloatArray, allowance: FloatArray | None = None) -> FloatArray:
+    """(K, M) median joint distance (robust to a few wrongly triangulated joints); inf when nothing is shared.
+
+    ``allowance`` (K, J) is taken off each of ``A``'s joints' distances first (how far it may have moved).
+    """
     d = np.linalg.norm(A[:, None] - B[None], axis=-1)
+    if allowance is not None:
+        d = d - allowance[:, None]
     with warnings.catch_warnings():  # all-NaN rows (nothing shared) are expected: they become inf below
         warnings.simplefilter("ignore", RuntimeWarning)
         med = np.nanmedian(d, axis=-1) if d.size else np.zeros(d.shape[:2])
     return np.where(np.isfinite(med), med, np.inf)
+
+
+def fragment_link_cost(end_x: FloatArray, end_t: NDArray[np.int64], start_x: FloatArray, start_t: NDArray[np.int64],
+                       fps: float, options: TrackingOptions, min_joints: int = 3) -> float:
+    """How far a track's start lies beyond what its person could have moved since another track's end (m).
+
+    ``end_x`` (J, 3) / ``end_t`` (J,) are each joint's last triangulated position and frame in the ending track,
+    ``start_x`` / ``start_t`` each joint's first in the starting one (NaN / any frame where never seen). Per
+    shared joint: its distance less ``max_speed_m_s`` times the time between the two sightings; the median over
+    the shared joints. Positions only, no velocity: a person who leaves the views often turns back (seen on Shelf:
+    someone walking out at the edge and in again 4 frames later, 0.75 m from the damped prediction, 0.45 m from
+    where they were). inf with fewer than ``min_joints`` shared joints.
+    """
+    shared = np.isfinite(end_x).all(-1) & np.isfinite(start_x).all(-1)
+    if shared.sum() < min_joints:
+        return float("inf")
+    d = np.linalg.norm(start_x[shared] - end_x[shared], axis=-1)
+    dt = (start_t[shared] - end_t[shared]) / fps
+    return float(np.median(d - options.max_speed_m_s * np.maximum(dt, 0.0)))
 
 
 def identity_switches(track_ids: NDArray[np.int64]) -> int:
