@@ -19,7 +19,7 @@ from ..conventions import FloatArray
 from ..detections import Detections2D
 from ..geometry import triangulate_rig
 from ..geometry.bundle import BundleAdjustOptions, BundleAdjustResult, bundle_adjust, robust_weights
-from .observations import observation_grid
+from .observations import frame_stride, observation_grid
 from .placement import ROBUST, pnp, pnp_ransac
 from .types import CalibrationStatus, SelfCalibrationOptions
 
@@ -145,8 +145,8 @@ def _agreeing(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) ->
 
 def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
                    min_confidence: float = 0.5, max_error_px: float = 12.0,
-                   placed: NDArray[np.bool_] | None = None, max_exhaustive: int = 24, frame_stride: int = 1
-                   ) -> dict[tuple[int, int], int]:
+                   placed: NDArray[np.bool_] | None = None, max_exhaustive: int = 24,
+                   max_observations: int | None = None) -> dict[tuple[int, int], int]:
     """Each camera's matched people re-labelled to the labelling that a camera pose explains best.
 
     For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then ways of giving
@@ -156,12 +156,15 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
     over exchanges of two groups' people (or a group given a person c does not hold). Shelf's 301 frames hold 5
     people: 120 labellings for each camera made the check 14.8 s (0.8 s by the ascent, the same result). c's own
     pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two other
-    ``placed`` cameras keep their matches. With ``frame_stride`` k, every k-th frame only (the frames the bundle
-    adjustment keeps: a crowd's PnP fits on all of them took 60 s in the 31-camera dome).
+    ``placed`` cameras keep their matches. With ``max_observations``, the frames the bundle adjustment keeps under
+    that budget only (:func:`~.observations.frame_stride`: a crowd's PnP fits on all of them took 60 s in the
+    31-camera dome).
     """
     C = len(dets.camera_names)
     grid = observation_grid(dets, person_of_track, min_confidence)  # (C, T, K, J, 2)
-    grid[:, np.arange(grid.shape[1]) % frame_stride != 0] = np.nan
+    if max_observations is not None:
+        stride = frame_stride(grid, max_observations)
+        grid[:, np.arange(grid.shape[1]) % stride != 0] = np.nan
     K = grid.shape[2]
     ok = np.ones(C, bool) if placed is None else np.asarray(placed, bool)
     out = dict(person_of_track)

@@ -64,7 +64,7 @@ from ..match.tracks import (
 )
 from .checks import calibration_status, other_pose_gain, pose_uncertainty, rematch_tracks
 from .metric import metric_world
-from .observations import body_terms, observation_grid, refine_observations, shared_observations
+from .observations import body_terms, frame_stride, observation_grid, refine_observations, shared_observations
 from .placement import ROBUST, chain_consistency, intrinsics_only, place_cameras, triangulate_placed
 from .types import DEFAULT_FOV_DEG, CalibrationStatus, SelfCalibration, SelfCalibrationOptions
 
@@ -72,9 +72,17 @@ __all__ = ["DEFAULT_FOV_DEG", "CalibrationStatus", "SelfCalibration", "SelfCalib
            "default_intrinsics"]
 
 
-def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None
-                          ) -> SelfCalibration:
+STAGES = {"matching": "who is who", "pairs": "camera pairs", "placement": "placement", "bundle": "bundle adjustment",
+          "refine": "refinement", "world": "metric world", "check": "checks", "rematch": "re-matching",
+          "uncertainty": "uncertainty (σ)"}
+"""The calibration's stages (``SelfCalibration.seconds``' keys), as a person would name them."""
+
+
+def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None,
+                          stage_done: Callable[[str, float], None] | None = None) -> SelfCalibration:
     """Extrinsics of ``intrinsics``' cameras (matched to ``dets`` by name) from the people they see.
+
+    ``stage_done(stage, seconds)`` is called as each stage ends (a key of :data:`STAGES`; a stage may come again).
 
     Deterministic for a given input: OpenCV's RANSAC and USAC seed themselves per call, and BLAS runs on one
     thread here, because OpenBLAS's multi-threaded kernels sum in another order (Shelf 300-449 gave other bits
@@ -82,11 +90,11 @@ def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCali
     into another rig). The matrices are small: one thread costs nothing measurable (10.6 s vs 10.8 s).
     """
     with threadpool_limits(limits=1, user_api="blas"):
-        return _calibrate_from_people(dets, intrinsics, options)
+        return _calibrate_from_people(dets, intrinsics, options, stage_done)
 
 
-def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None
-                           ) -> SelfCalibration:
+def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None,
+                           stage_done: Callable[[str, float], None] | None = None) -> SelfCalibration:
     opts = options or SelfCalibrationOptions()
     rig = intrinsics.subset(list(dets.camera_names))
     C = len(rig)
@@ -96,6 +104,8 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
     def lap(stage: str) -> None:
         now = time.perf_counter()
         seconds[stage] = seconds.get(stage, 0.0) + now - clock[0]  # (a second calibration adds to its stages)
+        if stage_done is not None:
+            stage_done(stage, now - clock[0])
         clock[0] = now
 
     if dets.appearance is not None:
@@ -116,10 +126,8 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
         # (Shelf frames 300-374: camera 0's two actors exchanged, the rig 129° off at 1.1 px) is re-matched to
         # the people triangulated by the other cameras, and the calibration redone when that changed anything.
         for _ in range(3):
-            stride = _frame_stride(observation_grid(dets, cal.person_of_track, opts.min_confidence),
-                                   opts.max_observations)
             again = rematch_tracks(dets, cal.rig, cal.person_of_track, opts.min_confidence, opts.match_error_px,
-                                   cal.placed, frame_stride=stride)
+                                   cal.placed, max_observations=opts.max_observations)
             lap("rematch")
             if again == cal.person_of_track:
                 break
@@ -161,7 +169,7 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     grid = observation_grid(dets, person_of_track, opts.min_confidence)
     conf_grid = (observation_grid(dets, person_of_track, opts.min_confidence, confidence=True)[..., 0]
                  if opts.confidence_weights else None)
-    stride = _frame_stride(grid, opts.max_observations)
+    stride = frame_stride(grid, opts.max_observations)
     if stride > 1:  # a crowd in many cameras: evenly spaced frames, as many observations as the budget
         grid[:, np.arange(grid.shape[1]) % stride != 0] = np.nan
         if conf_grid is not None:
@@ -204,13 +212,6 @@ def _calibrate_matched(dets: Detections2D, rig: Rig, person_of_track: dict[tuple
     status = calibration_status(placed, gain, ba.median_error_px, opts)
     return SelfCalibration(out_rig, status, placed, person_of_track, pairs, ba, scale, obs, keys,
                            max(person_of_track.values()) + 1, seed, chain, other_pose_gain=gain)
-
-
-def _frame_stride(grid: FloatArray, max_observations: int) -> int:
-    """Every how many frames the bundle adjustments keep: 1 while ``grid``'s shared observations fit the budget."""
-    seen = np.isfinite(grid).all(-1)  # (C, T, P, J)
-    n = int((seen * (seen.sum(0, keepdims=True) >= 2)).sum())
-    return max(1, int(np.ceil(n / max_observations)))
 
 
 def _with_uncertainty(cal: SelfCalibration, dets: Detections2D, opts: SelfCalibrationOptions) -> SelfCalibration:

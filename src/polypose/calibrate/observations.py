@@ -34,6 +34,17 @@ def observation_grid(dets: Detections2D, person_of_track: dict[tuple[int, int], 
     return obs
 
 
+def frame_stride(grid: FloatArray, max_observations: int) -> int:
+    """Every how many frames to keep for ``grid``'s (C, T, K, J, 2) shared observations to fit the budget.
+
+    A shared observation is a joint seen by >= 2 cameras; 1 while they fit ``max_observations`` (a crowd in many
+    cameras: evenly spaced frames).
+    """
+    seen = np.isfinite(grid).all(-1)  # (C, T, P, J)
+    n = int((seen * (seen.sum(0, keepdims=True) >= 2)).sum())
+    return max(1, int(np.ceil(n / max_observations)))
+
+
 def shared_observations(grid: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
     """(C, N, 2) the grid's (frame, person, joint) points seen by two or more cameras, and their flat keys."""
     flat = grid.reshape(grid.shape[0], -1, 2)

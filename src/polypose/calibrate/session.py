@@ -29,13 +29,15 @@ __all__ = ["SHORT_CLIP_S", "board_intrinsics", "calibrate_session", "calibration
 
 def calibrate_session(session: Session, intrinsics: Rig | None = None, options: SelfCalibrationOptions | None = None,
                       detect_options: BlazePoseOptions | None = None, frames: FrameRange | None = None,
-                      workers: int = 1, progress: Callable[[str, int, int], None] | None = None
-                      ) -> tuple[SelfCalibration, Detections2D]:
+                      workers: int = 1, progress: Callable[[str, int, int], None] | None = None,
+                      stage_done: Callable[[str, float], None] | None = None) -> tuple[SelfCalibration, Detections2D]:
     """Detect everyone in ``session`` (the detections cache is used) and calibrate ``intrinsics``' cameras from them.
 
     ``intrinsics``: the cameras' intrinsics (their poses are ignored); default: :func:`starting_intrinsics` — the
     session's calibration file, else guessed, and then (with ``options`` left ``None``) the focal lengths are
-    refined by the bundle adjustment. Returns the calibration and the detections it used (for its report).
+    refined by the bundle adjustment. ``progress`` follows the detection, ``stage_done`` the calibration's stages
+    (:func:`~.from_people.calibrate_from_people`). Returns the calibration and the detections it used (for its
+    report).
     """
     from ..detect import detect_session
     from ..geometry.bundle import BundleAdjustOptions
@@ -50,7 +52,7 @@ def calibrate_session(session: Session, intrinsics: Rig | None = None, options: 
     synced = session_sync(session.root) is not None
     found = detect_session(session, None if synced else frames, detect_options, workers=workers, progress=progress)
     dets = apply_session_sync(session, found, frames)[0].to_detections2d()  # the reference's frames, when synced
-    return calibrate_from_people(dets, intrinsics, options), dets
+    return calibrate_from_people(dets, intrinsics, options, stage_done), dets
 
 
 def starting_intrinsics(session: Session, intrinsics: Path | None = None, focal_px: float | None = None,

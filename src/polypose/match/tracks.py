@@ -249,10 +249,10 @@ def _best_pair_noise_px(blocks: dict[tuple[int, int], dict[tuple[int, int], tupl
         same = [x for (i, j), x in pair.items() if i == j]
         if sum(len(x[0]) for x in same) < 30:
             continue
-        d = _epipolar_distances_px(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
-                                   intrinsics[a], intrinsics[b], max_error_px)
-        if d is not None:
-            best = min(best, float(np.median(d)))
+        fit = _epipolar_fit(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
+                            intrinsics[a], intrinsics[b], max_error_px)
+        if fit is not None:
+            best = min(best, float(np.median(fit[0])))
     return best if np.isfinite(best) else 0.0
 
 
@@ -298,15 +298,16 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
     matched on short clips of two people; OpenCV's USAC default and USAC_FAST put 4 of 7 tracks of 350-399 with the
     wrong person; RANSAC at 50 iterations matched 145 of the dome's 200 tracks.
     """
-    distance = _epipolar_distances_px(xa, xb, cam_a, cam_b, max_error_px)
-    return None if distance is None else distance < max_error_px
+    fit = _epipolar_fit(xa, xb, cam_a, cam_b, max_error_px)
+    return None if fit is None else fit[1]
 
 
-def _epipolar_distances_px(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
-                           ) -> FloatArray | None:
-    """Each row's Sampson distance (px of camera b) to the essential matrix of :func:`_epipolar_inliers`, or None.
+def _epipolar_fit(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
+                  ) -> tuple[FloatArray, NDArray[np.bool_]] | None:
+    """The essential matrix of :func:`_epipolar_inliers`, as each row's distance to it and OpenCV's verdict.
 
-    Rows OpenCV's RANSAC counts as inliers are given as under ``max_error_px`` whatever the rounding of the distance.
+    Returns the Sampson distances (px of camera b) and OpenCV's inlier mask; None with fewer than 8 rows or no
+    matrix.
     """
     if len(xa) < 8:
         return None
@@ -318,11 +319,7 @@ def _epipolar_distances_px(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b:
                                    maxIters=300)
     if E is None:
         return None
-    distance = np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f
-    inlier = mask.ravel() > 0
-    distance[inlier] = np.minimum(distance[inlier], np.nextafter(max_error_px, 0))  # OpenCV's verdict, exactly
-    distance[~inlier] = np.maximum(distance[~inlier], max_error_px)
-    return distance
+    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f, mask.ravel() > 0
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
