@@ -126,3 +126,23 @@ def test_data_fetch_verifies_the_demo_against_its_manifest(pose2sim_demo, pose2s
     assert "# changed" not in (copy / "pose2sim_demo" / "Demo_MultiPerson" / "Config.toml").read_text()
     out = run("data", "fetch", "no-such-data")
     assert out.returncode == 2 and "unknown dataset 'no-such-data'" in out.stderr and "pose2sim-demo" in out.stderr
+
+
+def test_calibrate_a_simulated_session_from_its_people(tmp_path):
+    """``polypose sim`` then ``polypose calibrate`` on it (the README's crowd paragraph names both): the rig is found
+    again with its poses withheld, each camera compared with the simulated one, a line per stage on stderr; then
+    ``polypose reconstruct`` takes the calibration found."""
+    session = tmp_path / "shelf3"
+    assert run("sim", "--out", str(session), "--rig", "shelf", "--people", "2", "--duration", "6").returncode == 0
+    out = run("calibrate", str(session), "--json")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["status"] == "OK" and doc["intrinsics"] == "simulated"
+    assert len(doc["cameras"]) == 5 and max(c["rotation_error_deg"] for c in doc["cameras"].values()) < 1.0
+    assert "who is who:" in out.stderr and "uncertainty" in out.stderr
+    assert (session / "calibration_from_people_report.html").is_file()
+    out = run("calibrate", str(session), "--fov-deg", "60")
+    assert out.returncode == 2 and "lenses are known" in out.stderr
+    out = run("reconstruct", str(session), "--calibration", doc["calibration"])
+    assert out.returncode == 0, out.stderr
+    assert "2 people" in out.stdout, out.stdout

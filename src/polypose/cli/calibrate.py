@@ -14,7 +14,8 @@ from .common import app, camera_progress, console, err_console, print_warnings
 
 @app.command()
 def calibrate(
-    session_dir: Annotated[Path, typer.Argument(help="session folder (videos/)")],
+    session_dir: Annotated[Path, typer.Argument(help="session folder (videos/ or images/), or one written by "
+                                                     "polypose sim (its extrinsics withheld, then compared)")],
     intrinsics: Annotated[Path | None, typer.Option(help="calibration whose intrinsics to use (default: the "
                                                          "session's; its extrinsics are ignored)")] = None,
     focal_px: Annotated[float | None, typer.Option(help="intrinsics unknown: this focal length (px) for every "
@@ -43,12 +44,17 @@ def calibrate(
 ) -> None:
     """Calibrate the cameras' extrinsics from the people they see (intrinsics known, or a default to refine)."""
     from ..calibrate.from_people import SelfCalibrationOptions
-    from ..calibrate.session import calibrate_session, calibration_summary, calibration_warnings, starting_intrinsics
+    from ..calibrate.session import calibrate_session, starting_intrinsics
     from ..geometry.bundle import BundleAdjustOptions
-    from ..io.calibration import write_toml_calibration
     from ..io.video import open_session
-    from ..viz.calibration_report import write_calibration_report
 
+    if (session_dir / "scene.json").is_file() and not (session_dir / "videos").is_dir():
+        if any(x is not None for x in (intrinsics, focal_px, fov_deg, board)):
+            raise typer.BadParameter("a simulated session's lenses are known: leave out --intrinsics, --focal-px, "
+                                     "--fov-deg and --board")
+        _calibrate_simulated(session_dir, SelfCalibrationOptions(person_height_m=person_height, n_people=people),
+                             out, as_json)
+        return
     session = open_session([session_dir])
     if sum(x is not None for x in (intrinsics, focal_px or fov_deg, board)) > 1:
         raise typer.BadParameter("give one of --intrinsics, --focal-px/--fov-deg and --board")
@@ -65,41 +71,78 @@ def calibrate(
     options = SelfCalibrationOptions(person_height_m=person_height, n_people=people,
                                      bundle=BundleAdjustOptions(refine_focal=refine))
     with camera_progress(session.camera_names, quiet=False) as progress:
-        cal, dets = calibrate_session(session, rig, options, workers=workers, progress=progress)
-    write_toml_calibration(cal.rig, path)
+        cal, dets = calibrate_session(session, rig, options, workers=workers, progress=progress,
+                                      stage_done=_stage_line)
     ref = read_calibration(session.calibration) if session.calibration is not None else None
-    warnings += calibration_warnings(cal, seconds=len(dets.frames) / session.sources[0].fps)
+    if guessed and not as_json:
+        start = ", ".join(f"{c.name} {c.K[0, 0]:.0f}" for c in rig)
+        console.print(f"intrinsics not given: assumed principal points at the image centres, no distortion, focal "
+                      f"lengths {start} px{' (then refined)' if refine else ''}; pass --intrinsics for better")
+    _write_and_say(cal, dets, path, ref, session.calibration.name if session.calibration else "", session.root.name,
+                   seconds=len(dets.frames) / session.sources[0].fps, warnings=warnings,
+                   extra={"intrinsics": source, **({"board": lenses} if lenses else {})}, refine=refine,
+                   as_json=as_json)
+
+
+def _stage_line(stage: str, seconds: float) -> None:
+    """One line on stderr as each stage of the calibration ends (a crowd takes minutes)."""
+    from ..calibrate.from_people import STAGES
+
+    err_console.print(f"  {STAGES.get(stage, stage)}: {seconds:.1f} s")
+
+
+def _calibrate_simulated(folder: Path, options: Any, out: Path | None, as_json: bool) -> None:
+    """``polypose calibrate`` on a session written by ``polypose sim``: its extrinsics withheld and found again.
+
+    The simulated rig is the reference each camera's error is given against (after one similarity).
+    """
+    from ..calibrate.from_people import calibrate_from_people
+    from ..calibrate.placement import intrinsics_only
+    from ..sim.session import sim_session_stream
+
+    stream, truth, meta = sim_session_stream(folder)
+    dets = stream.read_all()
+    err_console.print(f"calibrating {len(truth)} cameras from {len(dets.frames)} frames of simulated detections "
+                      "(their poses withheld; the simulated rig is only the reference)")
+    cal = calibrate_from_people(dets, intrinsics_only(truth), options, stage_done=_stage_line)
+    _write_and_say(cal, dets, out or folder / "calibration_from_people.toml", truth, "the simulated rig",
+                   folder.name, seconds=len(dets.frames) / float(meta["fps"]),  # type: ignore[arg-type]
+                   warnings=[], extra={"intrinsics": "simulated"}, refine=False, as_json=as_json)
+
+
+def _write_and_say(cal: Any, dets: Any, path: Path, ref: Any, ref_name: str, name: str, seconds: float,
+                   warnings: list[str], extra: dict[str, Any], refine: bool, as_json: bool) -> None:
+    """Write the calibration and its report; print the summary (or the JSON) and the warnings."""
+    from ..calibrate.session import calibration_summary, calibration_warnings
+    from ..io.calibration import write_toml_calibration
+    from ..viz.calibration_report import write_calibration_report
+
+    write_toml_calibration(cal.rig, path)
+    warnings = warnings + calibration_warnings(cal, seconds=seconds)
     report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"),
                                       ref.subset(cal.rig.names) if ref is not None else None,
-                                      title=f"calibration of {session.root.name} from its people",
-                                      warnings=warnings)
-    doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref),
-                           "intrinsics": source}
-    if lenses:
-        doc["board"] = lenses
+                                      title=f"calibration of {name} from its people", warnings=warnings)
+    doc: dict[str, Any] = {"calibration": str(path), "report": str(report), **calibration_summary(cal, ref), **extra}
     if warnings:
         doc["warnings"] = warnings
     print_warnings(warnings)  # on stderr: with --json, stdout holds the JSON only
     if as_json:
         print(json.dumps(doc))
         return
-    if guessed:
-        start = ", ".join(f"{c.name} {c.K[0, 0]:.0f}" for c in rig)
-        console.print(f"intrinsics not given: assumed principal points at the image centres, no distortion, focal "
-                      f"lengths {start} px{' (then refined)' if refine else ''}; pass --intrinsics for better")
-    console.print(f"{cal.status.name}: {len(cal.rig)} cameras → {path} (report: {report})")
+    console.print(f"{cal.status.name}: {int(cal.placed.sum())} of {len(cal.rig)} cameras placed → {path} "
+                  f"(report: {report})")
     if refine:
         console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
     sigma_deg, sigma_m = doc.get("sigma_rotation_deg", {}), doc.get("sigma_center_m", {})
-    for name in cal.rig.names:
-        said = [f"could be off by {sigma_deg[name]:.2f}° and {sigma_m[name] * 100:.1f} cm (σ)"] if name in sigma_deg \
+    for cam in cal.rig.names:
+        said = [f"could be off by {sigma_deg[cam]:.2f}° and {sigma_m[cam] * 100:.1f} cm (σ)"] if cam in sigma_deg \
             else []
-        if name in doc["cameras"]:
-            e = doc["cameras"][name]
-            said.append(f"{e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from "
-                        f"{session.calibration.name if session.calibration else ''} (after one similarity)")
+        if cam in doc["cameras"]:
+            e = doc["cameras"][cam]
+            said.append(f"{e['rotation_error_deg']:.2f}° and {e['center_error_m'] * 100:.1f} cm from {ref_name} "
+                        "(after one similarity)")
         if said:
-            console.print(f"  {name}: " + "; ".join(said))
+            console.print(f"  {cam}: " + "; ".join(said))
 
 
 def lenses_from_board(session: Any, spec: str, folder: Path | None, out: Path) -> tuple[Any, dict[str, Any]]:
