@@ -28,8 +28,18 @@ def test_toml_round_trip(tmp_path, rng):
     assert detect_calibration_format(path) == "toml"
 
 
+def test_toml_keeps_a_non_zero_k3(tmp_path, rng):
+    """The simulated dome's lenses have a k3: its calibration from the people was once refused by the writer."""
+    rig = random_rig(rng, n_cameras=3, distortion=True)
+    assert all(c.dist[4] != 0 for c in rig)
+    write_toml_calibration(rig, tmp_path / "k3.toml")
+    back = read_toml_calibration(tmp_path / "k3.toml")
+    X = random_points(rng, 100)
+    np.testing.assert_allclose(back.project(X), rig.project(X), atol=1e-8)
+
+
 def test_panoptic_round_trip_keeps_k3(tmp_path, rng):
-    rig = random_rig(rng, n_cameras=3, distortion=True)  # k3 != 0, which TOML cannot hold
+    rig = random_rig(rng, n_cameras=3, distortion=True)  # k3 != 0
     path = write_panoptic_calibration(rig, tmp_path / "calibration_x.json")
     assert detect_calibration_format(path) == "panoptic"
     back = read_calibration(path)

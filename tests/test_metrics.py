@@ -10,6 +10,7 @@ from polypose.metrics import (
     mpjpe,
     pa_mpjpe,
     pcp,
+    placed_camera_errors,
     reprojection_errors,
 )
 from polypose.skeleton import PANOPTIC15
@@ -127,3 +128,17 @@ def test_reconstruction_agreement_undoes_a_similarity_and_finds_the_identities(r
     missed = reconstruction_agreement(a, _recon(gone, [7, 8, 9]))
     assert missed.people_per_frame_b == 3 - 0.25
     assert missed.identity_switches == 0  # a person b misses, the others 1+ m away: no switch
+
+
+def test_camera_errors_leave_the_cameras_not_placed_out_of_the_alignment(rng):
+    """The simulated dome: two cameras left at the identity pose pulled the other 29 3.1-3.4° off in the report."""
+    from dataclasses import replace
+
+    rig = random_rig(rng, n_cameras=6)
+    placed = np.array([True, True, False, True, True, True])
+    estimate = Rig(tuple(c if p else replace(c, R_cam_from_world=np.eye(3), t_cam_from_world=np.zeros(3))
+                         for c, p in zip(rig, placed, strict=True)))
+    err = placed_camera_errors(estimate, rig, placed)
+    assert np.isnan(err.rotation_deg[2]) and np.isnan(err.center_m[2])
+    assert np.nanmax(err.rotation_deg) < 1e-6 and np.nanmax(err.center_m) < 1e-6
+    assert camera_pose_errors(estimate, rig).rotation_deg[placed].max() > 1.0  # with it in the alignment

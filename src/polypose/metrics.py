@@ -222,6 +222,22 @@ def camera_pose_errors(estimate: Rig, reference: Rig, with_scale: bool = True) -
     return CameraPoseErrors(np.asarray(rot), np.linalg.norm(centers - reference.centers_world, axis=-1), sim.scale)
 
 
+def placed_camera_errors(estimate: Rig, reference: Rig, placed: ArrayLike) -> CameraPoseErrors:
+    """:func:`camera_pose_errors` of the ``placed`` cameras only (NaN for the others), aligned on them alone.
+
+    A camera a calibration did not place keeps its starting pose (the identity): in the alignment it pulled the
+    simulated dome's 29 placed cameras 3.1-3.4° and 6-41 cm off where they were within 0.30° and 2.2 cm.
+    """
+    placed = np.asarray(placed, bool)
+    rot, centre = np.full(len(estimate), np.nan), np.full(len(estimate), np.nan)
+    if placed.sum() < 3:
+        return CameraPoseErrors(rot, centre, float("nan"))
+    names = [n for n, p in zip(estimate.names, placed, strict=True) if p]
+    err = camera_pose_errors(estimate.subset(names), reference.subset(names))
+    rot[placed], centre[placed] = err.rotation_deg, err.center_m
+    return CameraPoseErrors(rot, centre, err.scale)
+
+
 def nearest_people(pred: ArrayLike, gt: ArrayLike, person_ids: ArrayLike, actors: tuple[int, ...] | None = None
                    ) -> tuple[FloatArray, int]:
     """Per frame and true person, the predicted person with the smallest mean joint error, and the identity switches.

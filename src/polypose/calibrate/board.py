@@ -3,7 +3,7 @@
 A checkerboard (its inner corners) or a ChArUco board (its chessboard corners, identified by the ArUco markers, so a
 partly seen board still counts) is found in each image (:func:`find_board`); from a video, the views are picked
 for the coverage of the image plane (:func:`select_views`: a lens is only known where the board has been); then
-Zhang's method (OpenCV ``calibrateCamera``) with k3 fixed at 0 (the TOML calibration stores k1 k2 p1 p2), the
+Zhang's method (OpenCV ``calibrateCamera``) with k3 fixed at 0 (Pose2Sim's TOML lists k1 k2 p1 p2), the
 views that reproject worst left out and the rest calibrated again (:func:`calibrate_lens`).
 
 Conventions: board points ``(N, 3)`` m in the board's plane (z = 0), image points ``(N, 2)`` px, ``x = K d(R X + t)``.

@@ -125,11 +125,11 @@ def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> d
     """The figures of ``cal`` as JSON-ready values.
 
     ``status``; ``median_reprojection_px`` per placed camera, by name (when the bundle adjustment ran); ``focal_px`` per
-    camera; ``cameras``: per camera its ``rotation_error_deg`` and ``center_error_m`` from ``reference`` after one
-    similarity (empty without a reference or with fewer than 3 cameras placed); ``sigma_rotation_deg`` and
-    ``sigma_center_m`` per camera where estimated (:func:`~.checks.pose_uncertainty`).
+    camera; ``cameras``: per placed camera its ``rotation_error_deg`` and ``center_error_m`` from ``reference`` after
+    one similarity of the placed cameras (empty without a reference or with fewer than 3 cameras placed);
+    ``sigma_rotation_deg`` and ``sigma_center_m`` per camera where estimated (:func:`~.checks.pose_uncertainty`).
     """
-    from ..metrics import camera_pose_errors
+    from ..metrics import placed_camera_errors
 
     doc: dict[str, Any] = {"status": cal.status.name, "cameras": {}}
     if cal.bundle is not None:  # its rig holds the placed cameras
@@ -137,9 +137,10 @@ def calibration_summary(cal: SelfCalibration, reference: Rig | None = None) -> d
                                          for n, v in zip(cal.bundle.rig.names, cal.bundle.median_error_px, strict=True)}
     doc["focal_px"] = {c.name: round(float(c.K[0, 0]), 1) for c in cal.rig}
     if reference is not None and cal.placed.sum() >= 3:
-        err = camera_pose_errors(cal.rig, reference.subset(cal.rig.names))
+        err = placed_camera_errors(cal.rig, reference.subset(cal.rig.names), cal.placed)
         doc["cameras"] = {n: {"rotation_error_deg": round(float(r), 3), "center_error_m": round(float(c), 4)}
-                          for n, r, c in zip(cal.rig.names, err.rotation_deg, err.center_m, strict=True)}
+                          for n, r, c, p in zip(cal.rig.names, err.rotation_deg, err.center_m, cal.placed,
+                                                strict=True) if p}
     if np.isfinite(cal.sigma_rotation_deg).any():
         doc["sigma_rotation_deg"] = {n: round(float(v), 3) for n, v in zip(cal.rig.names, cal.sigma_rotation_deg,
                                                                             strict=True) if np.isfinite(v)}

@@ -134,7 +134,10 @@ def _write_and_say(cal: Any, dets: Any, path: Path, ref: Any, ref_name: str, nam
     if refine:
         console.print("  focal lengths: " + ", ".join(f"{n} {f:.0f} px" for n, f in doc["focal_px"].items()))
     sigma_deg, sigma_m = doc.get("sigma_rotation_deg", {}), doc.get("sigma_center_m", {})
-    for cam in cal.rig.names:
+    for cam, placed in zip(cal.rig.names, cal.placed, strict=True):
+        if not placed:
+            console.print(f"  {cam}: not placed (no pose found for it; the report lists its camera pairs)")
+            continue
         said = [f"could be off by {sigma_deg[cam]:.2f}° and {sigma_m[cam] * 100:.1f} cm (σ)"] if cam in sigma_deg \
             else []
         if cam in doc["cameras"]:

@@ -180,7 +180,7 @@ def read_qualisys_calibration(path: str | Path) -> Rig:
 def read_toml_calibration(path: str | Path) -> Rig:
     """Read a Pose2Sim/aniposelib TOML calibration.
 
-    One table per camera with ``name``, ``size`` [w, h], ``matrix``, ``distortions`` (k1 k2 p1 p2),
+    One table per camera with ``name``, ``size`` [w, h], ``matrix``, ``distortions`` (k1 k2 p1 p2 [k3]),
     ``rotation`` (Rodrigues vector) and ``translation`` (m), both cam_from_world.
     """
     path = Path(path)
@@ -200,16 +200,19 @@ def read_toml_calibration(path: str | Path) -> Rig:
 
 
 def write_toml_calibration(rig: Rig, path: str | Path) -> None:
-    """Write ``rig`` as a Pose2Sim/aniposelib TOML calibration (k3 must be 0: the format stores 4 coefficients)."""
-    if any(abs(c.dist[4]) > 0 for c in rig):
-        raise ValueError("the TOML calibration format has no k3; this rig has a non-zero k3")
+    """Write ``rig`` as a Pose2Sim/aniposelib TOML calibration.
+
+    The format's ``distortions`` are OpenCV's k1 k2 p1 p2; a camera with a non-zero k3 gets it as a fifth value
+    (OpenCV's order, which the readers of Pose2Sim and aniposelib pass to OpenCV as it is) rather than losing it:
+    the simulated Panoptic dome's lenses have one, and its calibration from the people was refused after 5 minutes.
+    """
     doc: dict[str, Any] = {}
     for i, cam in enumerate(rig):
         doc[f"cam_{i + 1:02d}"] = {
             "name": cam.name,
             "size": [float(cam.image_size[0]), float(cam.image_size[1])],
             "matrix": cam.K.tolist(),
-            "distortions": cam.dist[:4].tolist(),
+            "distortions": (cam.dist if cam.dist[4] != 0 else cam.dist[:4]).tolist(),
             "rotation": cv2.Rodrigues(np.asarray(cam.R_cam_from_world))[0].ravel().tolist(),
             "translation": cam.t_cam_from_world.tolist(),
             "fisheye": False,

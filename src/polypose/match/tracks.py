@@ -105,14 +105,16 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     typical number of people tracked at once). For every other camera, each of its n longest tracks goes to one
     reference track or to none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and
     the hypothesis whose pooled joint correspondences fit one essential matrix with the most inliers wins
-    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``). The camera's shorter tracks are then
-    added one at a time, longest first: for each reference track (not overlapping in time with the tracks already
-    given to it), one essential matrix is fitted to the pooled correspondences plus the candidate's, and the
-    candidate joins the reference track whose correspondences that matrix accepts best (inliers minus outliers, if
-    positive): K fits per track instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long
-    tracks per camera and 5 people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best
-    hypothesis' own essential matrix failed: fitted on a few seconds of two people it is not the rig's, and later
-    pieces disagree with it.)
+    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``; a hypothesis holding a pairing that does
+    not fit an essential matrix of its own is not fitted — on Shelf's windows of 300-600 the same matches, in the
+    8-person dome the matching in 42 s instead of 106 s, 167 tracks matched instead of 168, none wrong). The
+    camera's shorter tracks are then added one at a time, longest first: for each reference track (not overlapping
+    in time with the tracks already given to it), one essential matrix is fitted to the pooled correspondences plus
+    the candidate's, and the candidate joins the reference track whose correspondences that matrix accepts best
+    (inliers minus outliers, if positive): K fits per track instead of a factor K + 1 on the hypotheses. Shelf's 301
+    frames hold up to 14 long tracks per camera and 5 people: 6^14 hypotheses would never end. (Judging the shorter
+    tracks under the best hypothesis' own essential matrix failed: fitted on a few seconds of two people it is not
+    the rig's, and later pieces disagree with it.)
     """
     C = len(dets.camera_names)
     long_tracks = []
@@ -132,9 +134,17 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
             continue
         n_head = max(1, int(np.floor(np.log(max_hypotheses) / np.log(len(refs) + 1) + 1e-9)))
         head, tail = long_tracks[c][:n_head], long_tracks[c][n_head:]
+        # a pairing of one track with one reference track that its own essential matrix cannot fit (more outliers
+        # than inliers) is no part of the right hypothesis: the true matrix fits a right pairing's rows, and any
+        # matrix fitted to them fits them at least as well. The hypotheses holding one are not fitted (the dome's
+        # 8 people: most of the 81 per camera; a wrong hypothesis runs RANSAC's 300 iterations, 31 ms a fit).
+        fits_alone = {(i, k): _pairing_fits(dets, ref, refs[k], c, tid, intrinsics, min_confidence, max_error_px)
+                      for i, tid in enumerate(head) for k in range(len(refs))}
         best, best_score = None, -1
         for hyp in itertools.product(range(-1, len(refs)), repeat=len(head)):
             if all(h < 0 for h in hyp) or _overlapping(hyp, head, c, frames):
+                continue
+            if not all(fits_alone[(i, h)] for i, h in enumerate(hyp) if h >= 0):
                 continue
             mapping = {**{(ref, tid): k for k, tid in enumerate(refs)},
                        **{(c, tid): h for tid, h in zip(head, hyp, strict=True) if h >= 0}}
@@ -165,6 +175,16 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
                 mine[tid] = k_best
         out.update({(c, tid): h for tid, h in mine.items()})
     return out
+
+
+def _pairing_fits(dets: Detections2D, ref: int, ref_track: int, c: int, track: int, intrinsics: Rig,
+                  min_confidence: float, max_error_px: float) -> bool:
+    """Whether camera c's ``track`` as the reference track's person fits an essential matrix of its own.
+
+    False only when its correspondences (8 or more) leave more outliers than inliers under their best matrix.
+    """
+    xa, xb = correspondences(dets, {(ref, ref_track): 0, (c, track): 0}, ref, c, min_confidence)
+    return len(xa) < 8 or _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px) >= 0
 
 
 def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],

@@ -62,7 +62,7 @@ def write_sim_session(sim: Simulation, out: str | Path, debug_images: bool = Tru
             "clips": list(sim.scene.clips), "start_s": sim.scene.start_s.round(3).tolist(),
             "heights_m": sim.scene.heights_m.round(3).tolist(), "detector_model": sim.model.name}
     atomic_write_bytes(out / "scene.json", (json.dumps(meta, indent=1) + "\n").encode())
-    if any(abs(c.dist[4]) > 0 for c in sim.rig.rig):  # TOML has no k3 (the Panoptic lenses need it)
+    if any(abs(c.dist[4]) > 0 for c in sim.rig.rig):  # the dome's own format, as its files are
         write_panoptic_calibration(sim.rig.rig, out / "calibration.json")
     else:
         write_toml_calibration(sim.rig.rig, out / "calibration.toml")

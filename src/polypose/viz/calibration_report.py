@@ -128,12 +128,12 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
     The gain is the other cameras' check (``SelfCalibration.other_pose_gain``); the errors are against
     ``reference``.
     """
-    from ..metrics import camera_pose_errors
+    from ..metrics import placed_camera_errors
 
     res = _residuals(cal)
     err = None
     if reference is not None and cal.placed.sum() >= 3:
-        err = camera_pose_errors(cal.rig, reference.subset(cal.rig.names))
+        err = placed_camera_errors(cal.rig, reference.subset(cal.rig.names), cal.placed)
     rows = []
     for c, cam in enumerate(cal.rig):
         r = res.get(c, np.zeros(0))
@@ -147,7 +147,7 @@ def camera_rows(cal: SelfCalibration, reference: Rig | None) -> list[list[str]]:
         s_m = cal.sigma_center_m[c] if c < len(cal.sigma_center_m) else np.nan
         row += [f"{s_deg:.2f}" if np.isfinite(s_deg) else "-", f"{s_m * 100:.1f}" if np.isfinite(s_m) else "-"]
         if err is not None:
-            row += [f"{err.rotation_deg[c]:.2f}", f"{err.center_m[c] * 100:.1f}"]
+            row += [f"{err.rotation_deg[c]:.2f}", f"{err.center_m[c] * 100:.1f}"] if cal.placed[c] else ["-", "-"]
         rows.append(row)
     return rows
 
