@@ -467,6 +467,23 @@ def test_labels_made_consistent_over_all_camera_pairs(rng):
     assert relabel_consistently(bare, intrinsics_only(rig), wrong) == part
 
 
+def test_a_crowds_relabelling_judges_the_likeliest_moves_by_their_fits(rng):
+    """Over ``max_fits_per_round`` the moves are ranked without fits (each pair's current matrix) and only the best
+    are fitted: the exchanged camera is found as by the full search, at a fraction of the fits (in the 8-person
+    dome: the same result, 19 s instead of 101 s)."""
+    from polypose.match.tracks import relabel_consistently
+
+    rig, dets = _scene(rng, n_cameras=5, n_people=4, T=60)
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, dets.track_id)
+    right = {(c, 10 * c + k): k for c in range(5) for k in range(4)}
+    wrong = dict(right)
+    wrong[(3, 31)], wrong[(3, 33)] = 3, 1
+    full = relabel_consistently(bare, intrinsics_only(rig), wrong)  # 5 cameras x 6 moves x 4 pairs: all fitted
+    assert full == right
+    assert relabel_consistently(bare, intrinsics_only(rig), wrong, max_fits_per_round=12) == right  # 3 moves a round
+    assert relabel_consistently(bare, intrinsics_only(rig), right, max_fits_per_round=12) == right
+
+
 def test_geometric_matching_of_many_broken_tracks(rng):
     """Each person's track broken into 6 pieces per camera: (K + 1)^6 = 729 hypotheses exceed the exhaustive budget,
     so the shorter pieces are judged one by one under the best essential matrix; every piece finds its person."""

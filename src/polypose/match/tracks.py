@@ -189,7 +189,7 @@ def _pairing_fits(dets: Detections2D, ref: int, ref_track: int, c: int, track: i
 
 def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],
                          min_confidence: float = 0.5, max_error_px: float = 4.0, max_rounds: int = 20,
-                         partners: int | None = None) -> dict[tuple[int, int], int]:
+                         partners: int | None = None, max_fits_per_round: int = 400) -> dict[tuple[int, int], int]:
     """Who is who, judged by every camera pair at once: each camera's people re-labelled by steepest ascent.
 
     Matching each camera to one reference camera judges it by one pair; two people moving alike can fit that
@@ -207,6 +207,11 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     With ``partners``, the pairs are those of :func:`partner_pairs` (each camera with the cameras it shares the most
     correspondences with): a move then costs ``partners`` fits instead of C - 1 (the 31-camera dome: 465 pairs, ~870
     moves a round).
+
+    When a round's moves would cost more than ``max_fits_per_round`` fits (a crowd: 8 people in 31 cameras, ~3,500
+    fits, 90 s), they are first ranked by what they would gain under each pair's current matrix (no fit: the
+    Sampson distances of the blocks the move exchanges) and only the best ``max_fits_per_round`` fits' worth are
+    judged by their own fits. Shelf (5 cameras, at most 5 people: <= 200 fits a round) is judged in full, as before.
     """
     C = len(dets.camera_names)
     labels = sorted(set(person_of_track.values()))
@@ -222,33 +227,77 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     max_error_px = max(max_error_px, 2.0 * _best_pair_noise_px(blocks, intrinsics, max_error_px))
     sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
 
-    memo: dict[tuple[int, int, frozenset[tuple[int, int]]], int] = {}
+    Key = tuple[int, int, frozenset[tuple[int, int]]]
+    memo: dict[Key, tuple[int, FloatArray | None]] = {}  # a configuration's score and matrix
+
+    def used_blocks(a: int, b: int, sa: NDArray[np.int64], sb: NDArray[np.int64]) -> frozenset[tuple[int, int]]:
+        return frozenset(k for k in blocks[(a, b)] if sa[k[0]] == sb[k[1]])
 
     def pair_score(a: int, b: int, sa: NDArray[np.int64], sb: NDArray[np.int64]) -> int:
-        used = frozenset(k for k in blocks[(a, b)] if sa[k[0]] == sb[k[1]])
+        used = used_blocks(a, b, sa, sb)
         if (a, b, used) not in memo:  # a move elsewhere leaves this pair's correspondences as they were
             xa = np.concatenate([blocks[(a, b)][k][0] for k in used] or [np.zeros((0, 2))])
             xb = np.concatenate([blocks[(a, b)][k][1] for k in used] or [np.zeros((0, 2))])
-            memo[(a, b, used)] = _epipolar_score(xa, xb, intrinsics[a], intrinsics[b], max_error_px) if used else 0
-        return memo[(a, b, used)]
+            fit = _epipolar_fit(xa, xb, intrinsics[a], intrinsics[b], max_error_px) if used else None
+            if fit is None:  # as _epipolar_score
+                memo[(a, b, used)] = (-len(xa) if used and len(xa) < 8 else 0, None)
+            else:
+                memo[(a, b, used)] = (2 * int(fit[2].sum()) - len(xa), fit[0])
+        return memo[(a, b, used)][0]
+
+    def sides(c: int, d: int, s: NDArray[np.int64]) -> tuple[int, int, NDArray[np.int64], NDArray[np.int64]]:
+        return (c, d, s, sigma[d]) if c < d else (d, c, sigma[d], s)
 
     def camera_score(c: int, s: NDArray[np.int64]) -> int:
-        return sum(pair_score(min(c, d), max(c, d), *((s, sigma[d]) if c < d else (sigma[d], s)))
-                   for d in others[c])
+        return sum(pair_score(*sides(c, d, s)) for d in others[c])
+
+    block_scores: dict[tuple[Key, tuple[int, int]], int] = {}
+
+    def estimated_gain(c: int, s: NDArray[np.int64]) -> int:
+        """The gain of giving camera c the labels ``s``, judged by each pair's current matrix (no fit)."""
+        gain = 0
+        for d in others[c]:
+            a, b, sa, sb = sides(c, d, sigma[c])
+            now = used_blocks(a, b, sa, sb)
+            E = memo[(a, b, now)][1]
+            if E is None:
+                continue
+            new = used_blocks(*sides(c, d, s))
+            for k, sign in [(k, 1) for k in new - now] + [(k, -1) for k in now - new]:
+                if ((a, b, now), k) not in block_scores:
+                    xa, xb = blocks[(a, b)][k]
+                    na = intrinsics[a].pixels_to_normalized(intrinsics[a].undistort_points(xa))
+                    nb = intrinsics[b].pixels_to_normalized(intrinsics[b].undistort_points(xb))
+                    inl = np.abs(_sampson(E, na, nb)) * float(intrinsics[b].K[0, 0]) < max_error_px
+                    block_scores[((a, b, now), k)] = 2 * int(inl.sum()) - len(xa)
+                gain += sign * block_scores[((a, b, now), k)]
+        return gain
 
     own = [sorted({k for (cam, _), k in person_of_track.items() if cam == c}) for c in range(C)]
     current = [camera_score(c, sigma[c]) for c in range(C)]
     for _ in range(max_rounds):
-        best_gain, best_move = 0, None
+        moves = []
         for c in range(C):
             for i, j in itertools.combinations(range(K), 2):
                 if i not in own[c] and j not in own[c]:
                     continue
                 s = sigma[c].copy()
                 s[[i, j]] = s[[j, i]]
-                gain = camera_score(c, s) - current[c]
-                if gain > best_gain:
-                    best_gain, best_move = gain, (c, s)
+                moves.append((c, s))
+        if sum(len(others[c]) for c, _ in moves) > max_fits_per_round:  # a crowd: the likeliest moves only
+            order = np.argsort([-estimated_gain(c, s) for c, s in moves], kind="stable")
+            kept, fits = [], 0
+            for m in order:
+                fits += len(others[moves[m][0]])
+                if fits > max_fits_per_round:
+                    break
+                kept.append(moves[m])
+            moves = kept
+        best_gain, best_move = 0, None
+        for c, s in moves:
+            gain = camera_score(c, s) - current[c]
+            if gain > best_gain:
+                best_gain, best_move = gain, (c, s)
         if best_move is None:
             break
         c, s = best_move
@@ -272,7 +321,7 @@ def _best_pair_noise_px(blocks: dict[tuple[int, int], dict[tuple[int, int], tupl
         fit = _epipolar_fit(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
                             intrinsics[a], intrinsics[b], max_error_px)
         if fit is not None:
-            best = min(best, float(np.median(fit[0])))
+            best = min(best, float(np.median(fit[1])))
     return best if np.isfinite(best) else 0.0
 
 
@@ -319,15 +368,15 @@ def _epipolar_inliers(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Came
     wrong person; RANSAC at 50 iterations matched 145 of the dome's 200 tracks.
     """
     fit = _epipolar_fit(xa, xb, cam_a, cam_b, max_error_px)
-    return None if fit is None else fit[1]
+    return None if fit is None else fit[2]
 
 
 def _epipolar_fit(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float
-                  ) -> tuple[FloatArray, NDArray[np.bool_]] | None:
-    """The essential matrix of :func:`_epipolar_inliers`, as each row's distance to it and OpenCV's verdict.
+                  ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]] | None:
+    """The essential matrix of :func:`_epipolar_inliers`, each row's distance to it and OpenCV's verdict.
 
-    Returns the Sampson distances (px of camera b) and OpenCV's inlier mask; None with fewer than 8 rows or no
-    matrix.
+    Returns the matrix (of normalised coordinates), the Sampson distances (px of camera b) and OpenCV's inlier
+    mask; None with fewer than 8 rows or no matrix.
     """
     if len(xa) < 8:
         return None
@@ -339,7 +388,8 @@ def _epipolar_fit(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, 
                                    maxIters=300)
     if E is None:
         return None
-    return np.abs(_sampson(np.asarray(E[:3], float), na, nb)) * f, mask.ravel() > 0
+    E3: FloatArray = np.asarray(E[:3], dtype=np.float64)
+    return E3, np.abs(_sampson(E3, na, nb)) * f, mask.ravel() > 0
 
 
 def _epipolar_score(xa: FloatArray, xb: FloatArray, cam_a: Camera, cam_b: Camera, max_error_px: float) -> int:
