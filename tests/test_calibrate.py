@@ -447,6 +447,20 @@ def test_a_camera_matched_to_the_wrong_people_is_rematched(rng):
     print("camera errors with camera 0's people exchanged:", camera_pose_errors(bad.rig, rig).rotation_deg.round(2))
 
 
+def test_a_crowds_rematching_fits_the_exchanges_its_pose_ranks_first(rng):
+    """Over ``max_fits_per_step`` exchanges a step fits PnP only to those the current pose reprojects best: a
+    camera's exchanged people are found as by the full step (the 8-person dome: 28 exchanges a step)."""
+    from polypose.calibrate.checks import rematch_tracks
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=4, T=60)
+    right = {(c, 10 * c + k): k for c in range(4) for k in range(4)}
+    wrong = dict(right)
+    wrong[(1, 11)], wrong[(1, 13)] = 3, 1
+    assert rematch_tracks(dets, rig, wrong, max_exhaustive=1) == right  # 6 exchanges a step: all fitted
+    assert rematch_tracks(dets, rig, wrong, max_exhaustive=1, max_fits_per_step=2) == right
+    assert rematch_tracks(dets, rig, right, max_exhaustive=1, max_fits_per_step=2) == right
+
+
 def test_labels_made_consistent_over_all_camera_pairs(rng):
     """One camera's people exchanged before any camera is placed: the sum over all camera pairs' epipolar scores
     restores them (relabel_consistently), and a right matching is left as it is."""

@@ -183,10 +183,14 @@ def random_people(rng: np.random.Generator, n: int, half_extent_m: float = 1.5, 
     Random headings, heights and forearm poses, inside a square of half side ``half_extent_m`` around the origin.
     """
     centres: list[FloatArray] = []
-    while len(centres) < n:
+    for _ in range(100_000):  # random sequential placement can leave no room: then say so instead of looping
+        if len(centres) == n:
+            break
         c = rng.uniform(-half_extent_m, half_extent_m, 2)
         if all(np.linalg.norm(c - o) >= min_separation_m for o in centres):
             centres.append(c)
+    else:
+        raise ValueError(f"no room for {n} people {min_separation_m} m apart within ±{half_extent_m} m")
     out = np.empty((n, 17, 3))
     for k, c in enumerate(centres):
         body = _COCO17_STANDING * np.array([1, 1, rng.uniform(0.9, 1.12)])

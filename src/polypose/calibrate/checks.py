@@ -11,6 +11,7 @@ import itertools
 import math
 from dataclasses import replace
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -146,7 +147,7 @@ def _agreeing(cam: Camera, X: FloatArray, x: FloatArray, max_error_px: float) ->
 def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int, int], int],
                    min_confidence: float = 0.5, max_error_px: float = 12.0,
                    placed: NDArray[np.bool_] | None = None, max_exhaustive: int = 24,
-                   max_observations: int | None = None) -> dict[tuple[int, int], int]:
+                   max_observations: int | None = None, max_fits_per_step: int = 12) -> dict[tuple[int, int], int]:
     """Each camera's matched people re-labelled to the labelling that a camera pose explains best.
 
     For camera c, the people's joints are triangulated from the *other* cameras of ``rig``; then ways of giving
@@ -154,7 +155,8 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
     ``max_error_px``) of c's detections against the people's joints, and the labelling with the most inliers is
     kept: every way when there are at most ``max_exhaustive``, else steepest ascent from the current labelling
     over exchanges of two groups' people (or a group given a person c does not hold). Shelf's 301 frames hold 5
-    people: 120 labellings for each camera made the check 14.8 s (0.8 s by the ascent, the same result). c's own
+    people: 120 labellings for each camera made the check 14.8 s (0.8 s by the ascent, the same result). A step
+    with more than ``max_fits_per_step`` exchanges fits only the ones its starting pose reprojects best. c's own
     pose is not used (a camera matched wrongly was placed wrongly too). Cameras with fewer than two other
     ``placed`` cameras keep their matches. With ``max_observations``, the frames the bundle adjustment keeps under
     that budget only (:func:`~.observations.frame_stride`: a crowd's PnP fits on all of them took 60 s in the
@@ -178,7 +180,7 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
         x = grid[c]  # (T, K, J, 2): c's detections under the current labels
 
         current = tuple(groups)
-        best, gain = _best_labelling(rig[c], X, x, groups, K, max_error_px, max_exhaustive)
+        best, gain = _best_labelling(rig[c], X, x, groups, K, max_error_px, max_exhaustive, max_fits_per_step)
         if best != current and gain > 0:
             relabel = dict(zip(groups, best, strict=True))
             for key, k in person_of_track.items():
@@ -188,13 +190,19 @@ def rematch_tracks(dets: Detections2D, rig: Rig, person_of_track: dict[tuple[int
 
 
 def _best_labelling(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], K: int, max_error_px: float,
-                    max_exhaustive: int) -> tuple[tuple[int, ...], int]:
-    """The labelling of :func:`rematch_tracks` for one camera, and its inliers beyond the current labelling's."""
+                    max_exhaustive: int, max_fits_per_step: int = 12) -> tuple[tuple[int, ...], int]:
+    """The labelling of :func:`rematch_tracks` for one camera, and its inliers beyond the current labelling's.
+
+    A step of the ascent with more than ``max_fits_per_step`` exchanges (a crowd: 8 people, 28 exchanges) fits
+    PnP only to the exchanges that the pose of the labelling it starts from reprojects best (Shelf's cameras, at
+    most 10 exchanges, are judged in full).
+    """
     score: dict[tuple[int, ...], int] = {}
+    poses: dict[tuple[int, ...], tuple[FloatArray, FloatArray] | None] = {}
 
     def scored(h: tuple[int, ...]) -> int:
         if h not in score:
-            score[h] = _labelling_inliers(cam, X, x, groups, h, max_error_px)
+            score[h], poses[h] = _labelling_inliers(cam, X, x, groups, h, max_error_px)
         return score[h]
 
     current = tuple(groups)
@@ -203,11 +211,26 @@ def _best_labelling(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int]
     else:
         best = current
         while True:
-            step = max(_exchanges(best, K), key=scored)
+            moves = _exchanges(best, K)
+            scored(best)
+            pose = poses[best]
+            if len(moves) > max_fits_per_step and pose is not None:
+                under = [_inliers_under(cam, pose, *_labelling_points(X, x, groups, h), max_error_px) for h in moves]
+                moves = [moves[i] for i in np.argsort([-u for u in under], kind="stable")[:max_fits_per_step]]
+            step = max(moves, key=scored)
             if scored(step) <= scored(best):
                 break
             best = step
     return best, scored(best) - scored(current)
+
+
+def _inliers_under(cam: Camera, pose: tuple[FloatArray, FloatArray], P3: FloatArray, P2: FloatArray,
+                   max_error_px: float) -> int:
+    """How many of the points ``P3`` (N, 3) project within ``max_error_px`` of ``P2`` under the pose (rvec, tvec)."""
+    if not len(P3):
+        return 0
+    proj = cv2.projectPoints(P3.astype(np.float64), pose[0], pose[1], cam.K, cam.dist)[0].reshape(-1, 2)
+    return int((np.linalg.norm(proj - P2, axis=-1) < max_error_px).sum())
 
 
 def _exchanges(labels: tuple[int, ...], K: int) -> list[tuple[int, ...]]:
@@ -222,16 +245,25 @@ def _exchanges(labels: tuple[int, ...], K: int) -> list[tuple[int, ...]]:
     return out
 
 
-def _labelling_inliers(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], labels: tuple[int, ...],
-                       max_error_px: float) -> int:
-    """PnP inliers of ``cam``'s detections ``x`` (T, K, J, 2), group ``groups[i]`` taken as person ``labels[i]``."""
+def _labelling_points(X: FloatArray, x: FloatArray, groups: list[int], labels: tuple[int, ...]
+                      ) -> tuple[FloatArray, FloatArray]:
+    """The 3D joints (N, 3) and the camera's pixels (N, 2) under a labelling (group ``groups[i]`` = ``labels[i]``)."""
     pts3, pts2 = [], []
     for g, k in zip(groups, labels, strict=True):
         use = np.isfinite(x[:, g]).all(-1) & np.isfinite(X[:, k]).all(-1)
         pts3.append(X[:, k][use])
         pts2.append(x[:, g][use])
-    P3, P2 = np.concatenate(pts3), np.concatenate(pts2)
+    return np.concatenate(pts3), np.concatenate(pts2)
+
+
+def _labelling_inliers(cam: Camera, X: FloatArray, x: FloatArray, groups: list[int], labels: tuple[int, ...],
+                       max_error_px: float) -> tuple[int, tuple[FloatArray, FloatArray] | None]:
+    """PnP inliers of ``cam``'s detections ``x`` (T, K, J, 2), group ``groups[i]`` taken as person ``labels[i]``.
+
+    Also the pose found (rvec, tvec; None when none).
+    """
+    P3, P2 = _labelling_points(X, x, groups, labels)
     if len(P3) < 12:
-        return 0
+        return 0, None
     found = pnp_ransac(cam, P3, P2, max_error_px, iterations=500)
-    return len(found[2]) if found is not None else 0
+    return (len(found[2]), (found[0], found[1])) if found is not None else (0, None)
