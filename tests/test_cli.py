@@ -146,3 +146,13 @@ def test_calibrate_a_simulated_session_from_its_people(tmp_path):
     out = run("reconstruct", str(session), "--calibration", doc["calibration"])
     assert out.returncode == 0, out.stderr
     assert "2 people" in out.stdout, out.stdout
+    # a calibration that could not place every camera leaves them out of its file (the dome's 3 people: 11 of 31
+    # once got a shared placeholder pose, and the reconstruction divided by zero); the others reconstruct
+    from polypose.io.calibration import read_calibration
+
+    four = read_calibration(doc["calibration"])
+    write_toml_calibration(four.subset(list(four.names[1:])), tmp_path / "four.toml")
+    out = run("reconstruct", str(session), "--calibration", str(tmp_path / "four.toml"))
+    assert out.returncode == 0, out.stderr
+    assert f"no pose for 1 of the session's cameras ({four.names[0]})" in out.stderr
+    assert "people over 150 frames" in out.stdout  # (from 4 of the 5 cameras: 3 tracks of the 2 people, measured)

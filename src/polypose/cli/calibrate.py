@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 import typer
 
 from ..io.calibration import read_calibration
@@ -98,10 +99,15 @@ def _calibrate_simulated(folder: Path, options: Any, out: Path | None, as_json: 
     """
     from ..calibrate.from_people import calibrate_from_people
     from ..calibrate.placement import intrinsics_only
+    from ..detections import Detections2D
+    from ..match.tracking import track_2d
     from ..sim.session import sim_session_stream
 
     stream, truth, meta = sim_session_stream(folder)
     dets = stream.read_all()
+    if (dets.track_id < 0).all():  # the 2D tracks the calibration would make, kept for the report's table
+        ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(len(dets.camera_names))])
+        dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
     err_console.print(f"calibrating {len(truth)} cameras from {len(dets.frames)} frames of simulated detections "
                       "(their poses withheld; the simulated rig is only the reference)")
     cal = calibrate_from_people(dets, intrinsics_only(truth), options, stage_done=_stage_line)
@@ -117,8 +123,14 @@ def _write_and_say(cal: Any, dets: Any, path: Path, ref: Any, ref_name: str, nam
     from ..io.calibration import write_toml_calibration
     from ..viz.calibration_report import write_calibration_report
 
-    write_toml_calibration(cal.rig, path)
     warnings = warnings + calibration_warnings(cal, seconds=seconds)
+    if cal.placed.sum() >= 2 and not cal.placed.all():  # a camera not placed has no pose to write
+        left = [n for n, p in zip(cal.rig.names, cal.placed, strict=True) if not p]
+        warnings.append(f"{len(left)} of the {len(cal.rig)} cameras could not be placed and are left out of "
+                        f"{path.name}: {', '.join(left)}")
+        write_toml_calibration(cal.rig.subset([n for n in cal.rig.names if n not in left]), path)
+    else:
+        write_toml_calibration(cal.rig, path)
     report = write_calibration_report(cal, dets, path.with_name(path.stem + "_report.html"),
                                       ref.subset(cal.rig.names) if ref is not None else None,
                                       title=f"calibration of {name} from its people", warnings=warnings)
@@ -136,7 +148,7 @@ def _write_and_say(cal: Any, dets: Any, path: Path, ref: Any, ref_name: str, nam
     sigma_deg, sigma_m = doc.get("sigma_rotation_deg", {}), doc.get("sigma_center_m", {})
     for cam, placed in zip(cal.rig.names, cal.placed, strict=True):
         if not placed:
-            console.print(f"  {cam}: not placed (no pose found for it; the report lists its camera pairs)")
+            console.print(f"  {cam}: not placed, left out of {path.name}")
             continue
         said = [f"could be off by {sigma_deg[cam]:.2f}° and {sigma_m[cam] * 100:.1f} cm (σ)"] if cam in sigma_deg \
             else []

@@ -114,8 +114,9 @@ def eval_shelf(
                          f"{max(c['center_error_m'] for c in result['cameras'].values()) * 100:.1f} cm of the "
                          "file's rig" if worst else ""))
         console.print(f"its reconstruction against the file's rig's: joints {a['median_joint_mm']:.1f} mm apart "
-                      f"(median, after one similarity), identities {a['identity_agreement'] * 100:.1f}% the same, "
-                      f"{a['identity_switches']} extra identity switches, people per frame "
+                      f"(median, after one similarity), {a['identity_agreement'] * 100:.1f}% of the people's frames "
+                      f"with the same person, {a['identity_switches']} extra identity "
+                      f"switch{'' if a['identity_switches'] == 1 else 'es'}, people per frame "
                       f"{a['people_per_frame_auto']:.2f} (from the people) vs {a['people_per_frame_true']:.2f} (file)")
 
 

@@ -223,11 +223,17 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
         if str(calibration) == "auto":
             raise ValueError("--calibration auto needs videos; a simulated session has detections only")
         rig = read_calibration(calibration)
+        left_out = [n for n in dets.camera_names if n not in rig.names]
+        if left_out:  # e.g. a calibration from the people that could not place every camera
+            err_console.print(f"{calibration.name} has no pose for {len(left_out)} of the session's cameras "
+                              f"({', '.join(left_out)}): reconstructing from the other {len(rig)}")
+            dets = sim_session_stream(folder, list(rig.names))[0]
     with camera_progress((), quiet=False) as progress:
         recon = reconstruct_detections(dets, rig, float(meta["fps"]), progress=progress)  # type: ignore[arg-type]
     recon.provenance.update({"session": str(folder), "simulated": True})
     path = write_reconstruction(recon, (out or folder / "reconstruction") / "reconstruction.json")
-    console.print(recon.summary() + f" → {path} (score it: polypose eval sim {folder})")
+    console.print(recon.summary() + f" → {path}" + ("" if calibration is not None else
+                                                     f" (the pipeline scored: polypose eval sim {folder})"))
 
 
 def _sync_first(session: Session, workers: int) -> None:

@@ -99,8 +99,12 @@ def _debug_images(sim: Simulation, folder: Path) -> None:
     save_png(folder / f"all_cameras_frame{t:06d}.png", contact_sheet(views, columns=min(len(views), 6)), max_side=1920)
 
 
-def sim_session_stream(folder: str | Path) -> tuple[OpenPoseStream, Rig, dict[str, object]]:
-    """Detections (read a chunk at a time), rig and metadata of a session written by ``write_sim_session``."""
+def sim_session_stream(folder: str | Path, cameras: list[str] | None = None
+                       ) -> tuple[OpenPoseStream, Rig, dict[str, object]]:
+    """Detections (read a chunk at a time), rig and metadata of a session written by ``write_sim_session``.
+
+    ``cameras``: only these of the session's cameras (e.g. those a calibration from the people placed).
+    """
     folder = Path(folder)
     meta_path = folder / "scene.json"
     if not meta_path.is_file():
@@ -111,6 +115,12 @@ def sim_session_stream(folder: str | Path) -> tuple[OpenPoseStream, Rig, dict[st
         raise FileFormatError(f"scene.json is not valid JSON ({exc})", meta_path, "rewrite the session") from exc
     cal = folder / "calibration.toml"
     rig = read_calibration(cal if cal.is_file() else folder / "calibration.json")
+    if cameras is not None:
+        unknown = [n for n in cameras if n not in rig.names]
+        if unknown:
+            raise MissingInputError(f"cameras {', '.join(unknown)} are not in this session", folder,
+                                    f"the session's cameras are {', '.join(rig.names)}")
+        rig = rig.subset(list(cameras))
     stream = OpenPoseStream([folder / "detections" / n for n in rig.names], rig.names,
                             get_skeleton(str(meta["skeleton"])))
     return stream, rig, meta
