@@ -518,6 +518,17 @@ def test_geometric_matching_of_many_broken_tracks(rng):
     assert len(mapping) == 2 + 2 * 2 * 6 and len(people) == 2 and all(len(v) == 1 for v in people.values())
 
 
+def test_pairings_are_skipped_relative_to_the_tracks_best():
+    """A right pairing's own essential matrix can keep under half its rows when the noise is near the threshold (the
+    simulated dome: 39% or more (median 47%), wrong pairings 25%): skipping pairings under half once left 4 of the
+    3-person dome's 31 tracks unmatched. A pairing is skipped only well below its track's best."""
+    from polypose.match.tracks import _plausible_pairings
+
+    alone = {(0, 0): 0.45, (0, 1): 0.20, (0, 2): 0.40, (1, 0): None, (1, 1): 0.9, (1, 2): 0.1}
+    assert _plausible_pairings(alone) == {(0, 0): True, (0, 1): False, (0, 2): True, (1, 0): True, (1, 1): True,
+                                          (1, 2): False}
+
+
 def test_self_validation_sets_a_wrong_pair_aside(rng):
     """§3.2: a pair whose rotation no chain through a third camera confirms is not used to place cameras."""
     from scipy.spatial.transform import Rotation

@@ -105,16 +105,17 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     typical number of people tracked at once). For every other camera, each of its n longest tracks goes to one
     reference track or to none — tracks that overlap in time never to the same one (Rule 3 per time-freeze) — and
     the hypothesis whose pooled joint correspondences fit one essential matrix with the most inliers wins
-    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``; a hypothesis holding a pairing that does
-    not fit an essential matrix of its own is not fitted — on Shelf's windows of 300-600 the same matches, in the
-    8-person dome the matching in 42 s instead of 106 s, 167 tracks matched instead of 168, none wrong). The
-    camera's shorter tracks are then added one at a time, longest first: for each reference track (not overlapping
-    in time with the tracks already given to it), one essential matrix is fitted to the pooled correspondences plus
-    the candidate's, and the candidate joins the reference track whose correspondences that matrix accepts best
-    (inliers minus outliers, if positive): K fits per track instead of a factor K + 1 on the hypotheses. Shelf's 301
-    frames hold up to 14 long tracks per camera and 5 people: 6^14 hypotheses would never end. (Judging the shorter
-    tracks under the best hypothesis' own essential matrix failed: fitted on a few seconds of two people it is not
-    the rig's, and later pieces disagree with it.)
+    (exhaustive: n is the most tracks with (K + 1)^n ≤ ``max_hypotheses``; a hypothesis holding a pairing whose own
+    essential matrix keeps under 3/4 of the inlier share of that track's best pairing is not fitted — on Shelf's
+    windows of 300-600 the same matches, in the 8-person dome the same 168 tracks matched, none wrong, in 55 s
+    instead of 106 s; skipping pairings under half their rows instead lost 4 of the 3-person dome's 31 tracks, whose
+    right pairings keep 39% or more (median 47%) at its noise). The camera's shorter tracks are then added one at a
+    time, longest first: for each reference track (not overlapping in time with the tracks already given to it), one
+    essential matrix is fitted to the pooled correspondences plus the candidate's, and the candidate joins the
+    reference track whose correspondences that matrix accepts best (inliers minus outliers, if positive): K fits per
+    track instead of a factor K + 1 on the hypotheses. Shelf's 301 frames hold up to 14 long tracks per camera and 5
+    people: 6^14 hypotheses would never end. (Judging the shorter tracks under the best hypothesis' own essential
+    matrix failed: fitted on a few seconds of two people it is not the rig's, and later pieces disagree with it.)
     """
     C = len(dets.camera_names)
     long_tracks = []
@@ -134,12 +135,16 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
             continue
         n_head = max(1, int(np.floor(np.log(max_hypotheses) / np.log(len(refs) + 1) + 1e-9)))
         head, tail = long_tracks[c][:n_head], long_tracks[c][n_head:]
-        # a pairing of one track with one reference track that its own essential matrix cannot fit (more outliers
-        # than inliers) is no part of the right hypothesis: the true matrix fits a right pairing's rows, and any
-        # matrix fitted to them fits them at least as well. The hypotheses holding one are not fitted (the dome's
-        # 8 people: most of the 81 per camera; a wrong hypothesis runs RANSAC's 300 iterations, 31 ms a fit).
-        fits_alone = {(i, k): _pairing_fits(dets, ref, refs[k], c, tid, intrinsics, min_confidence, max_error_px)
-                      for i, tid in enumerate(head) for k in range(len(refs))}
+        # a pairing of one track with a reference track whose own correspondences fit an essential matrix much
+        # worse than the track's best pairing does is no part of the right hypothesis: measured in the
+        # simulated dome (3 people, 8-10 px noise, 12 px threshold), a right pairing's own fit keeps 39% or
+        # more (median 47%) of its rows as inliers and is always the track's best, wrong ones 25% (median, at
+        # most 42%). The hypotheses holding one are not fitted (the 8-person dome: most of the 81 per camera;
+        # a wrong hypothesis runs RANSAC's 300 iterations, 31 ms a fit).
+        alone = {(i, k): _pairing_inlier_fraction(dets, ref, refs[k], c, tid, intrinsics, min_confidence,
+                                                  max_error_px)
+                 for i, tid in enumerate(head) for k in range(len(refs))}
+        fits_alone = _plausible_pairings(alone)
         best, best_score = None, -1
         for hyp in itertools.product(range(-1, len(refs)), repeat=len(head)):
             if all(h < 0 for h in hyp) or _overlapping(hyp, head, c, frames):
@@ -177,14 +182,28 @@ def match_tracks_geometric(dets: Detections2D, intrinsics: Rig, min_track_frames
     return out
 
 
-def _pairing_fits(dets: Detections2D, ref: int, ref_track: int, c: int, track: int, intrinsics: Rig,
-                  min_confidence: float, max_error_px: float) -> bool:
-    """Whether camera c's ``track`` as the reference track's person fits an essential matrix of its own.
+def _plausible_pairings(alone: dict[tuple[int, int], float | None], ratio: float = 0.75
+                        ) -> dict[tuple[int, int], bool]:
+    """Per (track, reference track): whether the pairing may be part of a hypothesis.
 
-    False only when its correspondences (8 or more) leave more outliers than inliers under their best matrix.
+    True when its own fit's inlier share (None: unknown) is within ``ratio`` of the track's best pairing's.
+    """
+    best: dict[int, float] = {}
+    for (i, _), f in alone.items():
+        if f is not None:
+            best[i] = max(best.get(i, 0.0), f)
+    return {(i, k): f is None or i not in best or f >= ratio * best[i] for (i, k), f in alone.items()}
+
+
+def _pairing_inlier_fraction(dets: Detections2D, ref: int, ref_track: int, c: int, track: int, intrinsics: Rig,
+                             min_confidence: float, max_error_px: float) -> float | None:
+    """The share of camera c's ``track``'s correspondences with the reference track that their own matrix keeps.
+
+    None with fewer than 8 correspondences, or no matrix.
     """
     xa, xb = correspondences(dets, {(ref, ref_track): 0, (c, track): 0}, ref, c, min_confidence)
-    return len(xa) < 8 or _epipolar_score(xa, xb, intrinsics[ref], intrinsics[c], max_error_px) >= 0
+    inl = _epipolar_inliers(xa, xb, intrinsics[ref], intrinsics[c], max_error_px)
+    return None if inl is None else float(inl.mean())
 
 
 def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: dict[tuple[int, int], int],
