@@ -481,6 +481,24 @@ def test_labels_made_consistent_over_all_camera_pairs(rng):
     assert relabel_consistently(bare, intrinsics_only(rig), wrong) == part
 
 
+def test_a_noisier_camera_keeps_its_right_labels(rng):
+    """One camera's detections far noisier than the others': with each pair's threshold following its own noise,
+    its right labels stay and an exchange in another camera is still undone. (The failure the per-pair thresholds
+    fixed — the simulated 8-person dome's noisier pairs keeping under half their right rows, a rightly matched
+    track moved — needs that crowd and its partner pairs; this scene passes with one threshold too.)"""
+    from polypose.match.tracks import relabel_consistently
+
+    rig, dets = _scene(rng, n_cameras=4, n_people=3, T=60, noise_px=1.0)
+    kp = dets.keypoints.copy()
+    kp[3] += rng.normal(0, 7.0, kp[3].shape)  # camera 3: 7 px more
+    bare = Detections2D(COCO17, dets.camera_names, dets.frames, kp, dets.confidence, dets.track_id)
+    right = {(c, 10 * c + k): k for c in range(4) for k in range(3)}
+    assert relabel_consistently(bare, intrinsics_only(rig), right) == right
+    wrong = dict(right)
+    wrong[(1, 10)], wrong[(1, 12)] = 2, 0
+    assert relabel_consistently(bare, intrinsics_only(rig), wrong) == right
+
+
 def test_a_crowds_relabelling_judges_the_likeliest_moves_by_their_fits(rng):
     """Over ``max_fits_per_round`` the moves are ranked without fits (each pair's current matrix) and only the best
     are fitted: the exchanged camera is found as by the full search, at a fraction of the fits (in the 8-person

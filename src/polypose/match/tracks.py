@@ -212,15 +212,17 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     """Who is who, judged by every camera pair at once: each camera's people re-labelled by steepest ascent.
 
     Matching each camera to one reference camera judges it by one pair; two people moving alike can fit that
-    pair's essential matrix exchanged (Shelf frames 375-449: camera 4's two actors exchanged). Here the objective
-    is the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
-    correspondences (``max_error_px``: strict, since with a loose threshold a freely fitted matrix accepts wrong
-    pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right one), or twice the
-    detections' epipolar noise where that is larger (:func:`_best_pair_noise_px`: 0.6-2.5 px on Shelf's windows of
-    300-600, so 4-5 px there — 550-599 at 5.0 px, its rig within 0.03° of the one re-labelled at 4 px; ~8 px in the
-    simulated 8-person dome, whose right matching 4 px re-labelled into 7 wrong tracks of 200 and 16 px left
-    alone). A move
-    exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
+    pair's essential matrix exchanged (Shelf frames 375-449: camera 4's two actors exchanged). Here the objective is
+    the sum over *all* camera pairs of the inliers minus outliers of an essential matrix fitted to the pair's
+    correspondences, at a threshold per pair: ``max_error_px`` (strict, since with a loose threshold a freely fitted
+    matrix accepts wrong pairings too — on those frames 12 px preferred a wrong labelling, 4 and 8 px the right
+    one), or twice the detections' epipolar noise where that is larger — the smallest pair's noise for every pair,
+    and the pair's own where that is larger still (:func:`_pair_noise_px`, measured under the labels given). With
+    one threshold for all pairs (twice the best pair's noise) the simulated 8-person dome's noisier pairs kept under
+    half their right rows as inliers (45-46%), so the objective gained by moving a rightly matched track (59 frames)
+    to another person; per pair it leaves the matching alone. On Shelf's windows the same rigs but for 450-599 (its
+    cameras 0.08-0.77° off instead of 0.04-0.94°; agreement with the true rig 6.4 mm instead of 7.5, no switch). A
+    move exchanges two labels within one camera (or gives one of its people an unused label); the best move over all
     cameras is taken while it raises the objective. Correspondences are gathered once per pair and label pair.
 
     With ``partners``, the pairs are those of :func:`partner_pairs` (each camera with the cameras it shares the most
@@ -243,7 +245,9 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
         counts = {k: sum(len(x[0]) for (i, j), x in v.items() if i == j) for k, v in blocks.items()}
         blocks = {k: blocks[k] for k in partner_pairs(counts, C, partners)}
     others = [[d for d in range(C) if (min(c, d), max(c, d)) in blocks] for c in range(C)]
-    max_error_px = max(max_error_px, 2.0 * _best_pair_noise_px(blocks, intrinsics, max_error_px))
+    noise = _pair_noise_px(blocks, intrinsics, max_error_px)
+    floor = max(max_error_px, 2.0 * min([v for v in noise.values() if np.isfinite(v)], default=0.0))
+    thr = {k: max(floor, 2.0 * v) if np.isfinite(v) else floor for k, v in noise.items()}
     sigma = np.tile(np.arange(K), (C, 1))  # sigma[c, original label] = current label
 
     Key = tuple[int, int, frozenset[tuple[int, int]]]
@@ -257,7 +261,7 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
         if (a, b, used) not in memo:  # a move elsewhere leaves this pair's correspondences as they were
             xa = np.concatenate([blocks[(a, b)][k][0] for k in used] or [np.zeros((0, 2))])
             xb = np.concatenate([blocks[(a, b)][k][1] for k in used] or [np.zeros((0, 2))])
-            fit = _epipolar_fit(xa, xb, intrinsics[a], intrinsics[b], max_error_px) if used else None
+            fit = _epipolar_fit(xa, xb, intrinsics[a], intrinsics[b], thr[(a, b)]) if used else None
             if fit is None:  # as _epipolar_score
                 memo[(a, b, used)] = (-len(xa) if used and len(xa) < 8 else 0, None)
             else:
@@ -287,7 +291,7 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
                     xa, xb = blocks[(a, b)][k]
                     na = intrinsics[a].pixels_to_normalized(intrinsics[a].undistort_points(xa))
                     nb = intrinsics[b].pixels_to_normalized(intrinsics[b].undistort_points(xb))
-                    inl = np.abs(_sampson(E, na, nb)) * float(intrinsics[b].K[0, 0]) < max_error_px
+                    inl = np.abs(_sampson(E, na, nb)) * float(intrinsics[b].K[0, 0]) < thr[(a, b)]
                     block_scores[((a, b, now), k)] = 2 * int(inl.sum()) - len(xa)
                 gain += sign * block_scores[((a, b, now), k)]
         return gain
@@ -325,23 +329,21 @@ def relabel_consistently(dets: Detections2D, intrinsics: Rig, person_of_track: d
     return {key: int(sigma[key[0], k]) for key, k in person_of_track.items()}
 
 
-def _best_pair_noise_px(blocks: dict[tuple[int, int], dict[tuple[int, int], tuple[FloatArray, FloatArray]]],
-                        intrinsics: Rig, max_error_px: float) -> float:
-    """The detections' epipolar noise (px): the smallest median Sampson distance of a camera pair's correspondences.
+def _pair_noise_px(blocks: dict[tuple[int, int], dict[tuple[int, int], tuple[FloatArray, FloatArray]]],
+                   intrinsics: Rig, max_error_px: float) -> dict[tuple[int, int], float]:
+    """Each camera pair's epipolar noise (px), NaN where the pair has fewer than 30 correspondences.
 
-    Each pair's correspondences are its labels' joints with themselves, judged against their essential matrix; 0
-    when no pair has 30 of them.
+    The median Sampson distance of its labels' joints with themselves under their essential matrix.
     """
-    best = np.inf
+    out = {}
     for (a, b), pair in blocks.items():
         same = [x for (i, j), x in pair.items() if i == j]
-        if sum(len(x[0]) for x in same) < 30:
-            continue
-        fit = _epipolar_fit(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
-                            intrinsics[a], intrinsics[b], max_error_px)
-        if fit is not None:
-            best = min(best, float(np.median(fit[1])))
-    return best if np.isfinite(best) else 0.0
+        fit = None
+        if sum(len(x[0]) for x in same) >= 30:
+            fit = _epipolar_fit(np.concatenate([x[0] for x in same]), np.concatenate([x[1] for x in same]),
+                                intrinsics[a], intrinsics[b], max_error_px)
+        out[(a, b)] = float(np.median(fit[1])) if fit is not None else float("nan")
+    return out
 
 
 def partner_pairs(counts: dict[tuple[int, int], int], n_cameras: int, partners: int) -> list[tuple[int, int]]:
