@@ -273,7 +273,7 @@ def test_shelf_auto_against_the_true_rig_where_there_is_no_ground_truth(data_dir
     print(json.dumps(result))
     assert result["pcp"] is None and result["calibration_status"] == "OK"
     agreement = result["agreement"]
-    assert agreement["median_joint_mm"] <= 15.0  # the bound; measured 7.5
+    assert agreement["median_joint_mm"] <= 15.0  # the bound; measured 6.4 (7.5 before per-pair re-labelling thresholds)
     assert agreement["identity_switches"] == 0 and agreement["identity_agreement"] == 1.0
     assert abs(agreement["people_per_frame_auto"] - agreement["people_per_frame_true"]) < 0.1  # 3.77 vs 3.76
 
