@@ -67,6 +67,8 @@ class ReconstructOptions:
         views: one person's views split into two groups that a rough rig triangulates apart (seen: the demo's
         bare videos self-calibrated, one man as two tracks 0.12-0.5 m apart that took turns over 24 frames).
         Two people seen by the same cameras share views; 0 turns it off.
+    link_fragments : bool
+        Join the tracks of one person that the online tracker broke (:meth:`_TrackRows.link_fragments`).
     recovery : RecoveryOptions or None
         Cross-view recovery (``polypose.detect.recover``) in :func:`reconstruct`: people triangulated from two or
         more views are looked for, with the landmark model, in the views that missed them, then everything is
@@ -82,6 +84,7 @@ class ReconstructOptions:
     short_track_s: float = 1.0
     prior_max_age_s: float = 0.5
     double_m: float = 0.6
+    link_fragments: bool = True
     recovery: RecoveryOptions | None = field(default_factory=RecoveryOptions)
 
     def __post_init__(self) -> None:
@@ -318,7 +321,8 @@ def _assemble(dets: DetectionChunks, rig: Rig, fps: float, acc: _TrackRows, opts
         ghost = n < opts.short_track_s * fps and n < opts.min_track_density * acc.span(tid)
         return n >= opts.min_track_frames and not ghost
 
-    ids = [tid for tid in acc.link_fragments(sorted(acc.blocks), fps, opts.tracking) if kept(tid)]
+    tids = acc.link_fragments(sorted(acc.blocks), fps, opts.tracking) if opts.link_fragments else sorted(acc.blocks)
+    ids = [tid for tid in tids if kept(tid)]
     if opts.double_m > 0 and len(ids) > 1:
         ids = acc.merge_doubles(ids, opts.double_m)
     if not ids and acc.blocks:

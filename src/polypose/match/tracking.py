@@ -36,12 +36,16 @@ class TrackingOptions:
         A track unseen for longer is closed.
     velocity_damping : float
         Fraction of the last velocity kept per frame of prediction.
+    per_joint_gates : bool
+        Widen the gate by each joint's own time unseen (False: by the track's, as before 2026-12-24; the shipped
+        simulator model was fitted with that, ``polypose.sim.fit``).
     """
 
     max_distance_m: float = 0.4
     max_speed_m_s: float = 2.0
     max_gap_s: float = 2.0
     velocity_damping: float = 0.5
+    per_joint_gates: bool = True
 
     def __post_init__(self) -> None:
         check_options(self, positive=("max_distance_m",), non_negative=("max_speed_m_s", "max_gap_s"),
@@ -93,7 +97,9 @@ class PersonTracker:
             _, pred = self.predict(frame)
             # each joint's gate widens with the time since that joint was seen (a track kept alive by a few
             # joints still predicts its other joints from where they were last seen)
-            ages = np.array([(frame - t.joint_frame) / self.fps for t in self._tracks])  # (tracks, J)
+            ages = np.array([(frame - (t.joint_frame if self.options.per_joint_gates else
+                                       np.full_like(t.joint_frame, t.last_frame))) / self.fps
+                             for t in self._tracks])  # (tracks, J)
             allowance = self.options.max_speed_m_s * np.maximum(ages - 1 / self.fps, 0)
             within = _median_distance(pred, people, allowance) <= self.options.max_distance_m  # (tracks, people)
             big = 1e6

@@ -333,10 +333,13 @@ def _unannotated_people(dets: Detections2D, rig: Rig, sel: NDArray[np.bool_], pe
     Shelf's ground truth of frames 300-449 annotates actors 1 and 3 (3 in 78 of the 150 frames) while more people
     are in view; without this their detections would count as false positives.
     """
-    from ..reconstruct import reconstruct_detections
+    from ..match.tracking import TrackingOptions
+    from ..reconstruct import ReconstructOptions, reconstruct_detections
     from ..skeleton import BODY25, SHELF14, convert_joints
 
-    recon = reconstruct_detections(dets, rig, fps=25.0)
+    # the tracking the shipped model was fitted with (refit it with scripts/fit_detector_model.py to change this)
+    options = ReconstructOptions(tracking=TrackingOptions(per_joint_gates=False), link_fragments=False)
+    recon = reconstruct_detections(dets, rig, fps=25.0, options=options)
     pts, _ = convert_joints(recon.points_3d[np.isin(recon.frames, dets.frames[sel])], BODY25, SHELF14)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
