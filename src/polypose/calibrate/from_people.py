@@ -78,6 +78,14 @@ STAGES = {"matching": "who is who", "pairs": "camera pairs", "placement": "place
 """The calibration's stages (``SelfCalibration.seconds``' keys), as a person would name them."""
 
 
+def with_2d_tracks(dets: Detections2D) -> Detections2D:
+    """``dets`` with per-camera 2D tracks (:func:`~polypose.match.tracking.track_2d`) when it has none."""
+    if not (dets.track_id < 0).all():
+        return dets
+    ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(len(dets.camera_names))])
+    return Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
+
+
 def calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCalibrationOptions | None = None,
                           stage_done: Callable[[str, float], None] | None = None) -> SelfCalibration:
     """Extrinsics of ``intrinsics``' cameras (matched to ``dets`` by name) from the people they see.
@@ -97,7 +105,6 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
                            stage_done: Callable[[str, float], None] | None = None) -> SelfCalibration:
     opts = options or SelfCalibrationOptions()
     rig = intrinsics.subset(list(dets.camera_names))
-    C = len(rig)
     seconds: dict[str, float] = {}
     clock = [time.perf_counter()]
 
@@ -111,9 +118,7 @@ def _calibrate_from_people(dets: Detections2D, intrinsics: Rig, options: SelfCal
     if dets.appearance is not None:
         person_of_track = match_tracks(dets, opts.min_track_frames, opts.n_people)
     else:  # no images (e.g. detections from files): tracks from 2D motion, matched by epipolar consistency
-        if (dets.track_id < 0).all():
-            ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(C)])
-            dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
+        dets = with_2d_tracks(dets)
         person_of_track = match_tracks_geometric(dets, rig, min_confidence=opts.min_confidence,
                                                  max_error_px=opts.match_error_px, n_people=opts.n_people)
     if opts.relabel:

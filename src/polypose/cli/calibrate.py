@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import typer
 
 from ..io.calibration import read_calibration
@@ -97,17 +96,12 @@ def _calibrate_simulated(folder: Path, options: Any, out: Path | None, as_json: 
 
     The simulated rig is the reference each camera's error is given against (after one similarity).
     """
-    from ..calibrate.from_people import calibrate_from_people
+    from ..calibrate.from_people import calibrate_from_people, with_2d_tracks
     from ..calibrate.placement import intrinsics_only
-    from ..detections import Detections2D
-    from ..match.tracking import track_2d
     from ..sim.session import sim_session_stream
 
     stream, truth, meta = sim_session_stream(folder)
-    dets = stream.read_all()
-    if (dets.track_id < 0).all():  # the 2D tracks the calibration would make, kept for the report's table
-        ids = np.stack([track_2d(dets.keypoints[c], dets.confidence[c]) for c in range(len(dets.camera_names))])
-        dets = Detections2D(dets.skeleton, dets.camera_names, dets.frames, dets.keypoints, dets.confidence, ids)
+    dets = with_2d_tracks(stream.read_all())  # the tracks the calibration would make, kept for the report
     err_console.print(f"calibrating {len(truth)} cameras from {len(dets.frames)} frames of simulated detections "
                       "(their poses withheld; the simulated rig is only the reference)")
     cal = calibrate_from_people(dets, intrinsics_only(truth), options, stage_done=_stage_line)
