@@ -13,9 +13,17 @@ instead: a crowd that barely moves (Shelf) fits a free matrix at many offsets, t
 Pose2Sim demo it put the offsets up to 1.9 frames off where the fitted geometry gets within 0.6 — so it is not
 the default, and the fine search always fits its own.
 
-The cost is the mean Sampson distance (px, capped) of the joints. Each camera's offset then minimises the sum of
-its costs against every other camera (coordinate descent over a coarse grid of lags, then a fine grid and a
-least-squares parabola around the best step, the detections interpolated between frames for fractional offsets).
+The cost is the mean Sampson distance (px, capped) of the joints, each joint pair weighted by its joints' image
+speed: a still joint fits every offset and only adds noise, a moving one says when it was seen. In the coarse
+search the paired people of two cameras are then fitted by one matrix together (the cameras have one epipolar
+geometry; a person who barely moves fits one of their own at any offset). Each camera's offset then minimises the
+sum of its costs against every other camera (coordinate descent over a coarse grid of lags, then two rounds of a
+fine grid and a least-squares parabola around the best step, the detections interpolated between frames for
+fractional offsets). Shelf's OpenPose files shifted (+7, -12, 0, +10 frames; people who mostly stand at 25 fps):
+without the speeds and the one geometry cameras 3 and 4 came out 53 and 90 frames off, with them 0.44 frames worst
+(the rig scoring the coarse search: 0.96, was 2.80); the demo's trimmed videos 0.54 frames worst (was 0.60). The
+fine search keeps a matrix per pairing: one geometry there was measured worse (demo 0.68, Shelf with the rig 1.75).
+Not solved: Shelf's cameras 0, 3 and 4 alone still come out 55 and 87 frames off (the other pairs are needed).
 
 Measured on the Pose2Sim demo (100 frames, two people walking), before the joint solve: 5 of the 6 camera pairs
 within 1 frame of the true lag from the fitted geometry alone; the joints' 2D speeds cross-correlated (the cue
@@ -88,6 +96,15 @@ class SyncOptions:
         short overlap a few frames' joints fit a matrix by chance.
     irls_scale_px : float
         Residual scale of the reweighted fundamental-matrix fit.
+    speed_weighted : bool
+        Each joint pair counts by its joints' image speed (see :func:`joint_speeds`): only a moving joint says
+        when it was seen; a still one fits every offset and only adds noise to the cost.
+    one_geometry : bool
+        The coarse search scores each camera pair by one fundamental matrix fitted to all its paired people
+        (the cameras have one epipolar geometry) instead of one per pairing: a person who barely moves fits a
+        matrix of their own at any offset.
+    fine_passes : int
+        Rounds of the fine search over the cameras (each camera against the others' latest offsets).
     """
 
     max_offset_s: float = 5.0
@@ -99,11 +116,14 @@ class SyncOptions:
     min_pairs: int = 150
     irls_scale_px: float = 3.0
     min_overlap: float = 0.5
+    speed_weighted: bool = True
+    one_geometry: bool = True
+    fine_passes: int = 2
 
     def __post_init__(self) -> None:
         check_options(self, positive=("max_offset_s", "coarse_step_s", "fine_step_frames", "fit_frames", "cap_px",
                                       "irls_scale_px"), fractions=("min_confidence", "min_overlap"),
-                      at_least={"min_pairs": 8})
+                      at_least={"min_pairs": 8, "fine_passes": 1})
 
 
 @dataclass(frozen=True)
@@ -251,6 +271,27 @@ def sample_at(keypoints: FloatArray, confidence: FloatArray, track_id: NDArray[n
     return kp, conf, track_id[near].copy()
 
 
+def joint_speeds(keypoints: FloatArray, track_id: NDArray[np.int64], fps: float) -> FloatArray:
+    """(T, P, J) each joint's image speed, px/s: its track's central difference (one-sided at a track's ends).
+
+    NaN where the joint is not seen or its track has no neighbouring frame.
+    """
+    T = track_id.shape[0]
+    out = np.full(keypoints.shape[:3], np.nan)
+    slot = [{int(k): p for p, k in enumerate(row) if k >= 0} for row in track_id]  # per frame: track → slot
+    for t in range(T):
+        for p in np.flatnonzero(track_id[t] >= 0):
+            k = int(track_id[t, p])
+            before = slot[t - 1].get(k) if t > 0 else None
+            after = slot[t + 1].get(k) if t + 1 < T else None
+            if before is not None and after is not None:
+                out[t, p] = np.linalg.norm(keypoints[t + 1, after] - keypoints[t - 1, before], axis=-1) / 2
+            elif before is not None or after is not None:
+                other = keypoints[t - 1, before] if before is not None else keypoints[t + 1, after]
+                out[t, p] = np.linalg.norm(keypoints[t, p] - other, axis=-1)
+    return out * fps
+
+
 @dataclass(frozen=True)
 class _Camera:
     """One camera's detections as :func:`estimate_sync` reads them."""
@@ -260,6 +301,7 @@ class _Camera:
     track_id: NDArray[np.int64]  # (T, P)
     fps: float
     camera: Camera | None = None  # calibrated: its own epipolar geometry can score the coarse search
+    speed: FloatArray | None = None  # (T, P, J) px/s (:func:`joint_speeds`); None: every joint counts alike
 
 
 def _sampson_px(F: FloatArray, x: FloatArray) -> FloatArray:
@@ -303,30 +345,50 @@ def _rig_fundamental(cam_a: Camera, cam_b: Camera) -> FloatArray:
 
 
 def _correspondences(a: _Camera, b: _Camera, offset_s: float, min_conf: float) -> dict[tuple[int, int], FloatArray]:
-    """Joint pairs (N, 4) px per (track of a, track of b), over a's frames, b sampled ``offset_s`` later."""
+    """Joint pairs (N, 5) per (track of a, track of b), over a's frames, b sampled ``offset_s`` later.
+
+    Columns: x_a, y_a, x_b, y_b px and the pair's weight, the mean of the two joints' speeds (px/s; 1 where the
+    cameras carry no speeds, 0 where a speed is unknown).
+    """
     out: dict[tuple[int, int], list[FloatArray]] = {}
     Tb = b.keypoints.shape[0]
+    speeds = a.speed is not None and b.speed is not None
+    b_channels = np.concatenate([b.keypoints, b.speed[..., None]], -1) if speeds else b.keypoints  # type: ignore[index]
     for t in range(a.keypoints.shape[0]):
         u = (t / a.fps + offset_s) * b.fps
         if u < 0 or u > Tb - 1:
             continue
-        kp, conf, near = sample_at(b.keypoints, b.confidence, b.track_id, u)
+        kp, conf, near = sample_at(b_channels, b.confidence, b.track_id, u)
         for p in np.flatnonzero(a.track_id[t] >= 0):
             for q in np.flatnonzero(near >= 0):
                 ok = (a.confidence[t, p] >= min_conf) & (conf[q] >= min_conf)
                 if ok.sum() >= 5:
+                    if speeds:
+                        w = np.nan_to_num(0.5 * (a.speed[t, p][ok] + kp[q, :, 2][ok]), nan=0.0)  # type: ignore[index]
+                    else:
+                        w = np.ones(int(ok.sum()))
                     out.setdefault((int(a.track_id[t, p]), int(near[q])), []).append(
-                        np.concatenate([a.keypoints[t, p][ok], kp[q][ok]], 1))
+                        np.concatenate([a.keypoints[t, p][ok], kp[q, :, :2][ok], w[:, None]], 1))
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
-def pair_cost(a: _Camera, b: _Camera, offset_s: float, options: SyncOptions, calibrated: bool = False) -> float:
-    """How badly a's and b's people agree on one geometry when b runs ``offset_s`` behind a: mean capped px.
+def _weighted_cost(d: FloatArray, w: FloatArray, cap_px: float) -> float:
+    """The weighted mean of the capped distances (the plain mean when every weight is 0)."""
+    capped = np.minimum(d, cap_px)
+    total = float(np.sum(w))
+    return float(np.sum(w * capped) / total) if total > 0 else float(np.mean(capped))
+
+
+def pair_cost(a: _Camera, b: _Camera, offset_s: float, options: SyncOptions, calibrated: bool = False,
+              one_geometry: bool = False) -> float:
+    """How badly a's and b's people agree on one geometry when b runs ``offset_s`` behind a: weighted mean capped px.
 
     Every pairing of a track of a with a track of b (``min_pairs`` joint pairs or more) is scored by the
     fundamental matrix fitted to it — or, ``calibrated``, by the two calibrated cameras' own (on undistorted
-    pixels) — and the tracks paired one to one by the Hungarian method on the scores. NaN when no pairing has
-    enough joints (the cameras share nobody at that offset).
+    pixels) — and the tracks paired one to one by the Hungarian method on the scores. ``one_geometry`` (and not
+    ``calibrated``): the pairs of all the paired tracks are then fitted by one matrix, which scores the offset.
+    Joint pairs count by their weight (:func:`_correspondences`). NaN when no pairing has enough joints (the
+    cameras share nobody at that offset).
     """
     from scipy.optimize import linear_sum_assignment
 
@@ -335,16 +397,16 @@ def pair_cost(a: _Camera, b: _Camera, offset_s: float, options: SyncOptions, cal
     if overlap < options.min_overlap * min(da, db):
         return float("nan")
     F = _rig_fundamental(a.camera, b.camera) if calibrated and a.camera and b.camera else None
+    pairs = {k: x for k, x in _correspondences(a, b, offset_s, options.min_confidence).items()
+             if len(x) >= options.min_pairs}
     scores = {}
-    for key, x in _correspondences(a, b, offset_s, options.min_confidence).items():
-        if len(x) < options.min_pairs:
-            continue
+    for key, x in pairs.items():
         if F is not None and a.camera is not None and b.camera is not None:
             d = _sampson_px(F, np.concatenate([a.camera.undistort_points(x[:, :2]),
-                                               b.camera.undistort_points(x[:, 2:])], 1))
+                                               b.camera.undistort_points(x[:, 2:4])], 1))
         else:
-            d = fit_fundamental(x, options.irls_scale_px)[1]
-        scores[key] = float(np.mean(np.minimum(d, options.cap_px)))
+            d = fit_fundamental(x[:, :4], options.irls_scale_px)[1]
+        scores[key] = _weighted_cost(d, x[:, 4], options.cap_px)
     if not scores:
         return float("nan")
     rows, cols = sorted({k[0] for k in scores}), sorted({k[1] for k in scores})
@@ -352,13 +414,22 @@ def pair_cost(a: _Camera, b: _Camera, offset_s: float, options: SyncOptions, cal
     for (p, q), v in scores.items():
         M[rows.index(p), cols.index(q)] = v
     r, c = linear_sum_assignment(M)
-    kept = M[r, c][M[r, c] < 1e6]
-    return float(kept.mean())
+    kept = [(rows[i], cols[j]) for i, j in zip(r, c, strict=True) if M[i, j] < 1e6]
+    if one_geometry and F is None and len(kept) > 1:
+        x = np.concatenate([pairs[k] for k in kept])
+        return _weighted_cost(fit_fundamental(x[:, :4], options.irls_scale_px)[1], x[:, 4], options.cap_px)
+    return float(np.mean([scores[k] for k in kept]))
 
 
-def _total(cams: list[_Camera], i: int, offsets: FloatArray, trial: float, options: SyncOptions,
-           cache: dict[tuple[int, int, float, bool], float], calibrated: bool = False) -> float:
-    """Camera i's mean cost against every other camera, with camera i at ``trial`` s.
+_Scoring = tuple[bool, bool]
+"""How :func:`pair_cost` scores: (calibrated, one_geometry)."""
+_FITTED: _Scoring = (False, False)
+_Cache = dict[tuple[int, int, float, _Scoring], float]
+
+
+def _total(cams: list[_Camera], i: int, offsets: FloatArray, trial: float, options: SyncOptions, cache: _Cache,
+           how: _Scoring = _FITTED) -> float:
+    """Camera i's mean cost against every other camera, with camera i at ``trial`` s, scored ``how``.
 
     A pair that cannot be scored there (too short an overlap, nobody in common) costs ``cap_px``.
     """
@@ -368,9 +439,9 @@ def _total(cams: list[_Camera], i: int, offsets: FloatArray, trial: float, optio
             continue
         a, b = (k, i) if k < i else (i, k)
         lag = round((trial - offsets[k]) if k < i else (offsets[k] - trial), 6)
-        key = (a, b, lag, calibrated)
+        key = (a, b, lag, how)
         if key not in cache:
-            cache[key] = pair_cost(cams[a], cams[b], lag, options, calibrated)
+            cache[key] = pair_cost(cams[a], cams[b], lag, options, *how)
         total, n = total + (cache[key] if np.isfinite(cache[key]) else options.cap_px), n + 1
     return total / n if n else float("nan")
 
@@ -407,50 +478,54 @@ def estimate_sync(names: list[str], keypoints: list[FloatArray], confidence: lis
     if reference is not None and reference not in names:
         raise ValueError(f"reference camera {reference!r} is not one of {names}")
     r = names.index(reference or names[0])
-    cams = [_Camera(kp, cf, tid if tid is not None else link_tracks(kp, cf, opts.min_confidence), f,
-                    rig[name] if rig is not None else None)
-            for name, kp, cf, tid, f in zip(names, keypoints, confidence, track_ids, fps, strict=True)]
+    cams = []
+    for name, kp, cf, tid, f in zip(names, keypoints, confidence, track_ids, fps, strict=True):
+        ids = tid if tid is not None else link_tracks(kp, cf, opts.min_confidence)
+        cams.append(_Camera(kp, cf, ids, f, rig[name] if rig is not None else None,
+                            joint_speeds(kp, ids, f) if opts.speed_weighted else None))
     calibrated = rig is not None
+    how: _Scoring = (calibrated, opts.one_geometry)  # the coarse search's scoring
     C = len(cams)
     coarse = np.arange(-opts.max_offset_s, opts.max_offset_s + 1e-9, opts.coarse_step_s)
     offsets = np.zeros(C)
-    cache: dict[tuple[int, int, float, bool], float] = {}
+    cache: _Cache = {}
     curves: dict[str, tuple[FloatArray, FloatArray]] = {}
     order = [i for i in range(C) if i != r]
     for n, i in enumerate(order):  # each camera against the reference alone, to start
-        costs = np.array([_pair_at(cams, r, i, float(o), opts, cache, calibrated) for o in coarse])
+        costs = np.array([_pair_at(cams, r, i, float(o), opts, cache, how) for o in coarse])
         curves[names[i]] = (coarse.copy(), costs)
         offsets[i] = coarse[int(np.nanargmin(costs))] if np.isfinite(costs).any() else 0.0
         if progress is not None:
-            progress("sync", n + 1, 2 * len(order))
+            progress("sync", n + 1, len(order) * (1 + opts.fine_passes))
     for _ in range(3):  # then against every camera: coordinate descent on the coarse grid
         moved = False
         for i in order:
-            costs = np.array([_total(cams, i, offsets, float(o), opts, cache, calibrated) for o in coarse])
+            costs = np.array([_total(cams, i, offsets, float(o), opts, cache, how) for o in coarse])
             if np.isfinite(costs).any() and coarse[int(np.nanargmin(costs))] != offsets[i]:
                 offsets[i], moved = coarse[int(np.nanargmin(costs))], True
         if not moved:
             break
     out = []
     on_grid = offsets.copy()
-    for n, i in enumerate(order):  # a fine grid around the coarse minimum
-        f = cams[r].fps
-        reach = opts.coarse_step_s + opts.fit_frames / f
-        fine = offsets[i] + np.arange(-reach, reach + 1e-9, opts.fine_step_frames / f)
-        costs = np.array([_total(cams, i, offsets, float(o), opts, cache) for o in fine])
-        if np.isfinite(costs).any():
-            offsets[i] = _parabola_vertex(fine, costs, opts.fit_frames / f)
-        if progress is not None:
-            progress("sync", len(order) + n + 1, 2 * len(order))
+    f = cams[r].fps
+    reach = opts.coarse_step_s + opts.fit_frames / f
+    for step in range(opts.fine_passes):  # a fine grid around the coarse minimum, the others at their latest
+        for n, i in enumerate(order):
+            fine = on_grid[i] + np.arange(-reach, reach + 1e-9, opts.fine_step_frames / f)
+            costs = np.array([_total(cams, i, offsets, float(o), opts, cache, _FITTED) for o in fine])
+            if np.isfinite(costs).any():
+                offsets[i] = _parabola_vertex(fine, costs, opts.fit_frames / f)
+            if progress is not None:
+                progress("sync", len(order) * (1 + step) + n + 1, len(order) * (1 + opts.fine_passes))
     for i in order:  # the evidence: each camera's cost against all the others (at their coarse offsets)
-        curves[names[i]] = (coarse.copy(), np.array([_total(cams, i, on_grid, float(o), opts, cache, calibrated)
+        curves[names[i]] = (coarse.copy(), np.array([_total(cams, i, on_grid, float(o), opts, cache, how)
                                                      for o in coarse]))
     for i in range(C):
         if i == r:
             out.append(CameraOffset(names[i], fps[i], 0.0))
             continue
         lags, costs = curves[names[i]]
-        cost = _total(cams, i, offsets, float(offsets[i]), opts, cache)
+        cost = _total(cams, i, offsets, float(offsets[i]), opts, cache, _FITTED)
         far = np.abs(lags - offsets[i]) > 0.5
         near = float(np.nanmin(costs[~far])) if np.isfinite(costs[~far]).any() else float("nan")
         other = float(np.nanmin(costs[far])) if np.isfinite(costs[far]).any() else float("nan")
@@ -459,14 +534,14 @@ def estimate_sync(names: list[str], keypoints: list[FloatArray], confidence: lis
     return Sync(names[r], tuple(out), curves)
 
 
-def _pair_at(cams: list[_Camera], r: int, i: int, offset: float, options: SyncOptions,
-             cache: dict[tuple[int, int, float, bool], float], calibrated: bool = False) -> float:
+def _pair_at(cams: list[_Camera], r: int, i: int, offset: float, options: SyncOptions, cache: _Cache,
+             how: _Scoring = _FITTED) -> float:
     """The cost of camera i at ``offset`` s against camera r (at 0), cached like :func:`_total`'s."""
     a, b = (r, i) if r < i else (i, r)
     lag = round(offset if r < i else -offset, 6)
-    if (a, b, lag, calibrated) not in cache:
-        cache[(a, b, lag, calibrated)] = pair_cost(cams[a], cams[b], lag, options, calibrated)
-    return cache[(a, b, lag, calibrated)]
+    if (a, b, lag, how) not in cache:
+        cache[(a, b, lag, how)] = pair_cost(cams[a], cams[b], lag, options, *how)
+    return cache[(a, b, lag, how)]
 
 
 def retime_camera(cam: CameraDetections, u: FloatArray, frames: NDArray[np.int64]) -> CameraDetections:

@@ -239,8 +239,11 @@ def _reconstruct_simulated(folder: Path, calibration: Path | None, out: Path | N
 def _sync_first(session: Session, workers: int) -> None:
     """``polypose sync`` before a calibration from the people, unless the session has its ``sync.toml``.
 
-    Offsets all under half a frame are taken for cameras already in sync: nothing is written (the estimate is not
-    finer than that, and a synchronised session's detections are interpolated between frames).
+    Offsets all under one frame are taken for cameras already in sync: nothing is written. The estimate is not
+    finer than that (the demo's videos: 0.17-0.6 frames off, as filmed and trimmed, depending on the scoring), and
+    retiming costs: a synchronised session's detections are interpolated between frames and its common span is
+    shorter (the demo's bare videos, as filmed, retimed by an estimate of cam03 -0.51: 98 frames instead of 100,
+    joints 49 mm from the calibrated reconstruction's instead of 44).
     """
     from ..io.sync import SYNC_FILE, write_sync
     from ..sync import session_sync, sync_session
@@ -251,9 +254,9 @@ def _sync_first(session: Session, workers: int) -> None:
     with camera_progress(session.camera_names, quiet=False) as progress:
         found = sync_session(session, workers=workers, progress=progress)
     offsets = ", ".join(f"{c.name} {c.offset_frames:+.2f}" for c in found.cameras if c.name != found.reference)
-    if all(abs(c.offset_frames) < 0.5 for c in found.cameras):
-        console.print(f"the videos are in sync (offsets {offsets} frames against {found.reference}, all under half "
-                      "a frame): used as they are (--no-sync skips this check)")
+    if all(abs(c.offset_frames) < 1.0 for c in found.cameras):
+        console.print(f"the videos are in sync (offsets {offsets} frames against {found.reference}, all under one "
+                      "frame, the estimate's precision): used as they are (--no-sync skips this check)")
         return
     path = write_sync(found, session.root / SYNC_FILE)
     write_sync_report(found, session.root / "sync_report.html", f"synchronisation of {session.root.name}")
