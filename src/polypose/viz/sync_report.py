@@ -29,7 +29,7 @@ def figure_curves(sync: Sync) -> go.Figure:
         fig.update_xaxes(range=[min(finite), max(finite)])
     fig.update_layout(title="each camera's cost against the others over the offsets tried (lower is better)",
                       xaxis_title="offset, s (a moment appears this much later than in the reference)",
-                      yaxis_title="mean Sampson distance, px (capped)", margin={"t": 80})
+                      yaxis_title="Sampson distance, px (capped; mean weighted by joint speed)", margin={"t": 80})
     return fig
 
 
@@ -42,7 +42,10 @@ def write_sync_report(sync: Sync, path: Path, title: str) -> Path:
         for c in sync.cameras)
     body = (f"<h1>{html.escape(title)}</h1><p>Offset: how much later a moment appears in the camera than in "
             f"{html.escape(sync.reference)}. Ambiguity: the cost at the offset over the lowest cost more than 0.5 s "
-            "away (near 1: weak evidence; film a few seconds of people moving through the whole view).</p>"
+            "away (near 1: weak evidence; film a few seconds of people moving through the whole view). Cost: the "
+            "joints' Sampson distances to the fitted epipolar geometry, capped, each counted by how fast the joint "
+            "moves (a still joint fits every offset); the curves are the coarse search's (one geometry per camera "
+            "pair, or the calibration's).</p>"
             "<table border=1 cellpadding=4><tr><th>camera</th><th>fps</th><th>offset, frames</th><th>offset, ms</th>"
             f"<th>cost, px</th><th>ambiguity</th><th>method</th></tr>{rows}</table>"
             + figure_curves(sync).to_html(full_html=False, include_plotlyjs="inline"))
